@@ -1,0 +1,116 @@
+cmake_minimum_required(VERSION 3.18)
+project(motionclr VERSION 0.1.0 LANGUAGES CXX)
+
+# One build for the shared library, the Python module, the CLI and the tests.
+# Outputs: build/bin (CLI, tests), build/lib (library), build/python/motionclr (package).
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+set(CMAKE_LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
+
+option(MOTIONCLR_NATIVE_ARCH "Tune for the build machine's CPU (-march=native where supported)" ON)
+option(MOTIONCLR_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(MOTIONCLR_BUILD_PYTHON "Build the pybind11 module" ON)
+option(MOTIONCLR_FUZZ "Build libFuzzer targets (needs clang)" OFF)
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(Threads REQUIRED)
+
+# Compiler-specific flags are guarded so MSVC and Apple clang builds stay clean.
+set(MOTIONCLR_OPT_FLAGS "")
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  include(CheckCXXCompilerFlag)
+  if(MOTIONCLR_NATIVE_ARCH)
+    check_cxx_compiler_flag(-march=native MOTIONCLR_HAS_MARCH_NATIVE)
+    if(MOTIONCLR_HAS_MARCH_NATIVE)
+      list(APPEND MOTIONCLR_OPT_FLAGS -march=native)
+    endif()
+  endif()
+  list(APPEND MOTIONCLR_OPT_FLAGS -Wall -Wextra)
+elseif(MSVC)
+  list(APPEND MOTIONCLR_OPT_FLAGS /W3 /bigobj /arch:AVX2)
+endif()
+
+# The library: every .cpp under native/src (each subfolder is one concern), compiled once
+# into an object library and linked both as a static archive (CLI, tests, Python module)
+# and as a shared library for embedders.
+file(GLOB_RECURSE MOTIONCLR_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/src/*.cpp)
+# Usage requirements shared by everything that compiles or links the engine.
+add_library(motionclr_usage INTERFACE)
+target_include_directories(motionclr_usage INTERFACE ${CMAKE_SOURCE_DIR}/native/include)
+target_link_libraries(motionclr_usage INTERFACE Eigen3::Eigen nlohmann_json::nlohmann_json Threads::Threads)
+# Eigen's own OpenMP threading is not used; we parallelise explicitly (core/threading).
+target_compile_definitions(motionclr_usage INTERFACE EIGEN_DONT_PARALLELIZE)
+
+add_library(motionclr_obj OBJECT ${MOTIONCLR_SOURCES})
+target_include_directories(motionclr_obj PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
+target_link_libraries(motionclr_obj PUBLIC motionclr_usage)
+target_compile_options(motionclr_obj PRIVATE ${MOTIONCLR_OPT_FLAGS})
+
+add_library(motionclr_core STATIC $<TARGET_OBJECTS:motionclr_obj>)
+target_link_libraries(motionclr_core PUBLIC motionclr_usage)
+add_library(motionclr SHARED $<TARGET_OBJECTS:motionclr_obj>)
+target_link_libraries(motionclr PUBLIC motionclr_usage)
+
+if(EXISTS ${CMAKE_SOURCE_DIR}/native/cli/main.cpp)
+  file(GLOB MOTIONCLR_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/cli/*.cpp)
+  add_executable(motionclr_cli ${MOTIONCLR_CLI_SOURCES})
+  set_target_properties(motionclr_cli PROPERTIES OUTPUT_NAME motionclr)
+  target_link_libraries(motionclr_cli PRIVATE motionclr_core)
+  target_include_directories(motionclr_cli PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
+  target_compile_options(motionclr_cli PRIVATE ${MOTIONCLR_OPT_FLAGS})
+endif()
+
+if(MOTIONCLR_BUILD_PYTHON AND EXISTS ${CMAKE_SOURCE_DIR}/native/python/module.cpp)
+  find_package(Python3 COMPONENTS Interpreter Development.Module REQUIRED)
+  find_package(pybind11 CONFIG REQUIRED)
+  file(GLOB MOTIONCLR_PY_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/python/*.cpp)
+  pybind11_add_module(_motionclr ${MOTIONCLR_PY_SOURCES})
+  target_link_libraries(_motionclr PRIVATE motionclr_core)
+  target_include_directories(_motionclr PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
+  target_compile_options(_motionclr PRIVATE ${MOTIONCLR_OPT_FLAGS})
+  set_target_properties(_motionclr PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/python/motionclr)
+  # The pure-Python part of the package is copied next to the extension.
+  file(GLOB MOTIONCLR_PY_FILES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/python/motionclr/*.py)
+  foreach(f ${MOTIONCLR_PY_FILES})
+    get_filename_component(n ${f} NAME)
+    configure_file(${f} ${CMAKE_BINARY_DIR}/python/motionclr/${n} COPYONLY)
+  endforeach()
+endif()
+
+if(MOTIONCLR_BUILD_TESTS)
+  find_package(GTest REQUIRED)
+  enable_testing()
+  file(GLOB MOTIONCLR_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/native/*.cpp)
+  if(MOTIONCLR_TEST_SOURCES)
+    add_executable(motionclr_tests ${MOTIONCLR_TEST_SOURCES})
+    target_link_libraries(motionclr_tests PRIVATE motionclr_core GTest::gtest GTest::gtest_main)
+    target_include_directories(motionclr_tests PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
+    # Tests find the repo (and ../shared beside it) and the fixtures that
+    # tests/fixtures/generate_all.py writes with the PyTorch reference.
+    target_compile_definitions(motionclr_tests PRIVATE
+      MOTIONCLR_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
+      MOTIONCLR_FIXTURE_DIR="${CMAKE_BINARY_DIR}/fixtures")
+    include(GoogleTest)
+    gtest_discover_tests(motionclr_tests DISCOVERY_TIMEOUT 60)
+  endif()
+endif()
+
+if(MOTIONCLR_FUZZ)
+  file(GLOB MOTIONCLR_FUZZ_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/fuzz/*.cpp)
+  foreach(src ${MOTIONCLR_FUZZ_SOURCES})
+    get_filename_component(name ${src} NAME_WE)
+    add_executable(${name} ${src} ${MOTIONCLR_SOURCES})
+    target_include_directories(${name} PRIVATE ${CMAKE_SOURCE_DIR}/native/include ${CMAKE_SOURCE_DIR}/native/src)
+    target_link_libraries(${name} PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json Threads::Threads)
+    target_compile_options(${name} PRIVATE -fsanitize=fuzzer,address -g -O1)
+    target_link_options(${name} PRIVATE -fsanitize=fuzzer,address)
+  endforeach()
+endif()
