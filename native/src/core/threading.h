@@ -1,0 +1,76 @@
+// A small fixed-size thread pool with a blocking parallel_for.
+//
+// Determinism contract: parallel_for splits [begin, end) into contiguous chunks that depend only
+// on the range, the grain and the pool size, and every index is processed exactly once. Callers
+// keep results reproducible by never reducing floats across chunks in completion order (each
+// output element is produced by exactly one index). With that, results are bit-identical run to
+// run for a given thread count; the engine's kernels go further and are independent of it.
+//
+// The calling thread takes part as worker 0, so a pool of size 1 spawns no thread at all.
+// A parallel_for issued from inside a task (nested) runs inline on that worker.
+// One pool serves one caller at a time; concurrent runs each own their pool.
+#pragma once
+#include <condition_variable>
+#include <cstdint>
+#include <exception>
+#include <functional>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+namespace motionclr {
+
+class ThreadPool {
+ public:
+  // threads <= 0 picks std::thread::hardware_concurrency() (at least 1).
+  explicit ThreadPool(int threads = 1);
+  ~ThreadPool();
+  ThreadPool(const ThreadPool&) = delete;
+  ThreadPool& operator=(const ThreadPool&) = delete;
+
+  int size() const { return size_; }
+
+  // Task signature: fn(chunk_begin, chunk_end, worker_index). Chunks are contiguous; there are at
+  // most min(size(), ceil((end - begin) / grain)) of them. Blocks until all chunks are done.
+  // An exception thrown by a task is rethrown here (the first one; the others are dropped).
+  using RangeFn = std::function<void(int64_t, int64_t, int)>;
+  void parallel_for(int64_t begin, int64_t end, const RangeFn& fn, int64_t grain = 1);
+
+  // Number of chunks parallel_for would use for this range (for callers sizing per-chunk scratch).
+  int chunks_for(int64_t count, int64_t grain = 1) const;
+
+  // Same split parallel_for uses: bounds of chunk i of n over [begin, end).
+  static int64_t chunk_begin(int64_t begin, int64_t end, int n, int i) {
+    return begin + (end - begin) * i / n;
+  }
+
+ private:
+  void worker_loop(int index);
+  void run_chunk(int index);
+
+  int size_ = 1;
+  std::vector<std::thread> threads_;
+  std::mutex mutex_;
+  std::condition_variable wake_;
+  std::condition_variable done_;
+  // Current job, valid while pending_ > 0.
+  const RangeFn* fn_ = nullptr;
+  int64_t begin_ = 0, end_ = 0;
+  int chunks_ = 0;
+  uint64_t generation_ = 0;  // bumped per job so sleeping workers notice a new one
+  int pending_ = 0;          // chunks not finished yet (worker 0's included)
+  bool stop_ = false;
+  std::exception_ptr error_;
+};
+
+// Runs fn over [begin, end) on pool when given (and useful), inline otherwise.
+inline void parallel_for(ThreadPool* pool, int64_t begin, int64_t end, const ThreadPool::RangeFn& fn,
+                         int64_t grain = 1) {
+  if (pool && pool->size() > 1 && end - begin > grain) {
+    pool->parallel_for(begin, end, fn, grain);
+  } else if (end > begin) {
+    fn(begin, end, 0);
+  }
+}
+
+}  // namespace motionclr

@@ -1,0 +1,98 @@
+// Matrix multiply with pre-packed weights: C = A * W^T (+ bias) (+ C).
+//
+// Almost every FLOP of the model is one of these: linear layers, convolutions (as an implicit
+// im2col: the A packer reads the sliding windows straight from the activation, so no im2col copy
+// is made) and transposed convolutions. Weights are packed once at load into the layout the
+// micro-kernel streams, so a forward pays no weight repacking.
+//
+// Reproducibility: every output element is accumulated by one thread, over k in a fixed order
+// (k blocks in increasing order, one FMA chain per element inside a block). Threads split the
+// output columns, so the result does not depend on the thread count or on scheduling.
+#pragma once
+#include <Eigen/Core>
+#include <cstdint>
+#include <vector>
+
+namespace motionclr {
+
+class ThreadPool;
+
+// B = W^T in micro-panels of kGemmNR columns: data[panel][k][kGemmNR], zero padded past n.
+class PackedWeight {
+ public:
+  PackedWeight() = default;
+  // w is [n, k] row-major (PyTorch Linear layout: out x in).
+  static PackedWeight from_rows(const float* w, int64_t n, int64_t k);
+  // General form: value(row_n, col_k) of W. Used for conv weights, whose im2col order
+  // (tap-major, channel-minor) differs from PyTorch's [out, in, k] storage.
+  template <class F>
+  static PackedWeight from_fn(int64_t n, int64_t k, F value);
+
+  int64_t n() const { return n_; }
+  int64_t k() const { return k_; }
+  bool empty() const { return n_ == 0; }
+  const float* panel(int64_t p) const { return data_.data() + p * k_ * panel_width(); }
+  static int64_t panel_width();
+  int64_t panels() const { return (n_ + panel_width() - 1) / panel_width(); }
+  size_t bytes() const { return data_.size() * sizeof(float); }
+
+ private:
+  int64_t n_ = 0, k_ = 0;
+  std::vector<float, Eigen::aligned_allocator<float>> data_;
+};
+
+// Sliding-window view for convolutions: A row (s, o) of segment s and output frame o is the
+// concatenation over taps j of input frame o*stride - pad + j (zeros outside [0, t_in)),
+// each frame being `channels` floats. Input frame f of segment s is row s*t_in + f of the source.
+struct ConvWindows {
+  int64_t segments = 1;
+  int64_t t_in = 0;
+  int64_t t_out = 0;
+  int kernel = 1;
+  int stride = 1;
+  int pad = 0;
+  int64_t channels = 0;
+};
+
+// The left operand: either a plain row-major matrix (rows x cols, row stride ld) or, when conv is
+// set, the windows of a [segments * t_in, channels] activation (rows = segments*t_out,
+// cols = kernel*channels).
+struct GemmA {
+  const float* data = nullptr;
+  int64_t rows = 0;
+  int64_t cols = 0;
+  int64_t ld = 0;
+  const ConvWindows* conv = nullptr;
+
+  static GemmA matrix(const float* data, int64_t rows, int64_t cols, int64_t ld) {
+    return GemmA{data, rows, cols, ld, nullptr};
+  }
+  static GemmA windows(const float* data, int64_t ld, const ConvWindows& w) {
+    return GemmA{data, w.segments * w.t_out, w.kernel * w.channels, ld, &w};
+  }
+};
+
+// C[rows, w.n()] (row stride ldc) = A * W^T + bias (bias may be null), or C += ... when accumulate.
+void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, int64_t ldc, bool accumulate,
+          ThreadPool* pool);
+
+// ---- implementation of the template ----
+template <class F>
+PackedWeight PackedWeight::from_fn(int64_t n, int64_t k, F value) {
+  PackedWeight p;
+  p.n_ = n;
+  p.k_ = k;
+  const int64_t nr = panel_width();
+  const int64_t panels = (n + nr - 1) / nr;
+  p.data_.assign(static_cast<size_t>(panels * k * nr), 0.0f);
+  for (int64_t pi = 0; pi < panels; ++pi) {
+    float* dst = p.data_.data() + pi * k * nr;
+    const int64_t n0 = pi * nr;
+    const int64_t nn = (n - n0 < nr) ? n - n0 : nr;
+    for (int64_t j = 0; j < nn; ++j)
+      for (int64_t kk = 0; kk < k; ++kk) dst[kk * nr + j] = value(n0 + j, kk);
+  }
+  return p;
+}
+
+}  // namespace motionclr

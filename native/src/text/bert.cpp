@@ -1,0 +1,257 @@
+#include "text/bert.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include <nlohmann/json.hpp>
+
+#include "motionclr/error.h"
+
+namespace motionclr::text {
+
+namespace {
+
+using json = nlohmann::json;
+
+std::string where(const SafeTensors& st) {
+  return st.path().empty() ? std::string("safetensors buffer") : "'" + st.path() + "'";
+}
+
+int get_int(const json& j, const char* key, int dflt, int lo, int hi) {
+  auto it = j.find(key);
+  if (it == j.end()) return dflt;
+  if (!it->is_number_integer()) throw Error(std::string("BERT config: '") + key + "' is not an integer");
+  const int64_t v = it->get<int64_t>();
+  if (v < lo || v > hi) {
+    throw Error(std::string("BERT config: '") + key + "' = " + std::to_string(v) + " is outside [" +
+                std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  }
+  return static_cast<int>(v);
+}
+
+Mat load_mat(const SafeTensors& st, const std::string& name, int rows, int cols) {
+  const std::vector<float> v = st.to_f32(name, {rows, cols});
+  Mat m(rows, cols);
+  std::copy(v.begin(), v.end(), m.data());
+  return m;
+}
+
+RowVec load_vec(const SafeTensors& st, const std::string& name, int n) {
+  const std::vector<float> v = st.to_f32(name, {n});
+  RowVec r(n);
+  std::copy(v.begin(), v.end(), r.data());
+  return r;
+}
+
+}  // namespace
+
+BertConfig BertConfig::from_json(const std::string& text) {
+  json j;
+  try {
+    j = json::parse(text);
+  } catch (const std::exception& e) {
+    throw Error(std::string("BERT config is not valid JSON: ") + e.what());
+  }
+  if (!j.is_object()) throw Error("BERT config is not a JSON object");
+  BertConfig c;
+  c.vocab_size = get_int(j, "vocab_size", c.vocab_size, 1, 10'000'000);
+  c.hidden_size = get_int(j, "hidden_size", c.hidden_size, 1, 65536);
+  c.num_layers = get_int(j, "num_hidden_layers", c.num_layers, 1, 1024);
+  c.num_heads = get_int(j, "num_attention_heads", c.num_heads, 1, 1024);
+  c.intermediate_size = get_int(j, "intermediate_size", c.intermediate_size, 1, 1 << 20);
+  c.max_positions = get_int(j, "max_position_embeddings", c.max_positions, 1, 1 << 20);
+  c.type_vocab_size = get_int(j, "type_vocab_size", c.type_vocab_size, 1, 1024);
+  if (auto it = j.find("layer_norm_eps"); it != j.end()) {
+    if (!it->is_number() || !(it->get<double>() > 0) || !(it->get<double>() < 1)) {
+      throw Error("BERT config: 'layer_norm_eps' must be a number in (0, 1)");
+    }
+    c.layer_norm_eps = static_cast<float>(it->get<double>());
+  }
+  if (c.hidden_size % c.num_heads != 0) {
+    throw Error("BERT config: hidden_size " + std::to_string(c.hidden_size) + " is not a multiple of " +
+                std::to_string(c.num_heads) + " heads");
+  }
+  // transformers' "gelu" is the exact erf form; the tanh variants would be a different model.
+  if (auto it = j.find("hidden_act"); it != j.end() && !(it->is_string() && it->get<std::string>() == "gelu")) {
+    throw Error("BERT config: hidden_act " + it->dump() + " is not supported (only \"gelu\")");
+  }
+  if (auto it = j.find("position_embedding_type");
+      it != j.end() && !it->is_null() && !(it->is_string() && it->get<std::string>() == "absolute")) {
+    throw Error("BERT config: position_embedding_type " + it->dump() + " is not supported (only \"absolute\")");
+  }
+  return c;
+}
+
+BertEncoder::BertEncoder(const std::string& path) : BertEncoder(*SafeTensors::open(path)) {}
+
+BertEncoder::BertEncoder(const SafeTensors& st) {
+  auto meta = st.metadata().find("config");
+  if (meta == st.metadata().end()) {
+    throw Error(where(st) + " has no 'config' metadata; make the file with python -m training.convert_minilm");
+  }
+  try {
+    cfg_ = BertConfig::from_json(meta->second);
+  } catch (const Error& e) {
+    throw Error(where(st) + ": " + e.what());
+  }
+  const int h = cfg_.hidden_size, f = cfg_.intermediate_size;
+  auto lin = [&](const std::string& prefix, int out, int in) {
+    return Linear{load_mat(st, prefix + ".weight", out, in), load_vec(st, prefix + ".bias", out)};
+  };
+  auto norm = [&](const std::string& prefix) {
+    return Norm{load_vec(st, prefix + ".weight", h), load_vec(st, prefix + ".bias", h)};
+  };
+  word_emb_ = load_mat(st, "embeddings.word_embeddings.weight", cfg_.vocab_size, h);
+  pos_emb_ = load_mat(st, "embeddings.position_embeddings.weight", cfg_.max_positions, h);
+  type_emb_ = load_mat(st, "embeddings.token_type_embeddings.weight", cfg_.type_vocab_size, h);
+  emb_norm_ = norm("embeddings.LayerNorm");
+  layers_.reserve(static_cast<size_t>(cfg_.num_layers));
+  for (int i = 0; i < cfg_.num_layers; ++i) {
+    const std::string p = "encoder.layer." + std::to_string(i) + ".";
+    Layer l;
+    l.query = lin(p + "attention.self.query", h, h);
+    l.key = lin(p + "attention.self.key", h, h);
+    l.value = lin(p + "attention.self.value", h, h);
+    l.attn_out = lin(p + "attention.output.dense", h, h);
+    l.attn_norm = norm(p + "attention.output.LayerNorm");
+    l.intermediate = lin(p + "intermediate.dense", f, h);
+    l.output = lin(p + "output.dense", h, f);
+    l.out_norm = norm(p + "output.LayerNorm");
+    layers_.push_back(std::move(l));
+  }
+}
+
+// Products are coefficient-based (lazyProduct) rather than Eigen's blocked GEMM: at these
+// sizes (tens of rows) each coefficient is one contiguous dot product, which is fast enough,
+// and it keeps this file clear of GCC 12's false -Wmaybe-uninitialized inside Eigen's AVX-512
+// GEMM kernel (GCC PR 105593).
+Mat BertEncoder::linear(const Mat& x, const Linear& l) {
+  Mat y = x.lazyProduct(l.w.transpose());
+  y.rowwise() += l.b;
+  return y;
+}
+
+void BertEncoder::layer_norm(Mat& x, const Norm& n) const {
+  // Statistics in double: cheap at these sizes and keeps our own rounding far below the
+  // reference's, so the comparison measures the reference's error, not a sum of both.
+  for (Eigen::Index r = 0; r < x.rows(); ++r) {
+    auto row = x.row(r);
+    double mean = 0;
+    for (Eigen::Index c = 0; c < row.size(); ++c) mean += row[c];
+    mean /= static_cast<double>(row.size());
+    double var = 0;
+    for (Eigen::Index c = 0; c < row.size(); ++c) {
+      const double d = row[c] - mean;
+      var += d * d;
+    }
+    var /= static_cast<double>(row.size());
+    const double inv = 1.0 / std::sqrt(var + static_cast<double>(cfg_.layer_norm_eps));
+    for (Eigen::Index c = 0; c < row.size(); ++c) {
+      row[c] = static_cast<float>((row[c] - mean) * inv) * n.gamma[c] + n.beta[c];
+    }
+  }
+}
+
+Mat BertEncoder::encode(const std::vector<int32_t>& ids, const std::vector<uint8_t>& attention_mask) const {
+  const int n = static_cast<int>(ids.size());
+  if (n == 0) throw Error("BERT encode: empty token sequence");
+  if (n > cfg_.max_positions) {
+    throw Error("BERT encode: " + std::to_string(n) + " tokens exceed the " + std::to_string(cfg_.max_positions) +
+                " positions of the model");
+  }
+  if (!attention_mask.empty() && attention_mask.size() != ids.size()) {
+    throw Error("BERT encode: attention mask has " + std::to_string(attention_mask.size()) + " entries for " +
+                std::to_string(n) + " tokens");
+  }
+  std::vector<uint8_t> keep(ids.size(), 1);
+  if (!attention_mask.empty()) {
+    for (size_t i = 0; i < keep.size(); ++i) keep[i] = attention_mask[i] != 0;
+    if (std::find(keep.begin(), keep.end(), 1) == keep.end()) {
+      throw Error("BERT encode: attention mask has no real token");
+    }
+  }
+
+  const int h = cfg_.hidden_size;
+  Mat x(n, h);
+  for (int i = 0; i < n; ++i) {
+    const int32_t id = ids[static_cast<size_t>(i)];
+    if (id < 0 || id >= cfg_.vocab_size) {
+      throw Error("BERT encode: token id " + std::to_string(id) + " at position " + std::to_string(i) +
+                  " is outside the vocabulary [0, " + std::to_string(cfg_.vocab_size) + ")");
+    }
+    // Same summation order as the reference: (word + token type) + position.
+    x.row(i) = (word_emb_.row(id) + type_emb_.row(0)) + pos_emb_.row(i);
+  }
+  layer_norm(x, emb_norm_);
+
+  const int heads = cfg_.num_heads, hd = h / heads;
+  const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
+  Mat ctx(n, h);
+  Mat scores(n, n);
+  for (const Layer& l : layers_) {
+    const Mat q = linear(x, l.query), k = linear(x, l.key), v = linear(x, l.value);
+    for (int hh = 0; hh < heads; ++hh) {
+      const int c0 = hh * hd;
+      scores.noalias() = q.middleCols(c0, hd).lazyProduct(k.middleCols(c0, hd).transpose()) * scale;
+      for (int i = 0; i < n; ++i) {
+        auto row = scores.row(i);
+        float mx = -std::numeric_limits<float>::infinity();
+        for (int j = 0; j < n; ++j) {
+          if (keep[static_cast<size_t>(j)]) mx = std::max(mx, row[j]);
+        }
+        float sum = 0;
+        for (int j = 0; j < n; ++j) {
+          // Masked keys get exactly zero weight (the reference adds -inf / dtype-min before
+          // the softmax, which underflows to the same zero).
+          const float e = keep[static_cast<size_t>(j)] ? std::exp(row[j] - mx) : 0.0f;
+          row[j] = e;
+          sum += e;
+        }
+        row /= sum;
+      }
+      ctx.middleCols(c0, hd).noalias() = scores.lazyProduct(v.middleCols(c0, hd));
+    }
+    Mat a = linear(ctx, l.attn_out);
+    a += x;
+    layer_norm(a, l.attn_norm);
+    Mat inter = linear(a, l.intermediate);
+    constexpr float kInvSqrt2 = 0.70710678118654752440f;
+    inter = inter.unaryExpr([](float t) { return 0.5f * t * (1.0f + std::erf(t * kInvSqrt2)); });
+    Mat out = linear(inter, l.output);
+    out += a;
+    layer_norm(out, l.out_norm);
+    x = std::move(out);
+  }
+  return x;
+}
+
+int BertTextEncoder::check_budget(int max_tokens, const BertConfig& cfg) {
+  if (max_tokens < 2 || max_tokens > cfg.max_positions) {
+    throw Error("text token budget " + std::to_string(max_tokens) + " must be in [2, " +
+                std::to_string(cfg.max_positions) + "]");
+  }
+  return max_tokens;
+}
+
+BertTextEncoder::BertTextEncoder(const std::string& path, int max_tokens)
+    : BertTextEncoder(*SafeTensors::open(path), max_tokens) {}
+
+BertTextEncoder::BertTextEncoder(const SafeTensors& st, int max_tokens)
+    : tokenizer_(WordPieceTokenizer::from_safetensors(st)), bert_(st), max_tokens_(check_budget(max_tokens, bert_.config())) {
+  if (tokenizer_.vocab_size() != bert_.config().vocab_size) {
+    throw Error(where(st) + ": vocabulary has " + std::to_string(tokenizer_.vocab_size()) +
+                " tokens but the config says " + std::to_string(bert_.config().vocab_size));
+  }
+}
+
+Mat BertTextEncoder::encode(const Encoding& enc) const { return bert_.encode(enc.ids, enc.attention_mask()); }
+
+Mat BertTextEncoder::encode(const std::string& text, Encoding* enc) const {
+  Encoding local = tokenize(text);
+  Mat out = encode(local);
+  if (enc != nullptr) *enc = std::move(local);
+  return out;
+}
+
+}  // namespace motionclr::text

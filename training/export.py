@@ -1,0 +1,95 @@
+"""Exports a reference MotionCLR to the safetensors file the native engine loads.
+
+Layout of the file:
+- every trainable tensor under its official state_dict name (the fixed sinusoidal table
+  `unet.time_mlp.0.pe` is dropped: the engine regenerates it);
+- `meta.mean` and `meta.std` (float32, [input_feats]): the normalisation of the features;
+- `__metadata__`: "format" = "motionclr", "config" = the MotionCLRConfig as JSON, plus free-form
+  strings such as "license" and "model_name".
+
+Usage: python -m training.export --checkpoint runs/x/ckpt.pt --out models/m.safetensors [--dtype f16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+
+import numpy as np
+import torch
+from safetensors.torch import save_file
+
+from training.motionclr_model import MotionCLR, MotionCLRConfig
+
+DTYPES = {"f32": torch.float32, "f16": torch.float16, "bf16": torch.bfloat16}
+SKIPPED = ("unet.time_mlp.0.pe",)
+
+
+def export_model(
+    model: MotionCLR,
+    out: pathlib.Path,
+    mean: np.ndarray | None = None,
+    std: np.ndarray | None = None,
+    dtype: str = "f32",
+    extra_metadata: dict | None = None,
+) -> None:
+    cfg = model.cfg
+    if mean is None:
+        mean = np.zeros(cfg.input_feats, np.float32)
+    if std is None:
+        std = np.ones(cfg.input_feats, np.float32)
+    tensors = {}
+    for name, value in model.state_dict().items():
+        if name in SKIPPED:
+            continue
+        tensors[name] = value.detach().to(DTYPES[dtype]).contiguous().cpu()
+    # Normalisation stays float32 whatever the weight dtype: it is tiny and precision matters.
+    tensors["meta.mean"] = torch.as_tensor(np.asarray(mean, np.float32)).contiguous()
+    tensors["meta.std"] = torch.as_tensor(np.asarray(std, np.float32)).contiguous()
+    metadata = {"format": "motionclr", "config": cfg.to_json()}
+    for k, v in (extra_metadata or {}).items():
+        metadata[k] = str(v)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(out), metadata=metadata)
+
+
+def load_exported(path: pathlib.Path) -> tuple[MotionCLR, np.ndarray, np.ndarray, dict]:
+    """Reads an exported file back into a float32 reference model (used by tests and evaluation)."""
+    import json
+
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+        if meta.get("format") != "motionclr":
+            raise ValueError(f"{path}: not a MotionCLR safetensors file (format={meta.get('format')!r})")
+        cfg = MotionCLRConfig.from_dict(json.loads(meta["config"]))
+        state = {k: f.get_tensor(k).float() for k in f.keys()}
+    mean = state.pop("meta.mean").numpy()
+    std = state.pop("meta.std").numpy()
+    model = MotionCLR(cfg)
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    missing = [k for k in missing if k not in SKIPPED]
+    if missing or unexpected:
+        raise ValueError(f"{path}: missing {missing[:5]} unexpected {unexpected[:5]}")
+    return model.eval(), mean, std, meta
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True, type=pathlib.Path)
+    parser.add_argument("--out", required=True, type=pathlib.Path)
+    parser.add_argument("--dtype", choices=sorted(DTYPES), default="f16")
+    parser.add_argument("--raw", action="store_true", help="export the raw weights instead of the EMA copy")
+    args = parser.parse_args()
+    ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    cfg = MotionCLRConfig.from_dict(ckpt["config"])
+    model = MotionCLR(cfg)
+    key = "model" if args.raw or "ema" not in ckpt else "ema"
+    model.load_state_dict(ckpt[key])
+    export_model(model, args.out, ckpt.get("mean"), ckpt.get("std"), args.dtype, ckpt.get("metadata"))
+    print(f"wrote {args.out} ({key} weights, {args.dtype})")
+
+
+if __name__ == "__main__":
+    main()

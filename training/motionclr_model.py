@@ -1,0 +1,422 @@
+"""PyTorch reference implementation of MotionCLR (spec: shared docs/motionclr-spec.md, section 1).
+
+This is the model the trainer optimises and the numerical reference the native engine is
+compared against. Parameter names equal the official state_dict keys, so an official
+checkpoint maps one to one (the frozen text encoder is kept outside this module).
+
+Quirks reproduced on purpose (each is a spec item, not an accident):
+- GroupNorm is applied per frame: [B, C, T] is viewed as [(B*T), C] before the norm.
+- The timestep enters only the first conv of each block, as FiLM x*(1+scale)+shift.
+- Attention has no output projection; there is no norm before the FFN.
+- Unconditional rows skip cross-attention; an all-unconditional batch skips self-attention too.
+- Time is zero-padded on the right to a multiple of 2**levels and cropped afterwards.
+- The network predicts x0; classifier-free guidance is applied to the x0 predictions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Callable, Optional
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+@dataclasses.dataclass
+class MotionCLRConfig:
+    input_feats: int = 263
+    base_dim: int = 512
+    dim_mults: tuple = (2, 2, 2, 2)
+    time_dim: int = 512
+    text_latent_dim: int = 256
+    text_dim: int = 384  # width of the frozen encoder's per-token features (CLIP: 512)
+    max_tokens: int = 32  # token budget of the frozen encoder (CLIP: 77)
+    text_encoder: str = "minilm"  # "minilm" or "clip"
+    num_heads: int = 8
+    text_heads: int = 4
+    text_ff: int = 2048
+    text_layers: int = 4
+    n_groups: int = 8
+    kernel_size: int = 5
+    dropout: float = 0.1
+    cond_mask_prob: float = 0.1
+    pe_len: int = 5000
+    fps: int = 20
+    max_frames: int = 196
+
+    @property
+    def levels(self) -> int:
+        return len(self.dim_mults)
+
+    @property
+    def dims(self) -> list:
+        return [self.input_feats] + [self.base_dim * m for m in self.dim_mults]
+
+    def to_json(self) -> str:
+        d = dataclasses.asdict(self)
+        d["dim_mults"] = list(self.dim_mults)
+        return json.dumps(d, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MotionCLRConfig":
+        fields = {f.name for f in dataclasses.fields(cls)}
+        kw = {k: v for k, v in d.items() if k in fields}
+        if "dim_mults" in kw:
+            kw["dim_mults"] = tuple(kw["dim_mults"])
+        return cls(**kw)
+
+
+def release_config() -> MotionCLRConfig:
+    """The official release architecture (506.8 M trainable parameters), CLIP text path."""
+    return MotionCLRConfig(text_encoder="clip", text_dim=512, max_tokens=77)
+
+
+# An attention hook sees every post-softmax probability tensor and may return a replacement.
+# Signature: hook(kind: "self"|"cross", layer: int, probs [rows, H, Tq, Tk], rows: LongTensor) -> probs
+AttentionHook = Callable[[str, int, torch.Tensor, torch.Tensor], Optional[torch.Tensor]]
+
+
+class TimestepEmbedder(nn.Module):
+    """Fixed sinusoidal table indexed by the integer timestep; sin/cos interleaved."""
+
+    def __init__(self, dim: int, max_len: int):
+        super().__init__()
+        pe = torch.zeros(max_len, dim)
+        position = torch.arange(0, max_len, dtype=torch.float).unsqueeze(1)
+        div_term = torch.exp(torch.arange(0, dim, 2).float() * (-math.log(10000.0) / dim))
+        pe[:, 0::2] = torch.sin(position * div_term)
+        pe[:, 1::2] = torch.cos(position * div_term)
+        self.register_buffer("pe", pe)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.pe[t]
+
+
+class PerFrameGroupNorm(nn.GroupNorm):
+    """GroupNorm over the channels of each frame separately (the official code's layout)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: [B, C, T]
+        b, c, t = x.shape
+        y = super().forward(x.permute(0, 2, 1).reshape(b * t, c))
+        return y.reshape(b, t, c).permute(0, 2, 1)
+
+
+class Rearrange(nn.Module):
+    """[B, 2C] -> [B, 2C, 1]; parameter-free, kept so module indices match the official keys."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.unsqueeze(-1)
+
+
+class Conv1dAdaGNBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, k: int, groups: int):
+        super().__init__()
+        self.block = nn.Conv1d(cin, cout, k, padding=k // 2)
+        self.group_norm = PerFrameGroupNorm(groups, cout)
+        self.act = nn.Mish()
+
+    def forward(self, x, scale, shift):
+        x = self.group_norm(self.block(x))
+        return self.act(x * (1 + scale) + shift)
+
+
+class Conv1dBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, k: int, groups: int):
+        super().__init__()
+        self.block = nn.Conv1d(cin, cout, k, padding=k // 2)
+        self.norm = PerFrameGroupNorm(groups, cout)
+        self.act = nn.Mish()
+
+    def forward(self, x):
+        return self.act(self.norm(self.block(x)))
+
+
+class ResidualTemporalBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, cfg: MotionCLRConfig):
+        super().__init__()
+        self.blocks = nn.ModuleList(
+            [
+                Conv1dAdaGNBlock(cin, cout, cfg.kernel_size, cfg.n_groups),
+                Conv1dBlock(cout, cout, cfg.kernel_size, cfg.n_groups),
+            ]
+        )
+        self.time_mlp = nn.Sequential(nn.Mish(), nn.Linear(cfg.time_dim, 2 * cout), Rearrange())
+        self.dropout = nn.Dropout(cfg.dropout)
+        self.residual_conv = nn.Conv1d(cin, cout, 1) if cin != cout else nn.Identity()
+        nn.init.zeros_(self.time_mlp[1].weight)
+        nn.init.zeros_(self.time_mlp[1].bias)
+        nn.init.zeros_(self.blocks[1].block.weight)
+        nn.init.zeros_(self.blocks[1].block.bias)
+
+    def forward(self, x, temb):  # x: [B, Cin, T]
+        scale, shift = self.time_mlp(temb).chunk(2, dim=1)
+        out = self.blocks[0](x, scale, shift)
+        out = self.dropout(self.blocks[1](out))
+        return out + self.residual_conv(x)
+
+
+class _Attention(nn.Module):
+    """Multi-head attention without output projection; calls the hook on the probabilities."""
+
+    kind = ""
+
+    def __init__(self, dim: int, kv_dim: int, heads: int, dropout: float):
+        super().__init__()
+        self.heads = heads
+        self.norm = nn.LayerNorm(dim)
+        self.query = nn.Linear(dim, dim)
+        self.key = nn.Linear(kv_dim, dim)
+        self.value = nn.Linear(kv_dim, dim)
+        self.dropout = nn.Dropout(dropout)
+        self.layer_index = -1  # set by the U-Net: forward order 0..(number of blocks - 1)
+        self.hook: Optional[AttentionHook] = None
+
+    def attend(self, q, k, v, rows):  # q: [R, Tq, C], k/v: [R, Tk, C]
+        r, tq, c = q.shape
+        h = self.heads
+        d = c // h
+        qh = q.reshape(r, tq, h, d).transpose(1, 2)
+        kh = k.reshape(r, -1, h, d).transpose(1, 2)
+        vh = v.reshape(r, -1, h, d).transpose(1, 2)
+        logits = qh @ kh.transpose(-1, -2) / math.sqrt(d)
+        probs = self.dropout(logits.softmax(dim=-1))
+        if self.hook is not None:
+            replaced = self.hook(self.kind, self.layer_index, probs, rows)
+            if replaced is not None:
+                probs = replaced
+        return (probs @ vh).transpose(1, 2).reshape(r, tq, c)
+
+
+class SelfAttention(_Attention):
+    kind = "self"
+
+    def __init__(self, dim, heads, dropout):
+        super().__init__(dim, dim, heads, dropout)
+
+    def forward(self, x, rows):  # x: [B, T, C]
+        xn = self.norm(x)
+        return self.attend(self.query(xn), self.key(xn), self.value(xn), rows)
+
+
+class CrossAttention(_Attention):
+    kind = "cross"
+
+    def __init__(self, dim, text_dim, heads, dropout):
+        super().__init__(dim, text_dim, heads, dropout)
+        self.text_norm = nn.LayerNorm(text_dim)
+
+    def forward(self, x, text, rows):  # x: [R, T, C], text: [R, N, Dt]
+        tn = self.text_norm(text)
+        return self.attend(self.query(self.norm(x)), self.key(tn), self.value(tn), rows)
+
+
+class ResidualCLRAttentionLayer(nn.Module):
+    def __init__(self, dim, cfg: MotionCLRConfig):
+        super().__init__()
+        self.self_attention = SelfAttention(dim, cfg.num_heads, cfg.dropout)
+        self.cross_attention = CrossAttention(dim, cfg.text_latent_dim, cfg.num_heads, cfg.dropout)
+
+    def forward(self, x, text, cond_indices):  # x: [B, C, T]
+        if cond_indices.numel() == 0:
+            return x  # the official code skips the whole sub-layer, self-attention included
+        h = x.permute(0, 2, 1)
+        all_rows = torch.arange(h.shape[0], device=h.device)
+        h = h + self.self_attention(h, all_rows)
+        hc = h[cond_indices]
+        hc = hc + self.cross_attention(hc, text[cond_indices], cond_indices)
+        h = h.clone()
+        h[cond_indices] = hc
+        return h.permute(0, 2, 1)
+
+
+class FFN(nn.Module):
+    def __init__(self, dim, dropout):
+        super().__init__()
+        self.linear1 = nn.Linear(dim, 4 * dim)
+        self.linear2 = nn.Linear(4 * dim, dim)
+        self.activation = nn.GELU()
+        self.dropout = nn.Dropout(dropout)
+        nn.init.zeros_(self.linear2.weight)
+        nn.init.zeros_(self.linear2.bias)
+
+    def forward(self, x):  # x: [B, C, T]
+        h = x.permute(0, 2, 1)
+        h = h + self.linear2(self.dropout(self.activation(self.linear1(h))))
+        return h.permute(0, 2, 1)
+
+
+class CLRBlock(nn.Module):
+    def __init__(self, cin, cout, cfg: MotionCLRConfig):
+        super().__init__()
+        self.conv1d = ResidualTemporalBlock(cin, cout, cfg)
+        self.clr_attn = ResidualCLRAttentionLayer(cout, cfg)
+        self.ffn = FFN(cout, cfg.dropout)
+
+    def forward(self, x, temb, text, cond_indices):
+        x = self.conv1d(x, temb)
+        x = self.clr_attn(x, text, cond_indices)
+        return self.ffn(x)
+
+
+class Downsample1d(nn.Module):
+    def __init__(self, dim):
+        super().__init__()
+        self.conv = nn.Conv1d(dim, dim, 3, 2, 1)
+
+    def forward(self, x):
+        return self.conv(x)
+
+
+class Upsample1d(nn.Module):
+    def __init__(self, cin, cout):
+        super().__init__()
+        self.conv = nn.ConvTranspose1d(cin, cout, 4, 2, 1)
+
+    def forward(self, x):
+        return self.conv(x)
+
+
+class CondUnet1D(nn.Module):
+    def __init__(self, cfg: MotionCLRConfig):
+        super().__init__()
+        dims = cfg.dims
+        pairs = list(zip(dims[:-1], dims[1:]))
+        td = cfg.time_dim
+        self.time_mlp = nn.Sequential(
+            TimestepEmbedder(td, cfg.pe_len), nn.Linear(td, td * 4), nn.Mish(), nn.Linear(td * 4, td)
+        )
+        self.downs = nn.ModuleList(
+            nn.ModuleList([CLRBlock(a, b, cfg), CLRBlock(b, b, cfg), Downsample1d(b)]) for a, b in pairs
+        )
+        mid = dims[-1]
+        self.mid_block1 = CLRBlock(mid, mid, cfg)
+        self.mid_block2 = CLRBlock(mid, mid, cfg)
+        self.ups = self._build_ups(pairs, cfg)
+        self.final_conv = nn.Conv1d(dims[1], cfg.input_feats, 1)
+        nn.init.zeros_(self.final_conv.weight)
+        nn.init.zeros_(self.final_conv.bias)
+        for j, block in enumerate(self.blocks_in_order()):
+            block.clr_attn.self_attention.layer_index = j
+            block.clr_attn.cross_attention.layer_index = j
+
+    @staticmethod
+    def _build_ups(pairs, cfg):
+        # Up level i mirrors down level (levels-1-i): Upsample(out->out), then
+        # CLRBlock(2*out -> in) and CLRBlock(in -> in), except that the outermost level
+        # keeps the first hidden width instead of going back to the input features.
+        ups = nn.ModuleList()
+        for cin, cout in reversed(pairs):
+            target = cout if cin == pairs[0][0] else cin
+            ups.append(
+                nn.ModuleList(
+                    [Upsample1d(cout, cout), CLRBlock(2 * cout, target, cfg), CLRBlock(target, target, cfg)]
+                )
+            )
+        return ups
+
+    def blocks_in_order(self) -> list:
+        blocks = []
+        for level in self.downs:
+            blocks += [level[0], level[1]]
+        blocks += [self.mid_block1, self.mid_block2]
+        for level in self.ups:
+            blocks += [level[1], level[2]]
+        return blocks
+
+    def forward(self, x, t, text, cond_indices):  # x: [B, F, T]
+        temb = self.time_mlp(t)
+        skips = []
+        for b1, b2, down in self.downs:
+            x = b1(x, temb, text, cond_indices)
+            x = b2(x, temb, text, cond_indices)
+            skips.append(x)
+            x = down(x)
+        x = self.mid_block1(x, temb, text, cond_indices)
+        x = self.mid_block2(x, temb, text, cond_indices)
+        for up, b1, b2 in self.ups:
+            x = up(x)
+            x = torch.cat([x, skips.pop()], dim=1)
+            x = b1(x, temb, text, cond_indices)
+            x = b2(x, temb, text, cond_indices)
+        return self.final_conv(x)
+
+
+class MotionCLR(nn.Module):
+    """The trainable MotionCLR: text head + conditional U-Net. The frozen text encoder is external.
+
+    Inputs are normalised features x [B, T, F], integer timesteps [B] and the frozen encoder's
+    per-token features [B, N, text_dim]; the output is the predicted clean motion x0 [B, T, F].
+    """
+
+    def __init__(self, cfg: MotionCLRConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.embed_text = nn.Linear(cfg.text_dim, cfg.text_latent_dim)
+        layer = nn.TransformerEncoderLayer(
+            d_model=cfg.text_latent_dim,
+            nhead=cfg.text_heads,
+            dim_feedforward=cfg.text_ff,
+            dropout=cfg.dropout,
+            activation="gelu",
+        )
+        self.textTransEncoder = nn.TransformerEncoder(layer, num_layers=cfg.text_layers, enable_nested_tensor=False)
+        self.text_ln = nn.LayerNorm(cfg.text_latent_dim)
+        self.unet = CondUnet1D(cfg)
+
+    # -- text ---------------------------------------------------------------------------------
+    def encode_text(self, token_features: torch.Tensor) -> torch.Tensor:
+        """[B, N, text_dim] frozen-encoder features -> [B, N, text_latent_dim] condition tokens."""
+        x = self.embed_text(token_features).permute(1, 0, 2)  # sequence-first, no padding mask
+        x = self.textTransEncoder(x)
+        return self.text_ln(x).permute(1, 0, 2)
+
+    # -- attention hooks ------------------------------------------------------------------------
+    def attention_layers(self) -> list:
+        out = []
+        for block in self.unet.blocks_in_order():
+            out += [block.clr_attn.self_attention, block.clr_attn.cross_attention]
+        return out
+
+    def set_attention_hook(self, hook: Optional[AttentionHook]) -> None:
+        for layer in self.attention_layers():
+            layer.hook = hook
+
+    # -- forward --------------------------------------------------------------------------------
+    def mask_cond_indices(self, batch: int, device, uncond: bool = False) -> torch.Tensor:
+        if uncond:
+            return torch.zeros(0, dtype=torch.long, device=device)
+        if self.training and self.cfg.cond_mask_prob > 0:
+            keep = torch.rand(batch, device=device) >= self.cfg.cond_mask_prob
+            return torch.nonzero(keep).flatten()
+        return torch.arange(batch, device=device)
+
+    def forward_unet(self, x, timesteps, cond, cond_indices):
+        t = x.shape[1]
+        mult = 2**self.cfg.levels
+        pad = (mult - t % mult) % mult
+        h = F.pad(x.permute(0, 2, 1), (0, pad))
+        out = self.unet(h, timesteps, cond, cond_indices)
+        return out[:, :, :t].permute(0, 2, 1)
+
+    def forward(self, x, timesteps, token_features=None, cond=None, uncond=False):
+        if cond is None:
+            cond = self.encode_text(token_features)
+        cond_indices = self.mask_cond_indices(x.shape[0], x.device, uncond)
+        return self.forward_unet(x, timesteps, cond, cond_indices)
+
+    def forward_with_cfg(self, x, timesteps, cond, scale: float = 2.5):
+        """Guided x0: rows [x; x] where the first half is conditioned and the second is not."""
+        b = x.shape[0]
+        xx = torch.cat([x, x], dim=0)
+        tt = torch.cat([timesteps, timesteps], dim=0)
+        cc = torch.cat([cond, cond], dim=0)
+        out = self.forward_unet(xx, tt, cc, torch.arange(b, device=x.device))
+        out_cond, out_uncond = out[:b], out[b:]
+        return out_uncond + scale * (out_cond - out_uncond)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
