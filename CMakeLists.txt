@@ -48,6 +48,9 @@ target_include_directories(motionclr_usage INTERFACE ${CMAKE_SOURCE_DIR}/native/
 target_link_libraries(motionclr_usage INTERFACE Eigen3::Eigen nlohmann_json::nlohmann_json Threads::Threads)
 # Eigen's own OpenMP threading is not used; we parallelise explicitly (core/threading).
 target_compile_definitions(motionclr_usage INTERFACE EIGEN_DONT_PARALLELIZE)
+# Architecture flags must be identical for every translation unit that shares Eigen types:
+# Eigen's allocation alignment depends on them, and a mismatch corrupts the heap.
+target_compile_options(motionclr_usage INTERFACE ${MOTIONCLR_OPT_FLAGS})
 
 add_library(motionclr_obj OBJECT ${MOTIONCLR_SOURCES})
 target_include_directories(motionclr_obj PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
@@ -64,7 +67,7 @@ if(EXISTS ${CMAKE_SOURCE_DIR}/native/cli/main.cpp)
   add_executable(motionclr_cli ${MOTIONCLR_CLI_SOURCES})
   set_target_properties(motionclr_cli PROPERTIES OUTPUT_NAME motionclr)
   target_link_libraries(motionclr_cli PRIVATE motionclr_core)
-  target_include_directories(motionclr_cli PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
+  target_include_directories(motionclr_cli PRIVATE ${CMAKE_SOURCE_DIR}/native/src ${CMAKE_SOURCE_DIR}/native)
   target_compile_options(motionclr_cli PRIVATE ${MOTIONCLR_OPT_FLAGS})
 endif()
 

@@ -7,7 +7,7 @@ behaviour the native samplers are checked against.
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import torch
 
@@ -48,9 +48,9 @@ def sample(
     steps: int = 10,
     sampler: str = "dpmpp",
     guidance: float = 2.5,
-    generator: Optional[torch.Generator] = None,
-    x_init: Optional[torch.Tensor] = None,
-    progress: Optional[Callable[[int, int], None]] = None,
+    generator: torch.Generator | None = None,
+    x_init: torch.Tensor | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> torch.Tensor:
     """Guided generation of normalised features [B, frames, F] from condition tokens [B, N, D]."""
     sched = make_scheduler(sampler, steps)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -61,7 +61,7 @@ class MotionCLRConfig:
         return json.dumps(d, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "MotionCLRConfig":
+    def from_dict(cls, d: dict) -> MotionCLRConfig:
         fields = {f.name for f in dataclasses.fields(cls)}
         kw = {k: v for k, v in d.items() if k in fields}
         if "dim_mults" in kw:
@@ -76,7 +76,7 @@ def release_config() -> MotionCLRConfig:
 
 # An attention hook sees every post-softmax probability tensor and may return a replacement.
 # Signature: hook(kind: "self"|"cross", layer: int, probs [rows, H, Tq, Tk], rows: LongTensor) -> probs
-AttentionHook = Callable[[str, int, torch.Tensor, torch.Tensor], Optional[torch.Tensor]]
+AttentionHook = Callable[[str, int, torch.Tensor, torch.Tensor], torch.Tensor | None]
 
 
 class TimestepEmbedder(nn.Module):
@@ -172,7 +172,7 @@ class _Attention(nn.Module):
         self.value = nn.Linear(kv_dim, dim)
         self.dropout = nn.Dropout(dropout)
         self.layer_index = -1  # set by the U-Net: forward order 0..(number of blocks - 1)
-        self.hook: Optional[AttentionHook] = None
+        self.hook: AttentionHook | None = None
 
     def attend(self, q, k, v, rows):  # q: [R, Tq, C], k/v: [R, Tk, C]
         r, tq, c = q.shape
@@ -380,7 +380,7 @@ class MotionCLR(nn.Module):
             out += [block.clr_attn.self_attention, block.clr_attn.cross_attention]
         return out
 
-    def set_attention_hook(self, hook: Optional[AttentionHook]) -> None:
+    def set_attention_hook(self, hook: AttentionHook | None) -> None:
         for layer in self.attention_layers():
             layer.hook = hook
 

@@ -24,7 +24,6 @@ import time
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.nn import functional as F
 
 from training import diffusion
 from training.motionclr_model import MotionCLR, MotionCLRConfig
@@ -136,6 +135,7 @@ def main(argv=None) -> int:
     batch = int(tc.get("batch_size", 64)) // world
     ema_decay = float(tc.get("ema_decay", 0.999))
     clip = float(tc.get("grad_clip", 1.0))
+    micro = int(tc.get("micro_batches", 4))
     acp = diffusion.alphas_cumprod()
 
     def lr_at(step):  # linear warmup then cosine decay to 10%
@@ -192,16 +192,21 @@ def main(argv=None) -> int:
     model.train()
     while step < steps_total:
         samples = [data.sample(rng.randrange(len(data)), rng) for _ in range(batch)]
-        caps, x0, lengths = collate(samples, multiple)
-        x0 = x0.to(device)
-        tokens = text.lookup(caps).to(device)
-        t = torch.randint(0, diffusion.NUM_TRAIN_TIMESTEPS, (x0.shape[0],), device=device)
-        noise = torch.randn_like(x0)
-        xt = diffusion.add_noise(x0, noise, t, acp)
-        pred = train_model(xt, t, tokens)
-        loss = masked_mse(pred, x0, lengths)
+        # Length-sorted micro-batches, each padded only to its own longest clip: attention cost
+        # grows with T^2, so this is several times cheaper than padding everything to 196.
+        samples.sort(key=lambda s: s[2])
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss_sum = 0.0
+        for chunk in np.array_split(np.arange(len(samples)), min(micro, len(samples))):
+            caps, x0, lengths = collate([samples[i] for i in chunk], multiple)
+            x0 = x0.to(device)
+            tokens = text.lookup(caps).to(device)
+            t = torch.randint(0, diffusion.NUM_TRAIN_TIMESTEPS, (x0.shape[0],), device=device)
+            xt = diffusion.add_noise(x0, torch.randn_like(x0), t, acp)
+            loss = masked_mse(train_model(xt, t, tokens), x0, lengths) * (len(chunk) / len(samples))
+            loss.backward()
+            loss_sum += loss.item()
+        loss = torch.tensor(loss_sum)
         torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
         opt.step()
         sched.step()

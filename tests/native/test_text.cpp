@@ -53,9 +53,10 @@ const TextFixtures& fixtures() {
   static const TextFixtures f = [] {
     TextFixtures t;
     const std::string dir = fixture_dir();
-    const std::string hint = "text fixtures not found in '" + dir +
-                             "'; run `python tests/fixtures/generate_all.py --out <build>/fixtures` "
-                             "(e.g. --out build/fixtures --only text) first";
+    const std::string hint =
+        "text fixtures not found in '" + dir +
+        "'; run `python tests/fixtures/generate_all.py --out <build>/fixtures` "
+        "(e.g. --out build/fixtures --only text) first";
     std::ifstream in(dir + "/text.json", std::ios::binary);
     if (dir.empty() || !in) {
       t.error = hint;
@@ -74,8 +75,8 @@ const TextFixtures& fixtures() {
   return f;
 }
 
-#define REQUIRE_TEXT_FIXTURES(name)          \
-  const TextFixtures& name = fixtures();     \
+#define REQUIRE_TEXT_FIXTURES(name)      \
+  const TextFixtures& name = fixtures(); \
   if (!name.error.empty()) FAIL() << name.error
 
 // ||a - b||^2 / ||b||^2, accumulated in double.
@@ -91,9 +92,10 @@ double normalised_error(const float* a, const float* b, size_t n) {
 
 // A vocabulary small enough to reason about by hand.
 WordPieceTokenizer small_tokenizer() {
-  return WordPieceTokenizer({"[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", "a", "person", "wave", "##s", "the",
-                             "right", "hand", ".", ",", "un", "##wave", "##ring", "cafe", "e", "中", "文", "'",
-                             "t", "don", "-", "step", "x", "##x"});
+  return WordPieceTokenizer({"[PAD]", "[UNK]",  "[CLS]",  "[SEP]", "[MASK]", "a",  "person",
+                             "wave",  "##s",    "the",    "right", "hand",   ".",  ",",
+                             "un",    "##wave", "##ring", "cafe",  "e",      "中", "文",
+                             "'",     "t",      "don",    "-",     "step",   "x",  "##x"});
 }
 
 struct Expect {
@@ -186,7 +188,8 @@ TEST(WordPiece, UnknownAndOverlongWords) {
 
 TEST(WordPiece, EmptyWhitespaceAndControls) {
   const WordPieceTokenizer tok = small_tokenizer();
-  for (const char* text : {"", "   ", "\t\r\n", "\xCC\x81"}) {  // the last is a lone combining accent
+  for (const char* text :
+       {"", "   ", "\t\r\n", "\xCC\x81"}) {  // the last is a lone combining accent
     const Encoding enc = tok.encode(text, 4);
     EXPECT_EQ(join(enc.tokens), "[CLS] [SEP] [PAD] [PAD]") << text;
     EXPECT_TRUE(enc.words.empty());
@@ -242,7 +245,8 @@ TEST(WordPiece, InvalidUtf8NeverFails) {
 TEST(WordPiece, RejectsVocabularyWithoutSpecials) {
   EXPECT_THROW(WordPieceTokenizer({"a", "b"}), Error);
   EXPECT_THROW(WordPieceTokenizer(std::vector<std::string>{}), Error);
-  const WordPieceTokenizer tok = WordPieceTokenizer::from_vocab_text("[PAD]\r\n[UNK]\n[CLS]\n[SEP]\nx\n");
+  const WordPieceTokenizer tok =
+      WordPieceTokenizer::from_vocab_text("[PAD]\r\n[UNK]\n[CLS]\n[SEP]\nx\n");
   EXPECT_EQ(tok.vocab_size(), 5);
   EXPECT_EQ(tok.id("x"), 4);
   EXPECT_EQ(tok.id("[MASK]"), -1);
@@ -260,7 +264,7 @@ TEST(WordPiece, UnicodeHelpers) {
   EXPECT_EQ(out[0], static_cast<char32_t>('i'));
   ASSERT_EQ(fold(0x1E9E, out), 1);  // capital sharp s -> ß
   EXPECT_EQ(out[0], 0xDFu);
-  EXPECT_EQ(char_class(0x2014), CharClass::Punct);  // em dash
+  EXPECT_EQ(char_class(0x2014), CharClass::Punct);   // em dash
   EXPECT_EQ(char_class('$'), CharClass::Punct);      // ASCII symbols count as punctuation
   EXPECT_EQ(char_class(0x301), CharClass::Delete);   // combining acute
   EXPECT_EQ(char_class(0x200B), CharClass::Delete);  // zero width space (format)
@@ -349,9 +353,10 @@ TEST(WordPiece, CodepointSweepMatchesReference) {
       size_t at = 0;
       while (at < enc.ids.size() && at < want.size() && enc.ids[at] == want[at]) ++at;
       const auto cps = motionclr::text::decode_utf8(text);
-      ADD_FAILURE() << "sweep line " << lines - 1 << " (from U+" << std::hex << static_cast<uint32_t>(cps.at(0).cp)
-                    << std::dec << ") differs at id " << at << ": got "
-                    << (at < enc.ids.size() ? enc.ids[at] : -1) << ", want " << (at < want.size() ? want[at] : -1);
+      ADD_FAILURE() << "sweep line " << lines - 1 << " (from U+" << std::hex
+                    << static_cast<uint32_t>(cps.at(0).cp) << std::dec << ") differs at id " << at
+                    << ": got " << (at < enc.ids.size() ? enc.ids[at] : -1) << ", want "
+                    << (at < want.size() ? want[at] : -1);
     }
   }
   EXPECT_EQ(mismatches, 0) << "of " << lines << " sweep lines";
@@ -376,6 +381,8 @@ TEST(Bert, HiddenStatesMatchReference) {
     ASSERT_EQ(got.cols(), 384);
     const double err = normalised_error(got.data(), want.data(), want.size());
     EXPECT_LE(err, 1e-8) << h.at("tensor") << " (" << n << " tokens)";
+    std::cout << "[ parity   ] " << h.at("tensor").get<std::string>() << " [" << n << ", 384]"
+              << (mask.empty() ? " unmasked" : " masked") << ": " << err << "\n";
     worst = std::max(worst, err);
   }
   std::cout << "[ parity   ] BERT last_hidden_state: worst ||a-b||^2/||b||^2 = " << worst << "\n";
@@ -465,7 +472,8 @@ TEST(TextEncoder, LoaderErrorsNameTheProblem) {
   };
   auto st = metadata_only({{"config", "{}"}});
   expect_message([&] { WordPieceTokenizer::from_safetensors(*st); }, "no 'vocab' metadata");
-  st = metadata_only({{"vocab", "[PAD]\n[UNK]\n[CLS]\n[SEP]"}, {"tokenizer", R"({"do_lower_case": false})"}});
+  st = metadata_only(
+      {{"vocab", "[PAD]\n[UNK]\n[CLS]\n[SEP]"}, {"tokenizer", R"({"do_lower_case": false})"}});
   expect_message([&] { WordPieceTokenizer::from_safetensors(*st); }, "cased");
   st = metadata_only({{"vocab", "[PAD]\n[UNK]\n[CLS]\n[SEP]"}});
   expect_message([&] { BertEncoder b(*st); }, "no 'config' metadata");

@@ -205,17 +205,19 @@ std::vector<float, Eigen::aligned_allocator<float>>& pack_buffer() {
 
 int64_t PackedWeight::panel_width() { return kNR; }
 
+int64_t packed_size(int64_t n, int64_t k) { return (n + kNR - 1) / kNR * kNR * k; }
+
 PackedWeight PackedWeight::from_rows(const float* w, int64_t n, int64_t k) {
   return from_fn(n, k, [w, k](int64_t r, int64_t c) { return w[r * k + c]; });
 }
 
-void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, int64_t ldc, bool accumulate,
+void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc, bool accumulate,
           ThreadPool* pool) {
   const int64_t m = a.rows;
   const int64_t k = a.cols;
-  const int64_t n = w.n();
+  const int64_t n = w.n;
   if (m <= 0 || n <= 0) return;
-  if (k != w.k()) throw std::invalid_argument("gemm: inner dimensions differ");
+  if (k != w.k) throw std::invalid_argument("gemm: inner dimensions differ");
   if (k == 0) {
     for (int64_t i = 0; i < m; ++i)
       for (int64_t j = 0; j < n; ++j) c[i * ldc + j] = (accumulate ? c[i * ldc + j] : 0.0f) + (bias ? bias[j] : 0.0f);
@@ -246,7 +248,7 @@ void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, in
   parallel_for(m * k >= (1 << 16) ? pool : nullptr, 0, pack_tasks, pack_range);
 
   // Compute: tasks are (column panels) x (row groups); each output element belongs to one task.
-  const int64_t panels = w.panels();
+  const int64_t panels = (n + kNR - 1) / kNR;
   const int threads = pool ? pool->size() : 1;
   int64_t row_groups = 1;
   if (threads > 1 && panels < 4 * threads) row_groups = std::min<int64_t>(tiles, (4 * threads + panels - 1) / panels);
@@ -266,7 +268,7 @@ void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, in
         const int64_t g = q - p * row_groups;
         const int64_t tb = ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g));
         const int64_t te = ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g + 1));
-        const float* bp = w.panel(p) + k0 * kNR;
+        const float* bp = w.data + (p * k + k0) * kNR;
         const int64_t n0 = p * kNR;
         const int nr = static_cast<int>(std::min<int64_t>(kNR, n - n0));
         for (int64_t t = tb; t < te; ++t) {

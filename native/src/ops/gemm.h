@@ -17,6 +17,19 @@ namespace motionclr {
 
 class ThreadPool;
 
+// Non-owning view of a packed right operand (see PackedWeight for the layout).
+struct PackedB {
+  const float* data = nullptr;
+  int64_t n = 0;
+  int64_t k = 0;
+};
+
+// Floats needed to pack an [n, k] operand.
+int64_t packed_size(int64_t n, int64_t k);
+// Packs W (value(row_n, col_k)) into dst (packed_size(n, k) floats) and returns the view.
+template <class F>
+PackedB pack_b(float* dst, int64_t n, int64_t k, F value);
+
 // B = W^T in micro-panels of kGemmNR columns: data[panel][k][kGemmNR], zero padded past n.
 class PackedWeight {
  public:
@@ -31,10 +44,9 @@ class PackedWeight {
   int64_t n() const { return n_; }
   int64_t k() const { return k_; }
   bool empty() const { return n_ == 0; }
-  const float* panel(int64_t p) const { return data_.data() + p * k_ * panel_width(); }
   static int64_t panel_width();
-  int64_t panels() const { return (n_ + panel_width() - 1) / panel_width(); }
   size_t bytes() const { return data_.size() * sizeof(float); }
+  PackedB view() const { return PackedB{data_.data(), n_, k_}; }
 
  private:
   int64_t n_ = 0, k_ = 0;
@@ -73,25 +85,38 @@ struct GemmA {
 };
 
 // C[rows, w.n()] (row stride ldc) = A * W^T + bias (bias may be null), or C += ... when accumulate.
-void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, int64_t ldc, bool accumulate,
+void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc, bool accumulate,
           ThreadPool* pool);
+inline void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, int64_t ldc, bool accumulate,
+                 ThreadPool* pool) {
+  gemm(a, w.view(), bias, c, ldc, accumulate, pool);
+}
 
-// ---- implementation of the template ----
+// ---- implementation of the templates ----
+template <class F>
+PackedB pack_b(float* out, int64_t n, int64_t k, F value) {
+  const int64_t nr = PackedWeight::panel_width();
+  const int64_t panels = (n + nr - 1) / nr;
+  for (int64_t pi = 0; pi < panels; ++pi) {
+    float* dst = out + pi * k * nr;
+    const int64_t n0 = pi * nr;
+    const int64_t nn = (n - n0 < nr) ? n - n0 : nr;
+    for (int64_t kk = 0; kk < k; ++kk) {
+      float* row = dst + kk * nr;
+      for (int64_t j = 0; j < nn; ++j) row[j] = value(n0 + j, kk);
+      for (int64_t j = nn; j < nr; ++j) row[j] = 0.0f;
+    }
+  }
+  return PackedB{out, n, k};
+}
+
 template <class F>
 PackedWeight PackedWeight::from_fn(int64_t n, int64_t k, F value) {
   PackedWeight p;
   p.n_ = n;
   p.k_ = k;
-  const int64_t nr = panel_width();
-  const int64_t panels = (n + nr - 1) / nr;
-  p.data_.assign(static_cast<size_t>(panels * k * nr), 0.0f);
-  for (int64_t pi = 0; pi < panels; ++pi) {
-    float* dst = p.data_.data() + pi * k * nr;
-    const int64_t n0 = pi * nr;
-    const int64_t nn = (n - n0 < nr) ? n - n0 : nr;
-    for (int64_t j = 0; j < nn; ++j)
-      for (int64_t kk = 0; kk < k; ++kk) dst[kk * nr + j] = value(n0 + j, kk);
-  }
+  p.data_.resize(static_cast<size_t>(packed_size(n, k)));
+  pack_b(p.data_.data(), n, k, value);
   return p;
 }
 

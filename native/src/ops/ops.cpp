@@ -256,13 +256,21 @@ void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld) {
   }
 }
 
+namespace {
+// Per-thread scratch for packing one head's keys or values (attention runs one head per task).
+float* head_pack_buffer(int64_t n) {
+  thread_local std::vector<float, Eigen::aligned_allocator<float>> buf;
+  if (buf.size() < static_cast<size_t>(n)) buf.resize(static_cast<size_t>(n));
+  return buf.data();
+}
+}  // namespace
+
 void head_probs(const float* q, int64_t ldq, const float* k, int64_t ldk, int tq, int tk, int d, float scale,
                 float* probs) {
-  using CMap = Eigen::Map<const Mat, 0, Eigen::OuterStride<>>;
-  CMap qm(q, tq, d, Eigen::OuterStride<>(ldq));
-  CMap km(k, tk, d, Eigen::OuterStride<>(ldk));
-  MatMap p(probs, tq, tk);
-  p.noalias() = qm * km.transpose();
+  // logits = q k^T: k's rows are the GEMM's output columns.
+  float* pk = head_pack_buffer(packed_size(tk, d));
+  const PackedB kb = pack_b(pk, tk, d, [k, ldk](int64_t j, int64_t c) { return k[j * ldk + c]; });
+  gemm(GemmA::matrix(q, tq, d, ldq), kb, nullptr, probs, tk, false, nullptr);
   const int64_t n = static_cast<int64_t>(tq) * tk;
   for (int64_t i = 0; i < n; ++i) probs[i] *= scale;
   softmax_inplace(probs, tq, tk, tk);
@@ -270,14 +278,10 @@ void head_probs(const float* q, int64_t ldq, const float* k, int64_t ldk, int tq
 
 void head_apply(const float* probs, const float* v, int64_t ldv, int tq, int tk, int d, float* out, int64_t ldo,
                 bool accumulate) {
-  using CMap = Eigen::Map<const Mat, 0, Eigen::OuterStride<>>;
-  ConstMatMap p(probs, tq, tk);
-  CMap vm(v, tk, d, Eigen::OuterStride<>(ldv));
-  Eigen::Map<Mat, 0, Eigen::OuterStride<>> o(out, tq, d, Eigen::OuterStride<>(ldo));
-  if (accumulate)
-    o.noalias() += p * vm;
-  else
-    o.noalias() = p * vm;
+  // out = probs v: W = v^T, column c of the output reads v[:, c].
+  float* pv = head_pack_buffer(packed_size(d, tk));
+  const PackedB vb = pack_b(pv, d, tk, [v, ldv](int64_t c, int64_t j) { return v[j * ldv + c]; });
+  gemm(GemmA::matrix(probs, tq, tk, tk), vb, nullptr, out, ldo, accumulate, nullptr);
 }
 
 // ---- Mat-level ops ----

@@ -21,7 +21,8 @@ std::string where(const SafeTensors& st) {
 int get_int(const json& j, const char* key, int dflt, int lo, int hi) {
   auto it = j.find(key);
   if (it == j.end()) return dflt;
-  if (!it->is_number_integer()) throw Error(std::string("BERT config: '") + key + "' is not an integer");
+  if (!it->is_number_integer())
+    throw Error(std::string("BERT config: '") + key + "' is not an integer");
   const int64_t v = it->get<int64_t>();
   if (v < lo || v > hi) {
     throw Error(std::string("BERT config: '") + key + "' = " + std::to_string(v) + " is outside [" +
@@ -69,16 +70,19 @@ BertConfig BertConfig::from_json(const std::string& text) {
     c.layer_norm_eps = static_cast<float>(it->get<double>());
   }
   if (c.hidden_size % c.num_heads != 0) {
-    throw Error("BERT config: hidden_size " + std::to_string(c.hidden_size) + " is not a multiple of " +
-                std::to_string(c.num_heads) + " heads");
+    throw Error("BERT config: hidden_size " + std::to_string(c.hidden_size) +
+                " is not a multiple of " + std::to_string(c.num_heads) + " heads");
   }
   // transformers' "gelu" is the exact erf form; the tanh variants would be a different model.
-  if (auto it = j.find("hidden_act"); it != j.end() && !(it->is_string() && it->get<std::string>() == "gelu")) {
+  if (auto it = j.find("hidden_act");
+      it != j.end() && !(it->is_string() && it->get<std::string>() == "gelu")) {
     throw Error("BERT config: hidden_act " + it->dump() + " is not supported (only \"gelu\")");
   }
   if (auto it = j.find("position_embedding_type");
-      it != j.end() && !it->is_null() && !(it->is_string() && it->get<std::string>() == "absolute")) {
-    throw Error("BERT config: position_embedding_type " + it->dump() + " is not supported (only \"absolute\")");
+      it != j.end() && !it->is_null() &&
+      !(it->is_string() && it->get<std::string>() == "absolute")) {
+    throw Error("BERT config: position_embedding_type " + it->dump() +
+                " is not supported (only \"absolute\")");
   }
   return c;
 }
@@ -88,7 +92,8 @@ BertEncoder::BertEncoder(const std::string& path) : BertEncoder(*SafeTensors::op
 BertEncoder::BertEncoder(const SafeTensors& st) {
   auto meta = st.metadata().find("config");
   if (meta == st.metadata().end()) {
-    throw Error(where(st) + " has no 'config' metadata; make the file with python -m training.convert_minilm");
+    throw Error(where(st) +
+                " has no 'config' metadata; make the file with python -m training.convert_minilm");
   }
   try {
     cfg_ = BertConfig::from_json(meta->second);
@@ -153,16 +158,17 @@ void BertEncoder::layer_norm(Mat& x, const Norm& n) const {
   }
 }
 
-Mat BertEncoder::encode(const std::vector<int32_t>& ids, const std::vector<uint8_t>& attention_mask) const {
+Mat BertEncoder::encode(const std::vector<int32_t>& ids,
+                        const std::vector<uint8_t>& attention_mask) const {
   const int n = static_cast<int>(ids.size());
   if (n == 0) throw Error("BERT encode: empty token sequence");
   if (n > cfg_.max_positions) {
-    throw Error("BERT encode: " + std::to_string(n) + " tokens exceed the " + std::to_string(cfg_.max_positions) +
-                " positions of the model");
+    throw Error("BERT encode: " + std::to_string(n) + " tokens exceed the " +
+                std::to_string(cfg_.max_positions) + " positions of the model");
   }
   if (!attention_mask.empty() && attention_mask.size() != ids.size()) {
-    throw Error("BERT encode: attention mask has " + std::to_string(attention_mask.size()) + " entries for " +
-                std::to_string(n) + " tokens");
+    throw Error("BERT encode: attention mask has " + std::to_string(attention_mask.size()) +
+                " entries for " + std::to_string(n) + " tokens");
   }
   std::vector<uint8_t> keep(ids.size(), 1);
   if (!attention_mask.empty()) {
@@ -177,8 +183,9 @@ Mat BertEncoder::encode(const std::vector<int32_t>& ids, const std::vector<uint8
   for (int i = 0; i < n; ++i) {
     const int32_t id = ids[static_cast<size_t>(i)];
     if (id < 0 || id >= cfg_.vocab_size) {
-      throw Error("BERT encode: token id " + std::to_string(id) + " at position " + std::to_string(i) +
-                  " is outside the vocabulary [0, " + std::to_string(cfg_.vocab_size) + ")");
+      throw Error("BERT encode: token id " + std::to_string(id) + " at position " +
+                  std::to_string(i) + " is outside the vocabulary [0, " +
+                  std::to_string(cfg_.vocab_size) + ")");
     }
     // Same summation order as the reference: (word + token type) + position.
     x.row(i) = (word_emb_.row(id) + type_emb_.row(0)) + pos_emb_.row(i);
@@ -238,14 +245,18 @@ BertTextEncoder::BertTextEncoder(const std::string& path, int max_tokens)
     : BertTextEncoder(*SafeTensors::open(path), max_tokens) {}
 
 BertTextEncoder::BertTextEncoder(const SafeTensors& st, int max_tokens)
-    : tokenizer_(WordPieceTokenizer::from_safetensors(st)), bert_(st), max_tokens_(check_budget(max_tokens, bert_.config())) {
+    : tokenizer_(WordPieceTokenizer::from_safetensors(st)),
+      bert_(st),
+      max_tokens_(check_budget(max_tokens, bert_.config())) {
   if (tokenizer_.vocab_size() != bert_.config().vocab_size) {
     throw Error(where(st) + ": vocabulary has " + std::to_string(tokenizer_.vocab_size()) +
                 " tokens but the config says " + std::to_string(bert_.config().vocab_size));
   }
 }
 
-Mat BertTextEncoder::encode(const Encoding& enc) const { return bert_.encode(enc.ids, enc.attention_mask()); }
+Mat BertTextEncoder::encode(const Encoding& enc) const {
+  return bert_.encode(enc.ids, enc.attention_mask());
+}
 
 Mat BertTextEncoder::encode(const std::string& text, Encoding* enc) const {
   Encoding local = tokenize(text);

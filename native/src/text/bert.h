@@ -45,7 +45,8 @@ class BertEncoder {
   // attending to the real tokens, exactly as in the reference. Throws for an empty sequence,
   // one longer than max_positions, an id outside the vocabulary, a mask of the wrong size or
   // a mask with no real token.
-  Mat encode(const std::vector<int32_t>& ids, const std::vector<uint8_t>& attention_mask = {}) const;
+  Mat encode(const std::vector<int32_t>& ids,
+             const std::vector<uint8_t>& attention_mask = {}) const;
 
  private:
   struct Linear {

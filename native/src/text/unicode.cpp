@@ -36,8 +36,10 @@ std::vector<CodePoint> decode_utf8(const std::string& s) {
     }
     bool ok = len != 0 && i + len <= n;
     for (size_t k = 1; ok && k < len; ++k) {
-      if ((p[i + k] & 0xC0) != 0x80) ok = false;
-      else cp = (cp << 6) | (p[i + k] & 0x3F);
+      if ((p[i + k] & 0xC0) != 0x80)
+        ok = false;
+      else
+        cp = (cp << 6) | (p[i + k] & 0x3F);
     }
     // Overlong forms, surrogates and out-of-range values are rejected like any bad byte.
     if (ok && (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF))) ok = false;
@@ -79,8 +81,20 @@ CharClass char_class(char32_t cp) {
 
 bool is_whitespace(char32_t cp) {
   switch (cp) {
-    case 0x09: case 0x0A: case 0x0B: case 0x0C: case 0x0D: case 0x20: case 0x85: case 0xA0:
-    case 0x1680: case 0x2028: case 0x2029: case 0x202F: case 0x205F: case 0x3000:
+    case 0x09:
+    case 0x0A:
+    case 0x0B:
+    case 0x0C:
+    case 0x0D:
+    case 0x20:
+    case 0x85:
+    case 0xA0:
+    case 0x1680:
+    case 0x2028:
+    case 0x2029:
+    case 0x202F:
+    case 0x205F:
+    case 0x3000:
       return true;
     default:
       return cp >= 0x2000 && cp <= 0x200A;
@@ -115,14 +129,14 @@ int fold(char32_t cp, char32_t out[3]) {
   const uint32_t key = static_cast<uint32_t>(cp);
   const auto* f1_end = kFold1 + std::size(kFold1);
   const auto* f1 = std::lower_bound(kFold1, f1_end, key,
-                                    [](const uint32_t (&e)[2], uint32_t k) { return e[0] < k; });
+                                    [](const uint32_t(&e)[2], uint32_t k) { return e[0] < k; });
   if (f1 != f1_end && (*f1)[0] == key) {
     out[0] = (*f1)[1];
     return 1;
   }
   const auto* fn_end = kFoldN + std::size(kFoldN);
   const auto* fn = std::lower_bound(kFoldN, fn_end, key,
-                                    [](const uint32_t (&e)[4], uint32_t k) { return e[0] < k; });
+                                    [](const uint32_t(&e)[4], uint32_t k) { return e[0] < k; });
   if (fn != fn_end && (*fn)[0] == key) {
     int n = 0;
     for (int k = 1; k < 4 && (*fn)[k] != 0; ++k) out[n++] = (*fn)[k];

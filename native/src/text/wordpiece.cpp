@@ -31,12 +31,13 @@ struct WordPieceTokenizer::Word {
   int n_chars = 0;         // code points in `normalized`
   int first = -1;          // index of the first / last input code point that contributed
   int last = -1;
-  int32_t special = -1;    // id of a literal special token, -1 for an ordinary word
+  int32_t special = -1;  // id of a literal special token, -1 for an ordinary word
 };
 
 WordPieceTokenizer::WordPieceTokenizer(std::vector<std::string> vocab) : vocab_(std::move(vocab)) {
   if (vocab_.empty()) throw Error("WordPiece vocabulary is empty");
-  if (vocab_.size() > static_cast<size_t>(INT32_MAX)) throw Error("WordPiece vocabulary is too large");
+  if (vocab_.size() > static_cast<size_t>(INT32_MAX))
+    throw Error("WordPiece vocabulary is too large");
   ids_.reserve(vocab_.size());
   // A repeated token maps to its last line, as when the reference reads vocab.txt.
   for (size_t i = 0; i < vocab_.size(); ++i) ids_[vocab_[i]] = static_cast<int32_t>(i);
@@ -62,7 +63,8 @@ WordPieceTokenizer WordPieceTokenizer::from_vocab_text(const std::string& text) 
     if (nl == std::string::npos) nl = text.size();
     std::string line = text.substr(pos, nl - pos);
     // Trailing blanks are not part of a token (the reference trims them too).
-    while (!line.empty() && (line.back() == '\r' || line.back() == ' ' || line.back() == '\t')) line.pop_back();
+    while (!line.empty() && (line.back() == '\r' || line.back() == ' ' || line.back() == '\t'))
+      line.pop_back();
     vocab.push_back(std::move(line));
     pos = nl + 1;
   }
@@ -71,10 +73,12 @@ WordPieceTokenizer WordPieceTokenizer::from_vocab_text(const std::string& text) 
 
 WordPieceTokenizer WordPieceTokenizer::from_safetensors(const SafeTensors& st) {
   const auto& meta = st.metadata();
-  const std::string where = st.path().empty() ? std::string("safetensors buffer") : "'" + st.path() + "'";
+  const std::string where =
+      st.path().empty() ? std::string("safetensors buffer") : "'" + st.path() + "'";
   auto it = meta.find("vocab");
   if (it == meta.end()) {
-    throw Error(where + " has no 'vocab' metadata; make the file with python -m training.convert_minilm");
+    throw Error(where +
+                " has no 'vocab' metadata; make the file with python -m training.convert_minilm");
   }
   auto settings = meta.find("tokenizer");
   if (settings != meta.end()) {
@@ -89,18 +93,23 @@ WordPieceTokenizer WordPieceTokenizer::from_safetensors(const SafeTensors& st) {
     auto flag = [&](const char* key, bool dflt) {
       auto v = j.find(key);
       if (v == j.end() || v->is_null()) return dflt;
-      if (!v->is_boolean()) throw Error(where + ": tokenizer setting '" + key + "' is not a boolean");
+      if (!v->is_boolean())
+        throw Error(where + ": tokenizer setting '" + key + "' is not a boolean");
       return v->get<bool>();
     };
-    if (!flag("do_lower_case", true)) throw Error(where + ": cased WordPiece vocabularies are not supported");
+    if (!flag("do_lower_case", true))
+      throw Error(where + ": cased WordPiece vocabularies are not supported");
     if (!flag("strip_accents", true)) throw Error(where + ": strip_accents=false is not supported");
-    if (!flag("tokenize_chinese_chars", true)) throw Error(where + ": tokenize_chinese_chars=false is not supported");
+    if (!flag("tokenize_chinese_chars", true))
+      throw Error(where + ": tokenize_chinese_chars=false is not supported");
     auto chars = j.find("max_input_chars_per_word");
-    if (chars != j.end() && !(chars->is_number_integer() && chars->get<int64_t>() == kMaxCharsPerWord)) {
+    if (chars != j.end() &&
+        !(chars->is_number_integer() && chars->get<int64_t>() == kMaxCharsPerWord)) {
       throw Error(where + ": only max_input_chars_per_word = 100 is supported");
     }
     auto prefix = j.find("continuing_subword_prefix");
-    if (prefix != j.end() && !(prefix->is_string() && prefix->get<std::string>() == kContinuation)) {
+    if (prefix != j.end() &&
+        !(prefix->is_string() && prefix->get<std::string>() == kContinuation)) {
       throw Error(where + ": only the '##' continuation prefix is supported");
     }
   }
@@ -194,7 +203,8 @@ void WordPieceTokenizer::basic_tokenize(const std::string& text, const std::vect
   flush();
 }
 
-void WordPieceTokenizer::word_pieces(const std::string& word, int n_chars, std::vector<int32_t>& out) const {
+void WordPieceTokenizer::word_pieces(const std::string& word, int n_chars,
+                                     std::vector<int32_t>& out) const {
   if (n_chars > kMaxCharsPerWord) {
     out.push_back(unk_id_);
     return;
@@ -238,14 +248,17 @@ Encoding WordPieceTokenizer::tokenize(const std::string& text) const {
   for (const Word& w : words) {
     WordSpan span;
     span.token_begin = static_cast<int>(enc.ids.size());
-    if (w.special >= 0) enc.ids.push_back(w.special);
-    else word_pieces(w.normalized, w.n_chars, enc.ids);
+    if (w.special >= 0)
+      enc.ids.push_back(w.special);
+    else
+      word_pieces(w.normalized, w.n_chars, enc.ids);
     span.token_end = static_cast<int>(enc.ids.size());
     span.char_begin = w.first;
     span.char_end = w.last + 1;
     span.byte_begin = static_cast<int>(cps[static_cast<size_t>(w.first)].byte_begin);
     span.byte_end = static_cast<int>(cps[static_cast<size_t>(w.last)].byte_end);
-    span.text = text.substr(static_cast<size_t>(span.byte_begin), static_cast<size_t>(span.byte_end - span.byte_begin));
+    span.text = text.substr(static_cast<size_t>(span.byte_begin),
+                            static_cast<size_t>(span.byte_end - span.byte_begin));
     enc.words.push_back(std::move(span));
   }
   enc.length = static_cast<int>(enc.ids.size());
@@ -256,7 +269,8 @@ Encoding WordPieceTokenizer::tokenize(const std::string& text) const {
 
 Encoding WordPieceTokenizer::encode(const std::string& text, int max_tokens) const {
   if (max_tokens < 2) {
-    throw Error("token budget " + std::to_string(max_tokens) + " leaves no room for [CLS] and [SEP]");
+    throw Error("token budget " + std::to_string(max_tokens) +
+                " leaves no room for [CLS] and [SEP]");
   }
   const Encoding pieces = tokenize(text);
   const int budget = max_tokens - 2;

@@ -26,12 +26,12 @@
 namespace motionclr::text {
 
 struct WordSpan {
-  std::string text;         // the word as written in the prompt (a slice of the input)
-  int char_begin = 0;       // [char_begin, char_end): code point indices into the prompt,
-  int char_end = 0;         //   the same numbers as Python str indices
-  int byte_begin = 0;       // [byte_begin, byte_end): UTF-8 byte offsets into the prompt
+  std::string text;    // the word as written in the prompt (a slice of the input)
+  int char_begin = 0;  // [char_begin, char_end): code point indices into the prompt,
+  int char_end = 0;    //   the same numbers as Python str indices
+  int byte_begin = 0;  // [byte_begin, byte_end): UTF-8 byte offsets into the prompt
   int byte_end = 0;
-  int token_begin = 0;      // [token_begin, token_end): positions in Encoding::ids
+  int token_begin = 0;  // [token_begin, token_end): positions in Encoding::ids
   int token_end = 0;
 };
 
@@ -76,7 +76,8 @@ class WordPieceTokenizer {
 
  private:
   struct Word;  // a basic-tokenizer word before WordPiece
-  void basic_tokenize(const std::string& text, const std::vector<CodePoint>& cps, std::vector<Word>& words) const;
+  void basic_tokenize(const std::string& text, const std::vector<CodePoint>& cps,
+                      std::vector<Word>& words) const;
   void word_pieces(const std::string& word, int n_chars, std::vector<int32_t>& out) const;
 
   std::vector<std::string> vocab_;

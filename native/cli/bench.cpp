@@ -1,0 +1,187 @@
+#include "cli/bench.h"
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cstdio>
+#include <iostream>
+#include <memory>
+#include <sstream>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "motionclr/engine.h"
+
+#if defined(_WIN32)
+#include <windows.h>
+#include <psapi.h>
+#define MOTIONCLR_POPEN _popen
+#define MOTIONCLR_PCLOSE _pclose
+#else
+#include <sys/resource.h>
+#define MOTIONCLR_POPEN popen
+#define MOTIONCLR_PCLOSE pclose
+#endif
+
+namespace motionclr::cli {
+
+namespace {
+
+double now() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+double peak_rss_mb() {
+#if defined(_WIN32)
+  PROCESS_MEMORY_COUNTERS pmc;
+  if (GetProcessMemoryInfo(GetCurrentProcess(), &pmc, sizeof(pmc))) return pmc.PeakWorkingSetSize / 1048576.0;
+  return 0.0;
+#else
+  struct rusage ru {};
+  getrusage(RUSAGE_SELF, &ru);
+#if defined(__APPLE__)
+  return static_cast<double>(ru.ru_maxrss) / 1048576.0;  // bytes on macOS
+#else
+  return static_cast<double>(ru.ru_maxrss) / 1024.0;  // kilobytes on Linux
+#endif
+#endif
+}
+
+// Single-core float GEMM throughput with Eigen at a size typical of the model's layers.
+double gemm_peak_gflops() {
+  const int n = 512;
+  Eigen::MatrixXf a = Eigen::MatrixXf::Random(n, n), b = Eigen::MatrixXf::Random(n, n), c(n, n);
+  c.noalias() = a * b;  // warm-up
+  double best = 1e30;
+  for (int i = 0; i < 5; ++i) {
+    double t = now();
+    c.noalias() = a * b;
+    best = std::min(best, now() - t);
+  }
+  volatile float sink = c(0, 0);
+  (void)sink;
+  return 2.0 * n * n * n / best / 1e9;
+}
+
+std::string run_capture(const std::string& cmd) {
+  std::string out;
+  FILE* pipe = MOTIONCLR_POPEN(cmd.c_str(), "r");
+  if (!pipe) throw Error("could not run: " + cmd);
+  std::array<char, 4096> buf{};
+  while (fgets(buf.data(), static_cast<int>(buf.size()), pipe)) out += buf.data();
+  int rc = MOTIONCLR_PCLOSE(pipe);
+  if (rc != 0) throw Error("the PyTorch reference failed (exit " + std::to_string(rc) + "): " + cmd + "\n" + out);
+  return out;
+}
+
+}  // namespace
+
+double unet_flops(const std::string& config_json, int frames, int rows) {
+  auto c = nlohmann::json::parse(config_json);
+  const int feats = c.value("input_feats", 263);
+  const int base = c.value("base_dim", 512);
+  std::vector<int> mults = c.value("dim_mults", std::vector<int>{2, 2, 2, 2});
+  const int k = c.value("kernel_size", 5);
+  const int tdim = c.value("text_latent_dim", 256);
+  const int ntok = c.value("max_tokens", 32);
+  const int levels = static_cast<int>(mults.size());
+  const int mult = 1 << levels;
+  const double T0 = static_cast<double>((frames + mult - 1) / mult * mult);
+  std::vector<int> dims{feats};
+  for (int m : mults) dims.push_back(base * m);
+  auto block = [&](double cin, double cout, double T, bool cond) {
+    double f = k * cin * cout * T + k * cout * cout * T;  // two convs
+    if (cin != cout) f += cin * cout * T;                 // residual 1x1 conv
+    f += 3 * cout * cout * T + 2 * T * T * cout;           // self-attention
+    if (cond) f += cout * cout * T + 2 * ntok * tdim * cout + 2 * T * ntok * cout;  // cross-attention
+    f += 8 * cout * cout * T;                               // FFN
+    return 2.0 * f;
+  };
+  double total = 0.0;
+  double T = T0;
+  for (int l = 0; l < levels; ++l) {
+    const double cin = dims[static_cast<size_t>(l)], cout = dims[static_cast<size_t>(l) + 1];
+    for (bool cond : {true, false}) {
+      const double share = cond ? 0.5 : 0.5;  // under CFG half the rows are conditional
+      total += share * rows * (block(cin, cout, T, cond) + block(cout, cout, T, cond));
+    }
+    total += rows * 2.0 * 3 * cout * cout * (T / 2);  // downsample conv
+    T /= 2;
+  }
+  const double mid = dims.back();
+  total += rows * (block(mid, mid, T, true) + block(mid, mid, T, false));
+  for (int l = levels - 1; l >= 0; --l) {
+    const double cout = dims[static_cast<size_t>(l) + 1];
+    const double target = l == 0 ? cout : dims[static_cast<size_t>(l)];
+    total += rows * 2.0 * 4 * cout * cout * T;  // transposed conv doubling T
+    T *= 2;
+    total += 0.5 * rows * (block(2 * cout, target, T, true) + block(target, target, T, true));
+    total += 0.5 * rows * (block(2 * cout, target, T, false) + block(target, target, T, false));
+  }
+  total += rows * 2.0 * dims[1] * feats * T0;  // final 1x1 conv
+  return total;
+}
+
+int cmd_bench(const std::string& model, int frames, int steps, int threads, const std::string& sampler,
+              bool vs_torch, const std::string& python) {
+  if (model.empty()) throw Error("missing --model");
+  auto engine = Engine::load(model);
+  GenerateRequest req;
+  req.prompts = {"a person walks forward, then waves the right hand."};
+  req.frames = frames;
+  req.steps = steps;
+  req.threads = threads;
+  req.sampler = sampler;
+  req.seed = 1;
+  {
+    GenerateRequest warm = req;
+    warm.steps = 1;
+    engine->generate(warm);  // page in the weights and size the workspace once
+  }
+  double best = 1e30;
+  for (int i = 0; i < 2; ++i) {
+    double t = now();
+    engine->generate(req);
+    best = std::min(best, now() - t);
+  }
+  const double flops = unet_flops(engine->info().config_json, frames, 2) * steps;
+  const double peak = gemm_peak_gflops();
+  const double gflops = flops / best / 1e9;
+  const double rss = peak_rss_mb();
+  std::printf("model            %s (%.1f M parameters)\n", model.c_str(), engine->info().parameters / 1e6);
+  std::printf("generation       %d frames, %d steps %s, CFG (2 rows), %d threads\n", frames, steps, sampler.c_str(),
+              threads);
+  std::printf("C++              %.3f s  (%.1f GFLOP/s; single-core GEMM peak %.1f GFLOP/s, %.0f%% of %d x peak)\n",
+              best, gflops, peak, 100.0 * gflops / (peak * threads), threads);
+  std::printf("peak memory      %.0f MB\n", rss);
+  nlohmann::json j;
+  j["model"] = model;
+  j["threads"] = threads;
+  j["frames"] = frames;
+  j["steps"] = steps;
+  j["cpp_s"] = best;
+  j["gflops"] = gflops;
+  j["gemm_peak_gflops_1core"] = peak;
+  j["peak_rss_mb"] = rss;
+  if (vs_torch) {
+    std::ostringstream cmd;
+    cmd << python << " -m training.bench_torch --model \"" << model << "\" --frames " << frames << " --steps " << steps
+        << " --threads " << threads << " --sampler " << sampler;
+    std::string out = run_capture(cmd.str());
+    auto last = out.find_last_of('{');
+    if (last == std::string::npos) throw Error("the PyTorch reference printed no JSON line:\n" + out);
+    auto tj = nlohmann::json::parse(out.substr(last));
+    const double torch_s = tj.at("torch_s").get<double>();
+    std::printf("PyTorch          %.3f s\n", torch_s);
+    std::printf("speedup          %.2fx (torch / C++)\n", torch_s / best);
+    j["torch_s"] = torch_s;
+    j["speedup"] = torch_s / best;
+    j["torch_peak_rss_mb"] = tj.value("peak_rss_mb", 0.0);
+  }
+  std::cout << j.dump() << std::endl;
+  return 0;
+}
+
+}  // namespace motionclr::cli

@@ -1,0 +1,15 @@
+// `motionclr bench`: times one full guided generation in C++ and, with --vs-torch, in the
+// PyTorch reference on the same weights and thread count; prints the ratio and the achieved
+// GFLOP/s against a measured single-core GEMM peak, and ends with one JSON line.
+#pragma once
+#include <string>
+
+namespace motionclr::cli {
+
+int cmd_bench(const std::string& model, int frames, int steps, int threads, const std::string& sampler,
+              bool vs_torch, const std::string& python);
+
+// Multiply-add count x2 of one U-Net forward over `rows` rows of `frames` frames (padded).
+double unet_flops(const std::string& config_json, int frames, int rows);
+
+}  // namespace motionclr::cli

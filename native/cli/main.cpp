@@ -1,0 +1,196 @@
+// motionclr command-line tool: info, generate and bench (see usage()).
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "cli/bench.h"
+#include "motion/export.h"
+#include "motionclr/engine.h"
+
+using namespace motionclr;
+
+namespace {
+
+const char* kUsage = R"(motionclr: text-to-motion diffusion (MotionCLR) from the command line
+
+usage:
+  motionclr info --model M.safetensors [--text-encoder E.safetensors]
+  motionclr generate --model M --prompt "a person walks forward" [--prompt ...] --out FILE.{bvh,npy,json}
+                     [--frames 120] [--seed 0] [--steps 10] [--sampler ddim|dpmpp|dpmpp-sde]
+                     [--guidance 2.5] [--threads 0] [--no-smooth] [--text-encoder E]
+  motionclr bench --model M [--frames 196] [--steps 10] [--threads 2] [--sampler dpmpp] [--vs-torch]
+                  [--python python3]
+
+Several --prompt flags generate several rows; FILE then gets a _<row> suffix per row.
+Frames are at 20 fps (120 = 6 s). Weights trained on Bandai-Namco data are CC BY-NC 4.0.
+)";
+
+struct Args {
+  std::string command;
+  std::map<std::string, std::string> values;
+  std::vector<std::string> prompts;
+  std::map<std::string, bool> flags;
+
+  std::string get(const std::string& k, const std::string& def = "") const {
+    auto it = values.find(k);
+    return it == values.end() ? def : it->second;
+  }
+  int get_int(const std::string& k, int def) const {
+    auto it = values.find(k);
+    if (it == values.end()) return def;
+    try {
+      size_t used = 0;
+      int v = std::stoi(it->second, &used);
+      if (used != it->second.size()) throw std::invalid_argument("trailing");
+      return v;
+    } catch (const std::exception&) {
+      throw Error("--" + k + " expects an integer, got '" + it->second + "'");
+    }
+  }
+  double get_double(const std::string& k, double def) const {
+    auto it = values.find(k);
+    if (it == values.end()) return def;
+    try {
+      size_t used = 0;
+      double v = std::stod(it->second, &used);
+      if (used != it->second.size()) throw std::invalid_argument("trailing");
+      return v;
+    } catch (const std::exception&) {
+      throw Error("--" + k + " expects a number, got '" + it->second + "'");
+    }
+  }
+  bool flag(const std::string& k) const { return flags.count(k) != 0; }
+};
+
+Args parse(int argc, char** argv) {
+  Args a;
+  if (argc < 2) throw Error("missing command (info, generate or bench)");
+  a.command = argv[1];
+  static const std::vector<std::string> kFlags = {"vs-torch", "no-smooth", "help"};
+  for (int i = 2; i < argc; ++i) {
+    std::string arg = argv[i];
+    if (arg.rfind("--", 0) != 0) throw Error("unexpected argument '" + arg + "'");
+    std::string key = arg.substr(2);
+    if (std::find(kFlags.begin(), kFlags.end(), key) != kFlags.end()) {
+      a.flags[key] = true;
+      continue;
+    }
+    if (i + 1 >= argc) throw Error("--" + key + " needs a value");
+    std::string value = argv[++i];
+    if (key == "prompt") {
+      a.prompts.push_back(value);
+    } else {
+      a.values[key] = value;
+    }
+  }
+  return a;
+}
+
+std::string require(const Args& a, const std::string& key) {
+  std::string v = a.get(key);
+  if (v.empty()) throw Error("missing --" + key);
+  return v;
+}
+
+std::string extension(const std::string& path) {
+  auto dot = path.find_last_of('.');
+  return dot == std::string::npos ? "" : path.substr(dot + 1);
+}
+
+std::string row_path(const std::string& path, size_t row, size_t rows) {
+  if (rows == 1) return path;
+  auto dot = path.find_last_of('.');
+  return path.substr(0, dot) + "_" + std::to_string(row) + path.substr(dot);
+}
+
+int cmd_info(const Args& a) {
+  auto engine = Engine::load(require(a, "model"), a.get("text-encoder"));
+  EngineInfo info = engine->info();
+  nlohmann::json j;
+  j["model"] = info.model_path;
+  j["text_encoder"] = info.text_encoder_path;
+  j["parameters"] = info.parameters;
+  j["config"] = nlohmann::json::parse(info.config_json.empty() ? "{}" : info.config_json);
+  for (const auto& [k, v] : info.metadata) {
+    if (k != "config") j["metadata"][k] = v;
+  }
+  j["frames"] = {{"min", engine->min_frames()}, {"max", engine->max_frames()}, {"fps", engine->fps()}};
+  std::cout << j.dump(2) << "\n";
+  return 0;
+}
+
+int cmd_generate(const Args& a) {
+  const std::string out = require(a, "out");
+  const std::string ext = extension(out);
+  if (ext != "bvh" && ext != "npy" && ext != "json") {
+    throw Error("--out must end in .bvh, .npy or .json, got '" + out + "'");
+  }
+  if (a.prompts.empty()) throw Error("missing --prompt");
+  auto engine = Engine::load(require(a, "model"), a.get("text-encoder"));
+  GenerateRequest req;
+  req.prompts = a.prompts;
+  req.frames = a.get_int("frames", 120);
+  req.seed = static_cast<uint64_t>(a.get_int("seed", 0));
+  req.steps = a.get_int("steps", 10);
+  req.sampler = a.get("sampler", "dpmpp");
+  req.guidance = static_cast<float>(a.get_double("guidance", 2.5));
+  req.threads = a.get_int("threads", 0);
+  req.smooth = !a.flag("no-smooth");
+  req.progress = [](int done, int total) {
+    std::fprintf(stderr, "\rdenoising %d/%d", done, total);
+    if (done == total) std::fprintf(stderr, "\n");
+    return true;
+  };
+  GenerateResult res = engine->generate(req);
+  for (size_t r = 0; r < res.rows.size(); ++r) {
+    const std::string path = row_path(out, r, res.rows.size());
+    const Mat& joints = res.rows[r].joints;
+    if (ext == "bvh") {
+      motion::write_bvh(path, joints);
+    } else if (ext == "npy") {
+      motion::write_joints_npy(path, joints);
+    } else {
+      motion::write_joints_json(path, joints);
+    }
+    std::cout << "wrote " << path << " (" << joints.rows() << " frames, \"" << res.rows[r].prompt << "\")\n";
+  }
+  std::cout << "generated in " << res.seconds << " s\n";
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    if (argc >= 2 && (std::string(argv[1]) == "--help" || std::string(argv[1]) == "help")) {
+      std::cout << kUsage;
+      return 0;
+    }
+    Args a = parse(argc, argv);
+    if (a.flag("help")) {
+      std::cout << kUsage;
+      return 0;
+    }
+    if (a.command == "info") return cmd_info(a);
+    if (a.command == "generate") return cmd_generate(a);
+    if (a.command == "bench") return cli::cmd_bench(a.get("model"), a.get_int("frames", 196), a.get_int("steps", 10),
+                                                    a.get_int("threads", 2), a.get("sampler", "dpmpp"),
+                                                    a.flag("vs-torch"), a.get("python", "python3"));
+    throw Error("unknown command '" + a.command + "' (info, generate or bench)");
+  } catch (const Cancelled& e) {
+    std::cerr << "motionclr: " << e.what() << "\n";
+    return 130;
+  } catch (const std::exception& e) {
+    std::cerr << "motionclr: error: " << e.what() << "\n\n" << kUsage;
+    return 2;
+  }
+}

@@ -1,0 +1,120 @@
+// The engine: text in, motion out. It ties the text encoder, the MotionCLR network, the sampler
+// and the motion post-processing together behind one small API used by the CLI, the Python
+// module and (through Python) the Blender add-on.
+//
+//   auto engine = motionclr::Engine::load("models/motionclr-default.safetensors");
+//   motionclr::GenerateRequest req;
+//   req.prompts = {"a person walks forward, then waves the right hand."};
+//   req.frames = 120;  // 6 s at 20 fps
+//   motionclr::GenerateResult res = engine->generate(req);
+//   // res.rows[0].joints: [frames, 66] (22 joints x xyz, metres, Y up, facing +Z at frame 0)
+//
+// An Engine is immutable after load; several generate() calls may run concurrently. Every
+// failure is a motionclr::Error with a message that names the bad input; a cancelled run throws
+// motionclr::Cancelled and returns nothing partial.
+#pragma once
+#include <atomic>
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "motionclr/attention.h"
+#include "motionclr/error.h"
+
+namespace motionclr {
+
+using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+// One word of a prompt and the token positions it covers (edits address words, not tokens).
+struct Word {
+  std::string text;
+  int char_begin = 0, char_end = 0;    // code-point range in the prompt
+  int token_begin = 0, token_end = 0;  // [begin, end) positions in the token sequence
+};
+
+struct Tokens {
+  std::vector<int32_t> ids;         // exactly max_tokens ids (padded)
+  std::vector<std::string> pieces;  // vocabulary strings of ids
+  std::vector<Word> words;
+  int length = 0;  // real tokens including special tokens
+};
+
+struct GenerateRequest {
+  std::vector<std::string> prompts;  // one generated motion per prompt (a row)
+  int frames = 120;                  // 20 fps; [min_frames(), max_frames()]
+  uint64_t seed = 0;
+  int steps = 10;
+  std::string sampler = "dpmpp";  // ddim | dpmpp | dpmpp-sde
+  float guidance = 2.5f;          // classifier-free guidance scale on x0
+  int threads = 0;                // 0: all hardware threads
+  bool smooth = true;             // Gaussian sigma 1 over time on the joints, as the reference
+  // Called after every denoising step with (steps done, total); return false to cancel.
+  std::function<bool(int, int)> progress;
+  const std::atomic<bool>* cancel = nullptr;  // polled between steps
+  // Extra attention controller (edits); runs before the capture controller.
+  AttentionController* controller = nullptr;
+  // Head-averaged attention maps to return (see AttentionCapture); off by default.
+  bool capture_attention = false;
+  AttentionCapture::Options capture;
+  // Injected noise for comparisons with the reference: x_T [rows * frames * feats] row-major, and
+  // per-step noise for the stochastic sampler (same size per step). Empty: drawn from the seed.
+  std::vector<float> initial_noise;
+  std::vector<std::vector<float>> step_noise;
+};
+
+struct GeneratedRow {
+  std::string prompt;
+  Tokens tokens;
+  RowMat normalized;  // [frames, feats] the sampler's output in model space
+  RowMat features;    // [frames, feats] de-normalised HumanML3D features
+  RowMat joints;      // [frames, 66] post-processed joint positions (metres)
+};
+
+struct GenerateResult {
+  std::vector<GeneratedRow> rows;
+  std::vector<AttentionCapture::Record> attention;  // when capture_attention
+  std::vector<int64_t> timesteps;                   // the sampler's timesteps
+  double seconds = 0.0;
+};
+
+struct EngineInfo {
+  std::string model_path, text_encoder_path;
+  std::map<std::string, std::string> metadata;
+  int64_t parameters = 0;
+  std::string config_json;
+};
+
+class Engine {
+ public:
+  // Loads a model; the text encoder file is found from text_encoder_path, else the model's
+  // metadata, else MOTIONCLR_TEXT_ENCODER, else beside the model (see engine.cpp for the order).
+  static std::unique_ptr<Engine> load(const std::string& model_path, const std::string& text_encoder_path = "");
+  ~Engine();
+  Engine(const Engine&) = delete;
+  Engine& operator=(const Engine&) = delete;
+
+  GenerateResult generate(const GenerateRequest& request) const;
+  // Validates and tokenizes one prompt (throws on empty, over-long or unknown-word prompts).
+  Tokens tokenize(const std::string& prompt) const;
+  EngineInfo info() const;
+  int min_frames() const;
+  int max_frames() const;
+  int feature_dim() const;
+  double fps() const;
+
+  struct Impl;
+
+ private:
+  Engine();
+  std::unique_ptr<Impl> impl_;
+};
+
+// Where the engine looks for a text encoder when none is given (exposed for error messages).
+std::vector<std::string> text_encoder_search_paths(const std::string& model_path, const std::string& hint);
+
+}  // namespace motionclr

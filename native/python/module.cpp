@@ -1,0 +1,223 @@
+// pybind11 bindings: a thin layer over motionclr::Engine and the motion writers. NumPy in and out;
+// the GIL is released while the engine works and re-acquired only to call the progress callback.
+#include <pybind11/functional.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <atomic>
+#include <memory>
+
+#include "motion/export.h"
+#include "motion/features.h"
+#include "motionclr/engine.h"
+
+namespace py = pybind11;
+using namespace motionclr;
+
+namespace {
+
+// A flag the caller can raise from any thread (e.g. Blender's UI thread) to stop a run.
+struct CancelToken {
+  std::atomic<bool> flag{false};
+};
+
+py::array_t<float> to_numpy(const RowMat& m, std::vector<py::ssize_t> shape) {
+  py::array_t<float> a(shape);
+  std::copy_n(m.data(), m.size(), a.mutable_data());
+  return a;
+}
+
+py::array_t<float> stack_rows(const std::vector<GeneratedRow>& rows, const RowMat GeneratedRow::*member,
+                              std::vector<py::ssize_t> inner) {
+  std::vector<py::ssize_t> shape{static_cast<py::ssize_t>(rows.size())};
+  shape.insert(shape.end(), inner.begin(), inner.end());
+  py::array_t<float> a(shape);
+  float* out = a.mutable_data();
+  for (const auto& r : rows) {
+    const RowMat& m = r.*member;
+    out = std::copy_n(m.data(), m.size(), out);
+  }
+  return a;
+}
+
+py::dict tokens_to_dict(const Tokens& t) {
+  py::list words;
+  for (const auto& w : t.words) {
+    py::dict d;
+    d["text"] = w.text;
+    d["char_begin"] = w.char_begin;
+    d["char_end"] = w.char_end;
+    d["token_begin"] = w.token_begin;
+    d["token_end"] = w.token_end;
+    words.append(d);
+  }
+  py::dict d;
+  d["ids"] = t.ids;
+  d["pieces"] = t.pieces;
+  d["length"] = t.length;
+  d["words"] = words;
+  return d;
+}
+
+RowMat joints_from_numpy(const py::array_t<float, py::array::c_style | py::array::forcecast>& a) {
+  if (!(a.ndim() == 3 && a.shape(1) == 22 && a.shape(2) == 3) && !(a.ndim() == 2 && a.shape(1) == 66)) {
+    throw Error("joints must have shape [T, 22, 3] or [T, 66]");
+  }
+  if (a.shape(0) < 1) throw Error("joints need at least one frame");
+  return Eigen::Map<const RowMat>(a.data(), a.shape(0), 66);
+}
+
+py::dict generate(const Engine& engine, const py::object& prompts, int frames, uint64_t seed, int steps,
+                  const std::string& sampler, float guidance, int threads, bool smooth, const py::object& progress,
+                  CancelToken* cancel, bool capture_attention, std::vector<int> capture_layers,
+                  std::vector<int> capture_steps, bool capture_self, bool capture_cross, const py::object& initial_noise,
+                  const py::object& step_noise) {
+  GenerateRequest req;
+  if (py::isinstance<py::str>(prompts)) {
+    req.prompts = {prompts.cast<std::string>()};
+  } else {
+    req.prompts = prompts.cast<std::vector<std::string>>();
+  }
+  req.frames = frames;
+  req.seed = seed;
+  req.steps = steps;
+  req.sampler = sampler;
+  req.guidance = guidance;
+  req.threads = threads;
+  req.smooth = smooth;
+  req.capture_attention = capture_attention;
+  req.capture.layers = std::move(capture_layers);
+  req.capture.steps = std::move(capture_steps);
+  req.capture.self = capture_self;
+  req.capture.cross = capture_cross;
+  if (cancel) req.cancel = &cancel->flag;
+  if (!initial_noise.is_none()) {
+    auto a = initial_noise.cast<py::array_t<float, py::array::c_style | py::array::forcecast>>();
+    req.initial_noise.assign(a.data(), a.data() + a.size());
+  }
+  if (!step_noise.is_none()) {
+    auto a = step_noise.cast<py::array_t<float, py::array::c_style | py::array::forcecast>>();
+    if (a.ndim() < 1) throw Error("step_noise must have a leading step axis");
+    const auto per = static_cast<size_t>(a.size() / std::max<py::ssize_t>(1, a.shape(0)));
+    for (py::ssize_t s = 0; s < a.shape(0); ++s) {
+      req.step_noise.emplace_back(a.data() + s * static_cast<py::ssize_t>(per), a.data() + (s + 1) * static_cast<py::ssize_t>(per));
+    }
+  }
+  if (!progress.is_none()) {
+    py::function fn = progress.cast<py::function>();
+    req.progress = [fn](int done, int total) {
+      py::gil_scoped_acquire gil;
+      py::object r = fn(done, total);
+      return r.is_none() || r.cast<bool>();
+    };
+  }
+  GenerateResult res;
+  {
+    py::gil_scoped_release nogil;
+    res = engine.generate(req);
+  }
+  const auto T = static_cast<py::ssize_t>(frames);
+  const auto F = static_cast<py::ssize_t>(engine.feature_dim());
+  py::dict out;
+  out["features"] = stack_rows(res.rows, &GeneratedRow::features, {T, F});
+  out["normalized"] = stack_rows(res.rows, &GeneratedRow::normalized, {T, F});
+  out["joints"] = stack_rows(res.rows, &GeneratedRow::joints, {T, 22, 3});
+  py::list toks;
+  for (const auto& r : res.rows) toks.append(tokens_to_dict(r.tokens));
+  out["tokens"] = toks;
+  out["timesteps"] = res.timesteps;
+  out["seconds"] = res.seconds;
+  py::list maps;
+  for (const auto& rec : res.attention) {
+    py::dict d;
+    d["step"] = rec.step;
+    d["layer"] = rec.layer;
+    d["kind"] = rec.kind == AttentionKind::Self ? "self" : "cross";
+    d["row"] = rec.row.batch_row;
+    d["conditional"] = rec.row.conditional;
+    py::array_t<float> a({static_cast<py::ssize_t>(rec.tq), static_cast<py::ssize_t>(rec.tk)});
+    std::copy(rec.data.begin(), rec.data.end(), a.mutable_data());
+    d["map"] = a;
+    maps.append(d);
+  }
+  out["attention"] = maps;
+  return out;
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_motionclr, m) {
+  m.doc() = "MotionCLR native engine: text-to-motion diffusion with attention editing";
+
+  static py::exception<Error> error(m, "Error", PyExc_ValueError);
+  static py::exception<Cancelled> cancelled(m, "Cancelled", error.ptr());
+  py::register_exception_translator([](std::exception_ptr p) {
+    try {
+      if (p) std::rethrow_exception(p);
+    } catch (const Cancelled& e) {
+      cancelled(e.what());
+    } catch (const Error& e) {
+      error(e.what());
+    }
+  });
+
+  py::class_<CancelToken>(m, "CancelToken", "Raise with cancel() from any thread to stop a running generate().")
+      .def(py::init<>())
+      .def("cancel", [](CancelToken& c) { c.flag.store(true); })
+      .def("reset", [](CancelToken& c) { c.flag.store(false); })
+      .def_property_readonly("cancelled", [](const CancelToken& c) { return c.flag.load(); });
+
+  py::class_<Engine, std::shared_ptr<Engine>>(m, "Engine")
+      .def(py::init([](const std::string& path, const std::string& text_encoder) {
+             py::gil_scoped_release nogil;
+             return std::shared_ptr<Engine>(Engine::load(path, text_encoder));
+           }),
+           py::arg("model"), py::arg("text_encoder") = "")
+      .def("tokenize", [](const Engine& e, const std::string& p) { return tokens_to_dict(e.tokenize(p)); },
+           py::arg("prompt"))
+      .def("generate", &generate, py::arg("prompts"), py::arg("frames") = 120, py::arg("seed") = 0,
+           py::arg("steps") = 10, py::arg("sampler") = "dpmpp", py::arg("guidance") = 2.5f, py::arg("threads") = 0,
+           py::arg("smooth") = true, py::arg("progress") = py::none(), py::arg("cancel") = nullptr,
+           py::arg("capture_attention") = false, py::arg("capture_layers") = std::vector<int>{},
+           py::arg("capture_steps") = std::vector<int>{}, py::arg("capture_self") = true,
+           py::arg("capture_cross") = true, py::arg("initial_noise") = py::none(),
+           py::arg("step_noise") = py::none())
+      .def_property_readonly("min_frames", &Engine::min_frames)
+      .def_property_readonly("max_frames", &Engine::max_frames)
+      .def_property_readonly("fps", &Engine::fps)
+      .def_property_readonly("feature_dim", &Engine::feature_dim)
+      .def_property_readonly("info", [](const Engine& e) {
+        EngineInfo i = e.info();
+        py::dict d;
+        d["model_path"] = i.model_path;
+        d["text_encoder_path"] = i.text_encoder_path;
+        d["metadata"] = i.metadata;
+        d["parameters"] = i.parameters;
+        d["config"] = i.config_json;
+        return d;
+      });
+
+  m.def("features_to_joints",
+        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& f) {
+          if (f.ndim() != 2 || f.shape(1) != 263) throw Error("features must have shape [T, 263]");
+          Mat j = motion::recover_from_ric(Eigen::Map<const Mat>(f.data(), f.shape(0), 263));
+          return to_numpy(j, {f.shape(0), 22, 3});
+        },
+        py::arg("features"), "HumanML3D recover_from_ric: [T, 263] -> [T, 22, 3]");
+  m.def("joints_to_features",
+        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j) {
+          Mat f = motion::joints_to_features(joints_from_numpy(j));
+          return to_numpy(f, {f.rows(), f.cols()});
+        },
+        py::arg("joints"), "HumanML3D process_file: [T, 22, 3] -> [T-1, 263]");
+  m.def("joints_to_bvh", [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j,
+                            double fps) {
+    motion::BvhOptions o;
+    o.fps = fps;
+    return motion::joints_to_bvh(joints_from_numpy(j), o);
+  }, py::arg("joints"), py::arg("fps") = 20.0);
+  m.def("joints_to_json", [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j, double fps) {
+    return motion::joints_to_json(joints_from_numpy(j), fps);
+  }, py::arg("joints"), py::arg("fps") = 20.0);
+}

@@ -1,0 +1,46 @@
+// MotionCLR architecture configuration, as stored in the exported file's "config" metadata
+// (training/motionclr_model.py MotionCLRConfig.to_json). Unknown keys are ignored, missing keys
+// take the reference defaults, and inconsistent values are rejected with a message.
+#pragma once
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace motionclr {
+
+struct ModelConfig {
+  int input_feats = 263;
+  int base_dim = 512;
+  std::vector<int> dim_mults = {2, 2, 2, 2};
+  int time_dim = 512;
+  int text_latent_dim = 256;
+  int text_dim = 384;
+  int max_tokens = 32;
+  std::string text_encoder = "minilm";
+  int num_heads = 8;
+  int text_heads = 4;
+  int text_ff = 2048;
+  int text_layers = 4;
+  int n_groups = 8;
+  int kernel_size = 5;
+  double dropout = 0.1;         // training only; recorded for completeness
+  double cond_mask_prob = 0.1;  // training only
+  int pe_len = 5000;
+  int fps = 20;
+  int max_frames = 196;
+
+  int levels() const { return static_cast<int>(dim_mults.size()); }
+  // [input_feats, base_dim*m0, base_dim*m1, ...]
+  std::vector<int> dims() const;
+  // Two CLR blocks per down level, two in the middle, two per up level.
+  int num_blocks() const { return 4 * levels() + 2; }
+  // Frames are padded to a multiple of this (every level halves the length).
+  int time_multiple() const { return 1 << levels(); }
+
+  // Parses the JSON text; throws motionclr::Error naming the offending key.
+  static ModelConfig from_json(const std::string& json);
+  // Throws motionclr::Error if the values cannot describe a network.
+  void validate() const;
+};
+
+}  // namespace motionclr

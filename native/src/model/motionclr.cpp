@@ -1,0 +1,809 @@
+#include "model/motionclr.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <string>
+
+#include "core/threading.h"
+#include "motionclr/error.h"
+#include "motionclr/safetensors.h"
+#include "ops/ops.h"
+
+namespace motionclr {
+
+namespace {
+
+using Buf = std::vector<float, Eigen::aligned_allocator<float>>;
+
+struct Linear {
+  PackedWeight w;
+  std::vector<float> b;
+  const float* bias() const { return b.empty() ? nullptr : b.data(); }
+};
+
+struct Norm {
+  std::vector<float> g, b;
+};
+
+struct Block {
+  int64_t cin = 0, cout = 0;
+  Linear time;  // Mish(temb) -> [scale | shift], [2*cout, time_dim]
+  Linear conv1, conv2;
+  Norm gn1, gn2;
+  bool has_res = false;
+  Linear res;  // 1x1 residual conv when cin != cout
+  Norm sa_norm;
+  Linear sa_qkv;  // query, key, value stacked: [3*cout, cout]
+  Norm ca_norm, ca_text_norm;
+  Linear ca_q;   // [cout, cout]
+  Linear ca_kv;  // key, value stacked: [2*cout, text_latent_dim]
+  Linear ffn1, ffn2;
+};
+
+struct TextLayer {
+  Linear in_proj, out_proj, lin1, lin2;
+  Norm n1, n2;
+};
+
+std::string shape_str(const std::vector<int64_t>& s) {
+  std::string r = "[";
+  for (size_t i = 0; i < s.size(); ++i) r += (i ? ", " : "") + std::to_string(s[i]);
+  return r + "]";
+}
+
+// Reads tensors by name with their expected shapes; the reader's errors name file and tensor.
+class Reader {
+ public:
+  explicit Reader(const SafeTensors& st) : st_(st) {}
+
+  std::vector<float> get(const std::string& name, const std::vector<int64_t>& shape) const {
+    if (!st_.has(name))
+      throw Error(st_.path() + ": missing tensor '" + name + "' (expected shape " + shape_str(shape) + ")");
+    return st_.to_f32(name, shape);
+  }
+  Norm norm(const std::string& p, int64_t n) const { return Norm{get(p + ".weight", {n}), get(p + ".bias", {n})}; }
+  Linear linear(const std::string& p, int64_t out, int64_t in) const {
+    Linear l;
+    l.w = ops::pack_linear(get(p + ".weight", {out, in}).data(), out, in);
+    l.b = get(p + ".bias", {out});
+    return l;
+  }
+  Linear conv(const std::string& p, int64_t out, int64_t in, int k) const {
+    Linear l;
+    l.w = ops::pack_conv1d(get(p + ".weight", {out, in, k}).data(), out, in, k);
+    l.b = get(p + ".bias", {out});
+    return l;
+  }
+  Linear conv_transpose(const std::string& p, int64_t in, int64_t out, int k) const {
+    Linear l;
+    l.w = ops::pack_conv_transpose1d(get(p + ".weight", {in, out, k}).data(), in, out, k);
+    l.b = get(p + ".bias", {out});
+    return l;
+  }
+  // Several Linear layers with the same input, stacked along the output (one GEMM for all).
+  Linear stacked(const std::vector<std::string>& prefixes, int64_t out, int64_t in) const {
+    std::vector<float> w, b;
+    for (const auto& p : prefixes) {
+      auto wi = get(p + ".weight", {out, in});
+      auto bi = get(p + ".bias", {out});
+      w.insert(w.end(), wi.begin(), wi.end());
+      b.insert(b.end(), bi.begin(), bi.end());
+    }
+    Linear l;
+    l.w = ops::pack_linear(w.data(), out * static_cast<int64_t>(prefixes.size()), in);
+    l.b = std::move(b);
+    return l;
+  }
+
+ private:
+  const SafeTensors& st_;
+};
+
+// Workspace slots; each is sized for the whole forward before any pointer is taken.
+enum Slot {
+  kActA,
+  kActB,
+  kH1,
+  kNormed,
+  kQKV,
+  kFFN,
+  kConcat,
+  kUpScratch,
+  kCrossQ,
+  kText,
+  kTextNormed,
+  kCrossKV,
+  kProbs,
+  kTimeIn,
+  kTimeHidden,
+  kTemb,
+  kFilm,
+  kOut,
+  kSkip0  // kSkip0 + level
+};
+
+}  // namespace
+
+struct Workspace::Impl {
+  std::vector<Buf> slots;
+  float* get(int slot, size_t n) {
+    if (slots.size() <= static_cast<size_t>(slot)) slots.resize(static_cast<size_t>(slot) + 1);
+    Buf& b = slots[static_cast<size_t>(slot)];
+    if (b.size() < n) b.resize(n);
+    return b.data();
+  }
+};
+
+Workspace::Workspace() : impl_(new Impl) {}
+Workspace::~Workspace() = default;
+
+struct Model::Weights {
+  Linear embed_text;
+  std::vector<TextLayer> text;
+  Norm text_ln;
+  Mat pe;
+  Linear time1, time2;
+  std::vector<Block> blocks;  // forward order: downs (2 per level), mid (2), ups (2 per level)
+  std::vector<Linear> down;   // per level, Conv1d(k3, s2, p1)
+  std::vector<Linear> up;     // per up level, ConvTranspose1d(k4, s2, p1)
+  std::vector<int64_t> up_width;
+  Linear final_conv;
+  int64_t final_in = 0;
+
+  size_t bytes() const {
+    size_t n = 0;
+    auto add = [&](const Linear& l) { n += l.w.bytes() + l.b.size() * sizeof(float); };
+    add(embed_text);
+    for (const auto& t : text) {
+      add(t.in_proj);
+      add(t.out_proj);
+      add(t.lin1);
+      add(t.lin2);
+    }
+    add(time1);
+    add(time2);
+    for (const auto& b : blocks) {
+      for (const Linear* l : {&b.time, &b.conv1, &b.conv2, &b.res, &b.sa_qkv, &b.ca_q, &b.ca_kv, &b.ffn1, &b.ffn2})
+        add(*l);
+    }
+    for (const auto& l : down) add(l);
+    for (const auto& l : up) add(l);
+    add(final_conv);
+    return n;
+  }
+};
+
+// One forward's batch description (rows are batch rows of the U-Net).
+struct Model::Batch {
+  int rows = 0;
+  int64_t frames = 0;
+  std::vector<const Mat*> x;       // per row
+  std::vector<int> timesteps;      // per row
+  std::vector<const Mat*> cond;    // per row, null when the row is unconditional
+  std::vector<int> cond_rows;      // ascending
+  std::vector<int> source;         // per row: input row it came from
+  int64_t tokens = 0;
+};
+
+Model::Model() = default;
+Model::~Model() = default;
+
+size_t Model::weight_bytes() const { return w_ ? w_->bytes() : 0; }
+
+std::unique_ptr<Model> Model::load(const std::string& path) {
+  auto st = SafeTensors::open(path);
+  return load(*st);
+}
+
+std::unique_ptr<Model> Model::load(const SafeTensors& st) {
+  const auto& meta = st.metadata();
+  auto fmt = meta.find("format");
+  if (fmt == meta.end() || fmt->second != "motionclr")
+    throw Error(st.path() + ": not a MotionCLR model file (metadata 'format' is " +
+                (fmt == meta.end() ? std::string("missing") : "'" + fmt->second + "'") + ")");
+  auto cfg_it = meta.find("config");
+  if (cfg_it == meta.end()) throw Error(st.path() + ": metadata has no 'config'");
+  std::unique_ptr<Model> m(new Model);
+  try {
+    m->config_ = ModelConfig::from_json(cfg_it->second);
+  } catch (const Error& e) {
+    throw Error(st.path() + ": " + e.what());
+  }
+  m->metadata_ = meta;
+  const ModelConfig& c = m->config_;
+  Reader rd(st);
+  m->mean_ = rd.get("meta.mean", {c.input_feats});
+  m->std_ = rd.get("meta.std", {c.input_feats});
+
+  auto w = std::make_unique<Weights>();
+  const int64_t D = c.text_latent_dim;
+  w->embed_text = rd.linear("embed_text", D, c.text_dim);
+  for (int i = 0; i < c.text_layers; ++i) {
+    const std::string p = "textTransEncoder.layers." + std::to_string(i);
+    TextLayer t;
+    // nn.MultiheadAttention keeps q, k, v stacked in in_proj; that is already our GEMM layout.
+    t.in_proj.w = ops::pack_linear(rd.get(p + ".self_attn.in_proj_weight", {3 * D, D}).data(), 3 * D, D);
+    t.in_proj.b = rd.get(p + ".self_attn.in_proj_bias", {3 * D});
+    t.out_proj = rd.linear(p + ".self_attn.out_proj", D, D);
+    t.lin1 = rd.linear(p + ".linear1", c.text_ff, D);
+    t.lin2 = rd.linear(p + ".linear2", D, c.text_ff);
+    t.n1 = rd.norm(p + ".norm1", D);
+    t.n2 = rd.norm(p + ".norm2", D);
+    w->text.push_back(std::move(t));
+  }
+  w->text_ln = rd.norm("text_ln", D);
+
+  const int64_t td = c.time_dim;
+  w->pe = ops::timestep_table(c.pe_len, c.time_dim);  // not stored in the file: regenerated
+  w->time1 = rd.linear("unet.time_mlp.1", 4 * td, td);
+  w->time2 = rd.linear("unet.time_mlp.3", td, 4 * td);
+
+  const int k = c.kernel_size;
+  auto block = [&](const std::string& p, int64_t cin, int64_t cout) {
+    Block b;
+    b.cin = cin;
+    b.cout = cout;
+    b.time = rd.linear(p + ".conv1d.time_mlp.1", 2 * cout, td);
+    b.conv1 = rd.conv(p + ".conv1d.blocks.0.block", cout, cin, k);
+    b.gn1 = rd.norm(p + ".conv1d.blocks.0.group_norm", cout);
+    b.conv2 = rd.conv(p + ".conv1d.blocks.1.block", cout, cout, k);
+    b.gn2 = rd.norm(p + ".conv1d.blocks.1.norm", cout);
+    b.has_res = cin != cout;
+    if (b.has_res) b.res = rd.conv(p + ".conv1d.residual_conv", cout, cin, 1);
+    const std::string sa = p + ".clr_attn.self_attention";
+    b.sa_norm = rd.norm(sa + ".norm", cout);
+    b.sa_qkv = rd.stacked({sa + ".query", sa + ".key", sa + ".value"}, cout, cout);
+    const std::string ca = p + ".clr_attn.cross_attention";
+    b.ca_norm = rd.norm(ca + ".norm", cout);
+    b.ca_text_norm = rd.norm(ca + ".text_norm", D);
+    b.ca_q = rd.linear(ca + ".query", cout, cout);
+    b.ca_kv = rd.stacked({ca + ".key", ca + ".value"}, cout, D);
+    b.ffn1 = rd.linear(p + ".ffn.linear1", 4 * cout, cout);
+    b.ffn2 = rd.linear(p + ".ffn.linear2", cout, 4 * cout);
+    return b;
+  };
+  const std::vector<int> dims = c.dims();
+  const int L = c.levels();
+  for (int i = 0; i < L; ++i) {
+    const std::string p = "unet.downs." + std::to_string(i);
+    w->blocks.push_back(block(p + ".0", dims[i], dims[i + 1]));
+    w->blocks.push_back(block(p + ".1", dims[i + 1], dims[i + 1]));
+    w->down.push_back(rd.conv(p + ".2.conv", dims[i + 1], dims[i + 1], 3));
+  }
+  w->blocks.push_back(block("unet.mid_block1", dims[L], dims[L]));
+  w->blocks.push_back(block("unet.mid_block2", dims[L], dims[L]));
+  for (int i = 0; i < L; ++i) {
+    // Mirrors down level L-1-i; the reference keeps the hidden width where the pair's input is
+    // the feature width (compared by value, reproduced as is).
+    const int lvl = L - 1 - i;
+    const int64_t cin = dims[lvl], cout = dims[lvl + 1];
+    const int64_t target = cin == dims[0] ? cout : cin;
+    const std::string p = "unet.ups." + std::to_string(i);
+    w->up.push_back(rd.conv_transpose(p + ".0.conv", cout, cout, 4));
+    w->up_width.push_back(cout);
+    w->blocks.push_back(block(p + ".1", 2 * cout, target));
+    w->blocks.push_back(block(p + ".2", target, target));
+  }
+  w->final_in = w->blocks.back().cout;
+  w->final_conv = rd.conv("unet.final_conv", c.input_feats, w->final_in, 1);
+  m->w_ = std::move(w);
+  return m;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Text head
+
+Mat Model::encode_text(const Mat& features, ThreadPool* pool) const {
+  const ModelConfig& c = config_;
+  if (features.cols() != c.text_dim)
+    throw Error("encode_text: token features have " + std::to_string(features.cols()) + " channels, the model expects " +
+                std::to_string(c.text_dim));
+  if (features.rows() < 1) throw Error("encode_text: no tokens");
+  const int64_t n = features.rows();
+  const int64_t D = c.text_latent_dim;
+  const int heads = c.text_heads;
+  const int dh = static_cast<int>(D / heads);
+  const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
+  const Weights& w = *w_;
+  Mat x(n, D);
+  ops::linear(features.data(), n, features.cols(), w.embed_text.w, w.embed_text.bias(), x.data(), D, false, pool);
+  Mat qkv(n, 3 * D), att(n, D), hidden(n, c.text_ff);
+  std::vector<float> probs(static_cast<size_t>(heads * n * n));
+  for (const TextLayer& t : w.text) {
+    // Post-norm encoder layer: x = norm1(x + SA(x)); x = norm2(x + FF(x)).
+    ops::linear(x.data(), n, D, t.in_proj.w, t.in_proj.bias(), qkv.data(), 3 * D, false, pool);
+    parallel_for(pool, 0, heads, [&](int64_t h0, int64_t h1, int) {
+      for (int64_t h = h0; h < h1; ++h) {
+        float* p = probs.data() + h * n * n;
+        ops::head_probs(qkv.data() + h * dh, 3 * D, qkv.data() + D + h * dh, 3 * D, static_cast<int>(n),
+                        static_cast<int>(n), dh, scale, p);
+        ops::head_apply(p, qkv.data() + 2 * D + h * dh, 3 * D, static_cast<int>(n), static_cast<int>(n), dh,
+                        att.data() + h * dh, D, false);
+      }
+    });
+    ops::linear(att.data(), n, D, t.out_proj.w, t.out_proj.bias(), x.data(), D, true, pool);
+    ops::layer_norm(x.data(), n, D, D, t.n1.g.data(), t.n1.b.data(), ops::kNormEps, x.data(), D, pool);
+    ops::linear(x.data(), n, D, t.lin1.w, t.lin1.bias(), hidden.data(), c.text_ff, false, pool);
+    ops::gelu_inplace(hidden.data(), hidden.size());
+    ops::linear(hidden.data(), n, c.text_ff, t.lin2.w, t.lin2.bias(), x.data(), D, true, pool);
+    ops::layer_norm(x.data(), n, D, D, t.n2.g.data(), t.n2.b.data(), ops::kNormEps, x.data(), D, pool);
+  }
+  ops::layer_norm(x.data(), n, D, D, w.text_ln.g.data(), w.text_ln.b.data(), ops::kNormEps, x.data(), D, pool);
+  return x;
+}
+
+// ---------------------------------------------------------------------------------------------
+// U-Net forward
+
+namespace {
+
+// Everything a block needs about the current forward.
+struct Pass {
+  const ModelConfig* cfg = nullptr;
+  ThreadPool* pool = nullptr;
+  AttentionController* controller = nullptr;
+  int step = -1;
+  int rows = 0;
+  int64_t frames = 0;  // padded top-level length
+  int64_t tokens = 0;
+  const std::vector<int>* cond_rows = nullptr;
+  std::vector<AttentionRow> self_rows, cross_rows;
+  std::vector<int> film_of_row;  // row -> unique timestep index
+  int unique_t = 0;
+  const float* mish_temb = nullptr;  // [unique_t, time_dim]
+  const float* text = nullptr;       // [cond rows * tokens, text_latent_dim]
+  // scratch
+  float *h1, *normed, *qkv, *ffn, *cross_q, *text_normed, *cross_kv, *probs, *film;
+};
+
+// Attention over every attention row and head, with the controller hooks in between.
+// q/k/v of row r start at q + r*tq*ldq (etc.); the output of row r is added to out[r].
+void attend(const Pass& ps, AttentionContext& ctx, float* q, int64_t ldq, float* k, int64_t ldk, float* v, int64_t ldv,
+            const std::vector<float*>& out, int64_t ldo) {
+  const int R = ctx.num_rows();
+  const int H = ctx.heads;
+  const int d = ctx.head_dim;
+  const int tq = ctx.tq;
+  const int tk = ctx.tk;
+  const unsigned hooks = ps.controller ? ps.controller->hooks(ctx) : kHookNone;
+  if (hooks & kHookQKV) ps.controller->on_qkv(ctx, AttentionQKV(q, ldq, k, ldk, v, ldv, tq, tk, H * d));
+  const float scale = 1.0f / std::sqrt(static_cast<float>(d));
+  const int64_t map = static_cast<int64_t>(tq) * tk;
+  // Both paths use the same buffers, kernels and addresses, so a hook that leaves the
+  // probabilities untouched gives bit-identical results to no hook at all.
+  auto probs_task = [&](int64_t task) {
+    const int64_t r = task / H, h = task % H;
+    ops::head_probs(q + r * tq * ldq + h * d, ldq, k + r * tk * ldk + h * d, ldk, tq, tk, d, scale,
+                    ps.probs + task * map);
+  };
+  auto apply_task = [&](int64_t task) {
+    const int64_t r = task / H, h = task % H;
+    ops::head_apply(ps.probs + task * map, v + r * tk * ldv + h * d, ldv, tq, tk, d, out[static_cast<size_t>(r)] + h * d,
+                    ldo, true);
+  };
+  const int64_t tasks = static_cast<int64_t>(R) * H;
+  if (hooks & kHookProbs) {
+    parallel_for(ps.pool, 0, tasks, [&](int64_t a, int64_t b, int) {
+      for (int64_t t = a; t < b; ++t) probs_task(t);
+    });
+    ps.controller->on_probs(ctx, AttentionProbs(ps.probs, R, H, tq, tk));
+    parallel_for(ps.pool, 0, tasks, [&](int64_t a, int64_t b, int) {
+      for (int64_t t = a; t < b; ++t) apply_task(t);
+    });
+  } else {
+    parallel_for(ps.pool, 0, tasks, [&](int64_t a, int64_t b, int) {
+      for (int64_t t = a; t < b; ++t) {
+        probs_task(t);
+        apply_task(t);
+      }
+    });
+  }
+}
+
+void add_inplace(float* y, const float* x, int64_t n, ThreadPool* pool) {
+  parallel_for(pool, 0, n, [&](int64_t a, int64_t b, int) {
+    for (int64_t i = a; i < b; ++i) y[i] += x[i];
+  }, 1 << 15);
+}
+
+void gelu_parallel(float* x, int64_t n, ThreadPool* pool) {
+  parallel_for(pool, 0, n, [&](int64_t a, int64_t b, int) { ops::gelu_inplace(x + a, b - a); }, 1 << 14);
+}
+
+// One CLR block: x [rows*t, cin] (row stride ldx) -> y [rows*t, cout] (contiguous, y != x).
+void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_t ldx, float* y, int64_t t) {
+  const ModelConfig& c = *ps.cfg;
+  const int R = ps.rows;
+  const int64_t C = b.cout;
+  const int64_t M = R * t;
+  const int k = c.kernel_size;
+  ThreadPool* pool = ps.pool;
+
+  // (a) Residual temporal block: conv -> GroupNorm -> FiLM -> Mish, conv -> GroupNorm -> Mish, + residual.
+  ops::linear(ps.mish_temb, ps.unique_t, c.time_dim, b.time.w, b.time.bias(), ps.film, 2 * C, false, pool);
+  ops::conv1d(x, R, t, b.cin, ldx, b.conv1.w, k, 1, k / 2, b.conv1.bias(), ps.h1, C, false, pool);
+  ops::Film film;
+  film.scale = ps.film;
+  film.shift = ps.film + C;
+  film.ld = 2 * C;
+  film.film_of_segment = ps.film_of_row.data();
+  film.frames_per_segment = t;
+  ops::group_norm_frames(ps.h1, M, C, C, c.n_groups, b.gn1.g.data(), b.gn1.b.data(), ops::kNormEps, &film, true, pool);
+  ops::conv1d(ps.h1, R, t, C, C, b.conv2.w, k, 1, k / 2, b.conv2.bias(), y, C, false, pool);
+  ops::group_norm_frames(y, M, C, C, c.n_groups, b.gn2.g.data(), b.gn2.b.data(), ops::kNormEps, nullptr, true, pool);
+  if (b.has_res) {
+    ops::linear(x, M, ldx, b.res.w, b.res.bias(), y, C, true, pool);
+  } else {
+    if (ldx != C) throw Error("internal: identity residual needs a contiguous input");
+    add_inplace(y, x, M * C, pool);
+  }
+
+  // (b) Attention sub-layer, skipped entirely when no row is conditioned.
+  const std::vector<int>& cond = *ps.cond_rows;
+  if (!cond.empty()) {
+    const int H = c.num_heads;
+    AttentionContext ctx;
+    ctx.step = ps.step;
+    ctx.layer = layer;
+    ctx.num_layers = c.num_blocks();
+    ctx.batch_rows = R;
+    ctx.heads = H;
+    ctx.head_dim = static_cast<int>(C / H);
+    ctx.frames = static_cast<int>(ps.frames);
+    std::vector<float*> out;
+
+    // Self-attention on every row; q, k, v from one shared LayerNorm, one GEMM.
+    ops::layer_norm(y, M, C, C, b.sa_norm.g.data(), b.sa_norm.b.data(), ops::kNormEps, ps.normed, C, pool);
+    ops::linear(ps.normed, M, C, b.sa_qkv.w, b.sa_qkv.bias(), ps.qkv, 3 * C, false, pool);
+    ctx.kind = AttentionKind::Self;
+    ctx.tq = ctx.tk = static_cast<int>(t);
+    ctx.rows = &ps.self_rows;
+    for (int r = 0; r < R; ++r) out.push_back(y + r * t * C);
+    attend(ps, ctx, ps.qkv, 3 * C, ps.qkv + C, 3 * C, ps.qkv + 2 * C, 3 * C, out, C);
+
+    // Cross-attention on the conditioned rows only (after their self-attention residual).
+    const int Rc = static_cast<int>(cond.size());
+    const int64_t D = c.text_latent_dim;
+    const int64_t N = ps.tokens;
+    for (int i = 0; i < Rc; ++i)
+      ops::layer_norm(y + cond[static_cast<size_t>(i)] * t * C, t, C, C, b.ca_norm.g.data(), b.ca_norm.b.data(),
+                      ops::kNormEps, ps.normed + i * t * C, C, pool);
+    ops::linear(ps.normed, Rc * t, C, b.ca_q.w, b.ca_q.bias(), ps.cross_q, C, false, pool);
+    ops::layer_norm(ps.text, Rc * N, D, D, b.ca_text_norm.g.data(), b.ca_text_norm.b.data(), ops::kNormEps,
+                    ps.text_normed, D, pool);
+    ops::linear(ps.text_normed, Rc * N, D, b.ca_kv.w, b.ca_kv.bias(), ps.cross_kv, 2 * C, false, pool);
+    ctx.kind = AttentionKind::Cross;
+    ctx.tq = static_cast<int>(t);
+    ctx.tk = static_cast<int>(N);
+    ctx.rows = &ps.cross_rows;
+    out.clear();
+    for (int i = 0; i < Rc; ++i) out.push_back(y + cond[static_cast<size_t>(i)] * t * C);
+    attend(ps, ctx, ps.cross_q, C, ps.cross_kv, 2 * C, ps.cross_kv + C, 2 * C, out, C);
+  }
+
+  // (c) FFN with residual (no norm before it).
+  ops::linear(y, M, C, b.ffn1.w, b.ffn1.bias(), ps.ffn, 4 * C, false, pool);
+  gelu_parallel(ps.ffn, M * 4 * C, pool);
+  ops::linear(ps.ffn, M, 4 * C, b.ffn2.w, b.ffn2.bias(), y, C, true, pool);
+}
+
+
+// Sizes the per-forward scratch (every slot before any pointer is taken: a later resize would
+// move data) and fills the row lists and the stacked text of the conditioned rows.
+// Returns the widest activation.
+int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Model::Weights& w,
+                   const Model::Batch& batch, int64_t Tp, const ForwardOptions& opt) {
+  const int R = batch.rows;
+  const int Rc = static_cast<int>(batch.cond_rows.size());
+  const int64_t N = batch.tokens;
+  const int64_t D = c.text_latent_dim;
+  int64_t cmax = c.input_feats;
+  for (const Block& b : w.blocks) cmax = std::max({cmax, b.cin, b.cout});
+  const size_t rows_max = static_cast<size_t>(R) * static_cast<size_t>(Tp);
+  const size_t cm = static_cast<size_t>(cmax);
+  ps.cfg = &c;
+  ps.pool = opt.pool;
+  ps.controller = opt.controller;
+  ps.step = opt.step;
+  ps.rows = R;
+  ps.frames = Tp;
+  ps.tokens = N;
+  ps.cond_rows = &batch.cond_rows;
+  ps.h1 = ws.get(kH1, rows_max * cm);
+  ps.normed = ws.get(kNormed, rows_max * cm);
+  ps.qkv = ws.get(kQKV, rows_max * cm * 3);
+  ps.ffn = ws.get(kFFN, rows_max * cm * 4);
+  ps.cross_q = ws.get(kCrossQ, rows_max * cm);
+  ps.text_normed = ws.get(kTextNormed, static_cast<size_t>(std::max<int64_t>(1, Rc * N * D)));
+  ps.cross_kv = ws.get(kCrossKV, static_cast<size_t>(std::max<int64_t>(1, Rc * N * 2 * cmax)));
+  const size_t H = static_cast<size_t>(c.num_heads);
+  const size_t tp = static_cast<size_t>(Tp);
+  const size_t probs_n = H * std::max(rows_max * tp, static_cast<size_t>(Rc) * tp * static_cast<size_t>(N));
+  ps.probs = ws.get(kProbs, std::max<size_t>(1, probs_n));
+  ps.film = ws.get(kFilm, static_cast<size_t>(R) * 2 * cm);
+  float* text = ws.get(kText, static_cast<size_t>(std::max<int64_t>(1, Rc * N * D)));
+  for (int r = 0; r < R; ++r) {
+    AttentionRow ar;
+    ar.batch_row = r;
+    ar.source = batch.source[static_cast<size_t>(r)];
+    ar.conditional = batch.cond[static_cast<size_t>(r)] != nullptr;
+    ps.self_rows.push_back(ar);
+    if (ar.conditional) ps.cross_rows.push_back(ar);
+  }
+  for (int i = 0; i < Rc; ++i) {
+    const Mat& m = *batch.cond[static_cast<size_t>(batch.cond_rows[static_cast<size_t>(i)])];
+    std::memcpy(text + i * N * D, m.data(), sizeof(float) * static_cast<size_t>(N * D));
+  }
+  ps.text = text;
+  return cmax;
+}
+
+}  // namespace
+
+std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const {
+  const ModelConfig& c = config_;
+  const Weights& w = *w_;
+  const int R = batch.rows;
+  const int64_t T = batch.frames;
+  const int64_t mult = c.time_multiple();
+  const int64_t Tp = (T + mult - 1) / mult * mult;
+  const int L = c.levels();
+  const std::vector<int> dims = c.dims();
+  const int64_t F = c.input_feats;
+  const int64_t td = c.time_dim;
+  ThreadPool* pool = opt.pool;
+
+  Workspace local;
+  Workspace::Impl& ws = (opt.workspace ? *opt.workspace : local).impl();
+  Pass ps;
+  const int64_t cmax = setup_pass(ps, ws, c, w, batch, Tp, opt);
+  const size_t rows_max = static_cast<size_t>(R) * static_cast<size_t>(Tp);
+  const size_t cm = static_cast<size_t>(cmax);
+  float* act_a = ws.get(kActA, rows_max * cm);
+  float* act_b = ws.get(kActB, rows_max * cm);
+  float* concat = ws.get(kConcat, rows_max * cm);
+  float* up_scratch = ws.get(kUpScratch, rows_max * cm * 2);
+  std::vector<float*> skip(static_cast<size_t>(L));
+  for (int l = 0; l < L; ++l)
+    skip[static_cast<size_t>(l)] =
+        ws.get(kSkip0 + l, static_cast<size_t>(R) * static_cast<size_t>(Tp >> l) * static_cast<size_t>(dims[l + 1]));
+  float* out = ws.get(kOut, static_cast<size_t>(R * T * F));
+
+  // Timestep embedding, once per distinct timestep (CFG rows share theirs).
+  std::vector<int> uniq;
+  for (int r = 0; r < R; ++r) {
+    const int tv = batch.timesteps[static_cast<size_t>(r)];
+    auto it = std::find(uniq.begin(), uniq.end(), tv);
+    ps.film_of_row.push_back(static_cast<int>(it - uniq.begin()));
+    if (it == uniq.end()) uniq.push_back(tv);
+  }
+  const int U = static_cast<int>(uniq.size());
+  ps.unique_t = U;
+  float* time_in = ws.get(kTimeIn, static_cast<size_t>(U * td));
+  float* time_hidden = ws.get(kTimeHidden, static_cast<size_t>(U * 4 * td));
+  float* temb = ws.get(kTemb, static_cast<size_t>(U * td));
+  for (int u = 0; u < U; ++u) std::memcpy(time_in + u * td, w.pe.row(uniq[static_cast<size_t>(u)]).data(), sizeof(float) * td);
+  ops::linear(time_in, U, td, w.time1.w, w.time1.bias(), time_hidden, 4 * td, false, pool);
+  ops::mish_inplace(time_hidden, U * 4 * td);
+  ops::linear(time_hidden, U, 4 * td, w.time2.w, w.time2.bias(), temb, td, false, pool);
+  // Every block's time MLP starts with Mish; it is the same input for all of them.
+  ops::mish_inplace(temb, U * td);
+  ps.mish_temb = temb;
+
+  // Input, zero-padded on the right to Tp frames: [R*Tp, F].
+  for (int r = 0; r < R; ++r) {
+    float* dst = act_a + static_cast<int64_t>(r) * Tp * F;
+    std::memcpy(dst, batch.x[static_cast<size_t>(r)]->data(), sizeof(float) * static_cast<size_t>(T * F));
+    std::fill(dst + T * F, dst + Tp * F, 0.0f);
+  }
+
+  float* cur = act_a;
+  float* other = act_b;
+  int64_t t = Tp;
+  int64_t width = F;
+  int layer = 0;
+  for (int l = 0; l < L; ++l) {
+    const Block& b1 = w.blocks[static_cast<size_t>(layer)];
+    clr_block(ps, b1, layer, cur, width, other, t);
+    ++layer;
+    const Block& b2 = w.blocks[static_cast<size_t>(layer)];
+    float* s = skip[static_cast<size_t>(l)];
+    clr_block(ps, b2, layer, other, b2.cin, s, t);
+    ++layer;
+    width = b2.cout;
+    const Linear& dn = w.down[static_cast<size_t>(l)];
+    ops::conv1d(s, R, t, width, width, dn.w, 3, 2, 1, dn.bias(), cur, width, false, pool);
+    t = ops::conv1d_out_len(t, 3, 2, 1);
+  }
+  for (int i = 0; i < 2; ++i) {
+    const Block& b = w.blocks[static_cast<size_t>(layer)];
+    clr_block(ps, b, layer, cur, width, other, t);
+    ++layer;
+    std::swap(cur, other);
+    width = b.cout;
+  }
+  for (int i = 0; i < L; ++i) {
+    const int lvl = L - 1 - i;
+    const int64_t cu = w.up_width[static_cast<size_t>(i)];
+    const Linear& up = w.up[static_cast<size_t>(i)];
+    const int64_t t_up = ops::conv_transpose1d_out_len(t, 4, 2, 1);
+    // torch.cat([upsampled, skip], dim=channels): upsample writes the left half directly.
+    ops::conv_transpose1d(cur, R, t, width, up.w, 4, 2, 1, up.bias(), concat, 2 * cu, up_scratch, pool);
+    const float* s = skip[static_cast<size_t>(lvl)];
+    parallel_for(pool, 0, R * t_up, [&](int64_t a, int64_t e, int) {
+      for (int64_t r = a; r < e; ++r)
+        std::memcpy(concat + r * 2 * cu + cu, s + r * cu, sizeof(float) * static_cast<size_t>(cu));
+    }, 64);
+    t = t_up;
+    const Block& b1 = w.blocks[static_cast<size_t>(layer)];
+    clr_block(ps, b1, layer, concat, 2 * cu, other, t);
+    ++layer;
+    const Block& b2 = w.blocks[static_cast<size_t>(layer)];
+    clr_block(ps, b2, layer, other, b2.cin, cur, t);
+    ++layer;
+    width = b2.cout;
+  }
+
+  // final_conv (1x1) only on the frames that survive the crop.
+  ConvWindows crop;
+  crop.segments = R;
+  crop.t_in = Tp;
+  crop.t_out = T;
+  crop.kernel = 1;
+  crop.stride = 1;
+  crop.pad = 0;
+  crop.channels = width;
+  gemm(GemmA::windows(cur, width, crop), w.final_conv.w, w.final_conv.bias(), out, F, false, pool);
+
+  std::vector<Mat> result;
+  result.reserve(static_cast<size_t>(R));
+  for (int r = 0; r < R; ++r) result.push_back(ConstMatMap(out + static_cast<int64_t>(r) * T * F, T, F));
+  return result;
+}
+
+namespace {
+
+void check_rows(const ModelConfig& c, const std::vector<Mat>& x, const std::vector<int>& timesteps, const char* fn) {
+  if (x.empty()) throw Error(std::string(fn) + ": empty batch");
+  const int64_t T = x[0].rows();
+  for (size_t r = 0; r < x.size(); ++r) {
+    if (x[r].cols() != c.input_feats)
+      throw Error(std::string(fn) + ": row " + std::to_string(r) + " has " + std::to_string(x[r].cols()) +
+                  " features, the model expects " + std::to_string(c.input_feats));
+    if (x[r].rows() != T || T < 1)
+      throw Error(std::string(fn) + ": row " + std::to_string(r) + " has " + std::to_string(x[r].rows()) +
+                  " frames; all rows need the same number (>= 1) of frames");
+  }
+  if (timesteps.size() != x.size())
+    throw Error(std::string(fn) + ": " + std::to_string(timesteps.size()) + " timesteps for " +
+                std::to_string(x.size()) + " rows");
+  for (int tv : timesteps)
+    if (tv < 0 || tv >= c.pe_len)
+      throw Error(std::string(fn) + ": timestep " + std::to_string(tv) + " outside [0, " + std::to_string(c.pe_len) + ")");
+}
+
+int64_t check_cond(const ModelConfig& c, const Mat& m, size_t row, int64_t tokens, const char* fn) {
+  if (m.cols() != c.text_latent_dim || m.rows() < 1)
+    throw Error(std::string(fn) + ": cond row " + std::to_string(row) + " has shape [" + std::to_string(m.rows()) +
+                ", " + std::to_string(m.cols()) + "], expected [tokens, " + std::to_string(c.text_latent_dim) + "]");
+  if (tokens >= 0 && m.rows() != tokens)
+    throw Error(std::string(fn) + ": cond rows have different token counts (" + std::to_string(m.rows()) + " vs " +
+                std::to_string(tokens) + ")");
+  return m.rows();
+}
+
+}  // namespace
+
+std::vector<Mat> Model::forward(const std::vector<Mat>& x, const std::vector<int>& timesteps,
+                                const std::vector<Mat>& cond, const std::vector<int>& cond_indices,
+                                const ForwardOptions& options) const {
+  check_rows(config_, x, timesteps, "forward");
+  Batch b;
+  b.rows = static_cast<int>(x.size());
+  b.frames = x[0].rows();
+  b.timesteps = timesteps;
+  b.cond.assign(x.size(), nullptr);
+  int64_t tokens = -1;
+  int prev = -1;
+  for (int ci : cond_indices) {
+    if (ci <= prev || ci >= b.rows)
+      throw Error("forward: cond_indices must be ascending, unique and below the batch size (" +
+                  std::to_string(b.rows) + "), got " + std::to_string(ci));
+    if (static_cast<size_t>(ci) >= cond.size())
+      throw Error("forward: row " + std::to_string(ci) + " is conditioned but cond has only " +
+                  std::to_string(cond.size()) + " entries");
+    tokens = check_cond(config_, cond[static_cast<size_t>(ci)], static_cast<size_t>(ci), tokens, "forward");
+    b.cond[static_cast<size_t>(ci)] = &cond[static_cast<size_t>(ci)];
+    prev = ci;
+  }
+  b.tokens = std::max<int64_t>(tokens, 0);
+  b.cond_rows = cond_indices;
+  for (int r = 0; r < b.rows; ++r) {
+    b.x.push_back(&x[static_cast<size_t>(r)]);
+    b.source.push_back(r);
+  }
+  return run(b, options);
+}
+
+std::vector<Mat> Model::forward_block(int layer, const std::vector<Mat>& x, const Mat& temb,
+                                      const std::vector<Mat>& text, const std::vector<int>& cond_indices,
+                                      const ForwardOptions& options) const {
+  const ModelConfig& c = config_;
+  if (layer < 0 || layer >= static_cast<int>(w_->blocks.size()))
+    throw Error("forward_block: layer " + std::to_string(layer) + " outside [0, " + std::to_string(w_->blocks.size()) + ")");
+  const Block& blk = w_->blocks[static_cast<size_t>(layer)];
+  if (x.empty()) throw Error("forward_block: empty batch");
+  const int R = static_cast<int>(x.size());
+  const int64_t T = x[0].rows();
+  for (const Mat& m : x)
+    if (m.rows() != T || m.cols() != blk.cin)
+      throw Error("forward_block: every row must be [" + std::to_string(T) + ", " + std::to_string(blk.cin) + "]");
+  if (temb.rows() != R || temb.cols() != c.time_dim)
+    throw Error("forward_block: temb must be [rows, " + std::to_string(c.time_dim) + "]");
+  Batch b;
+  b.rows = R;
+  b.frames = T;
+  b.cond.assign(x.size(), nullptr);
+  int64_t tokens = -1;
+  for (int ci : cond_indices) {
+    if (ci < 0 || ci >= R || static_cast<size_t>(ci) >= text.size()) throw Error("forward_block: bad cond index");
+    tokens = check_cond(c, text[static_cast<size_t>(ci)], static_cast<size_t>(ci), tokens, "forward_block");
+    b.cond[static_cast<size_t>(ci)] = &text[static_cast<size_t>(ci)];
+  }
+  b.tokens = std::max<int64_t>(tokens, 0);
+  b.cond_rows = cond_indices;
+  for (int r = 0; r < R; ++r) {
+    b.x.push_back(&x[static_cast<size_t>(r)]);
+    b.source.push_back(r);
+  }
+  Workspace local;
+  Workspace::Impl& ws = (options.workspace ? *options.workspace : local).impl();
+  Pass ps;
+  setup_pass(ps, ws, c, *w_, b, T, options);
+  Mat mt = temb;
+  ops::mish_inplace(mt.data(), mt.size());
+  ps.mish_temb = mt.data();
+  ps.unique_t = R;
+  for (int r = 0; r < R; ++r) ps.film_of_row.push_back(r);
+  Mat in(R * T, blk.cin), out(R * T, blk.cout);
+  for (int r = 0; r < R; ++r) in.middleRows(r * T, T) = x[static_cast<size_t>(r)];
+  clr_block(ps, blk, layer, in.data(), blk.cin, out.data(), T);
+  std::vector<Mat> result;
+  for (int r = 0; r < R; ++r) result.push_back(out.middleRows(r * T, T));
+  return result;
+}
+
+std::vector<Mat> Model::forward_with_cfg(const std::vector<Mat>& x, const std::vector<int>& timesteps,
+                                         const std::vector<Mat>& cond, float scale,
+                                         const ForwardOptions& options) const {
+  check_rows(config_, x, timesteps, "forward_with_cfg");
+  const int B = static_cast<int>(x.size());
+  if (cond.size() != x.size())
+    throw Error("forward_with_cfg: " + std::to_string(cond.size()) + " cond entries for " + std::to_string(B) + " rows");
+  Batch b;
+  b.rows = 2 * B;
+  b.frames = x[0].rows();
+  int64_t tokens = -1;
+  for (int i = 0; i < B; ++i) tokens = check_cond(config_, cond[static_cast<size_t>(i)], static_cast<size_t>(i), tokens, "forward_with_cfg");
+  b.tokens = tokens;
+  for (int r = 0; r < 2 * B; ++r) {
+    const size_t src = static_cast<size_t>(r % B);
+    b.x.push_back(&x[src]);
+    b.timesteps.push_back(timesteps[src]);
+    b.cond.push_back(r < B ? &cond[src] : nullptr);
+    b.source.push_back(r % B);
+    if (r < B) b.cond_rows.push_back(r);
+  }
+  std::vector<Mat> out = run(b, options);
+  std::vector<Mat> guided;
+  guided.reserve(static_cast<size_t>(B));
+  for (int i = 0; i < B; ++i) {
+    const Mat& oc = out[static_cast<size_t>(i)];
+    const Mat& ou = out[static_cast<size_t>(B + i)];
+    guided.push_back(ou + scale * (oc - ou));
+  }
+  return guided;
+}
+
+}  // namespace motionclr

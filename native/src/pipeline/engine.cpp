@@ -1,0 +1,263 @@
+// Generation pipeline: prompts -> tokens -> text features -> condition tokens -> guided sampler
+// loop over the U-Net -> de-normalised features -> joints. The only place that knows the order.
+#include "motionclr/engine.h"
+
+#include <chrono>
+#include <cstdlib>
+#include <filesystem>
+#include <numeric>
+#include <sstream>
+
+#include "core/threading.h"
+#include "diffusion/rng.h"
+#include "diffusion/sampler.h"
+#include "model/motionclr.h"
+#include "motion/features.h"
+#include "motion/filter.h"
+#include "motionclr/safetensors.h"
+#include "text/bert.h"
+
+namespace motionclr {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr int kMinFrames = 20;  // 1 s at 20 fps: shorter canvases carry no recognisable action
+constexpr int kMaxPromptChars = 1000;
+
+Tokens to_tokens(const text::Encoding& enc) {
+  Tokens t;
+  t.ids = enc.ids;
+  t.pieces = enc.tokens;
+  t.length = enc.length;
+  for (const auto& w : enc.words) {
+    t.words.push_back({w.text, w.char_begin, w.char_end, w.token_begin, w.token_end});
+  }
+  return t;
+}
+
+}  // namespace
+
+std::vector<std::string> text_encoder_search_paths(const std::string& model_path, const std::string& hint) {
+  std::vector<std::string> out;
+  if (!hint.empty()) out.push_back(hint);
+  if (const char* env = std::getenv("MOTIONCLR_TEXT_ENCODER")) out.emplace_back(env);
+  const fs::path dir = fs::path(model_path).parent_path();
+  // Converted at set-up time by training/convert_minilm.py (not committed: it is 90 MB).
+  out.push_back((dir / "minilm-l6-v2.safetensors").string());
+  out.push_back((dir / "text" / "minilm-l6-v2.safetensors").string());
+  return out;
+}
+
+struct Engine::Impl {
+  std::string model_path, text_path;
+  std::unique_ptr<Model> model;
+  std::unique_ptr<text::BertTextEncoder> text;
+  int64_t parameters = 0;
+  std::string config_json;
+};
+
+Engine::Engine() : impl_(std::make_unique<Impl>()) {}
+Engine::~Engine() = default;
+
+std::unique_ptr<Engine> Engine::load(const std::string& model_path, const std::string& text_encoder_path) {
+  std::unique_ptr<Engine> e(new Engine());
+  auto file = SafeTensors::open(model_path);
+  e->impl_->model = Model::load(*file);
+  e->impl_->model_path = model_path;
+  for (const auto& [name, info] : file->tensors()) {
+    if (name.rfind("meta.", 0) == 0) continue;
+    int64_t n = 1;
+    for (int64_t d : info.shape) n *= d;
+    e->impl_->parameters += n;
+  }
+  auto it = file->metadata().find("config");
+  if (it != file->metadata().end()) e->impl_->config_json = it->second;
+
+  const ModelConfig& cfg = e->impl_->model->config();
+  if (cfg.text_encoder != "minilm") {
+    throw Error(model_path + ": text encoder '" + cfg.text_encoder +
+                "' is not supported by this build (supported: minilm)");
+  }
+  std::string hint = text_encoder_path;
+  if (hint.empty()) {
+    auto m = file->metadata().find("text_encoder_file");
+    if (m != file->metadata().end()) hint = (fs::path(model_path).parent_path() / m->second).string();
+  }
+  std::string found;
+  for (const auto& p : text_encoder_search_paths(model_path, hint)) {
+    std::error_code ec;
+    if (fs::is_regular_file(p, ec)) {
+      found = p;
+      break;
+    }
+  }
+  if (found.empty()) {
+    std::ostringstream msg;
+    msg << "no MiniLM text encoder file found for " << model_path << "; looked in:";
+    for (const auto& p : text_encoder_search_paths(model_path, hint)) msg << " " << p;
+    msg << " (create it with: python -m training.convert_minilm --out <path>)";
+    throw Error(msg.str());
+  }
+  e->impl_->text = std::make_unique<text::BertTextEncoder>(found, cfg.max_tokens);
+  e->impl_->text_path = found;
+  if (e->impl_->text->dim() != cfg.text_dim) {
+    throw Error(found + ": text encoder width " + std::to_string(e->impl_->text->dim()) +
+                " does not match the model's text_dim " + std::to_string(cfg.text_dim));
+  }
+  return e;
+}
+
+Tokens Engine::tokenize(const std::string& prompt) const {
+  if (prompt.find_first_not_of(" \t\r\n") == std::string::npos) {
+    throw Error("the prompt is empty: describe a motion, e.g. \"a person walks forward\"");
+  }
+  if (prompt.size() > static_cast<size_t>(kMaxPromptChars)) {
+    throw Error("the prompt is too long (" + std::to_string(prompt.size()) + " characters; at most " +
+                std::to_string(kMaxPromptChars) + ")");
+  }
+  text::Encoding enc = impl_->text->tokenize(prompt);
+  if (enc.truncated) {
+    throw Error("the prompt is too long for the model: it reads at most " +
+                std::to_string(impl_->text->max_tokens() - 2) + " word pieces; shorten \"" + prompt + "\"");
+  }
+  for (const auto& w : enc.words) {
+    for (int t = w.token_begin; t < w.token_end; ++t) {
+      if (enc.tokens[static_cast<size_t>(t)] == "[UNK]") {
+        throw Error("unknown word \"" + w.text + "\" in the prompt: the text encoder has no pieces for it");
+      }
+    }
+  }
+  return to_tokens(enc);
+}
+
+int Engine::min_frames() const { return kMinFrames; }
+int Engine::max_frames() const { return impl_->model->config().max_frames; }
+int Engine::feature_dim() const { return impl_->model->config().input_feats; }
+double Engine::fps() const { return impl_->model->config().fps; }
+
+EngineInfo Engine::info() const {
+  return {impl_->model_path, impl_->text_path, impl_->model->metadata(), impl_->parameters, impl_->config_json};
+}
+
+GenerateResult Engine::generate(const GenerateRequest& req) const {
+  const auto start = std::chrono::steady_clock::now();
+  const Model& model = *impl_->model;
+  const ModelConfig& cfg = model.config();
+  const int rows = static_cast<int>(req.prompts.size());
+  const int frames = req.frames;
+  const int feats = cfg.input_feats;
+
+  // Validate everything before any work, so a bad request changes nothing and costs nothing.
+  if (rows == 0) throw Error("no prompt given: pass at least one prompt");
+  if (frames < kMinFrames || frames > cfg.max_frames) {
+    throw Error("frames must be in [" + std::to_string(kMinFrames) + ", " + std::to_string(cfg.max_frames) +
+                "] (1 to " + std::to_string(cfg.max_frames / cfg.fps) + "." +
+                std::to_string((cfg.max_frames % cfg.fps) * 10 / cfg.fps) + " s at " + std::to_string(cfg.fps) +
+                " fps), got " + std::to_string(frames));
+  }
+  if (req.steps < 1 || req.steps > 1000) {
+    throw Error("steps must be in [1, 1000], got " + std::to_string(req.steps));
+  }
+  if (!(req.guidance >= 0.0f && req.guidance <= 20.0f)) {
+    throw Error("guidance must be in [0, 20], got " + std::to_string(req.guidance));
+  }
+  diffusion::SamplerKind kind;
+  try {
+    kind = diffusion::sampler_kind_from_string(req.sampler);
+  } catch (const Error&) {
+    throw Error("unknown sampler '" + req.sampler + "': choose ddim, dpmpp or dpmpp-sde");
+  }
+  const size_t n = static_cast<size_t>(rows) * static_cast<size_t>(frames) * static_cast<size_t>(feats);
+  if (!req.initial_noise.empty() && req.initial_noise.size() != n) {
+    throw Error("initial_noise has " + std::to_string(req.initial_noise.size()) + " values, expected rows*frames*" +
+                std::to_string(feats) + " = " + std::to_string(n));
+  }
+  if (!req.step_noise.empty()) {
+    if (static_cast<int>(req.step_noise.size()) != req.steps) {
+      throw Error("step_noise needs one entry per step (" + std::to_string(req.steps) + "), got " +
+                  std::to_string(req.step_noise.size()));
+    }
+    for (const auto& s : req.step_noise) {
+      if (s.size() != n) throw Error("every step_noise entry needs rows*frames*feats values");
+    }
+  }
+
+  GenerateResult result;
+  result.rows.resize(static_cast<size_t>(rows));
+  std::vector<Mat> cond(static_cast<size_t>(rows));
+  ThreadPool pool(req.threads);
+  for (int r = 0; r < rows; ++r) {
+    auto& row = result.rows[static_cast<size_t>(r)];
+    row.prompt = req.prompts[static_cast<size_t>(r)];
+    row.tokens = tokenize(row.prompt);
+    text::Encoding enc = impl_->text->tokenize(row.prompt);
+    cond[static_cast<size_t>(r)] = model.encode_text(impl_->text->encode(enc), &pool);
+  }
+
+  // x_T: standard normal, drawn row by row, frame by frame (the same layout the reference uses).
+  std::vector<float> x(n);
+  if (!req.initial_noise.empty()) {
+    x = req.initial_noise;
+  } else {
+    diffusion::Rng rng(req.seed);
+    rng.fill_normal(x.data(), x.size());
+  }
+  // The stochastic sampler's own stream is derived from the seed but independent of x_T.
+  diffusion::Sampler sampler(kind, req.steps, req.seed ^ 0x9E3779B97F4A7C15ULL);
+  result.timesteps = sampler.timesteps();
+
+  AttentionCapture capture(req.capture);
+  ControllerChain chain;
+  if (req.controller) chain.add(req.controller);
+  if (req.capture_attention) chain.add(&capture);
+  Workspace ws;
+  ForwardOptions opt;
+  opt.pool = &pool;
+  opt.workspace = &ws;
+  opt.controller = (req.controller || req.capture_attention) ? &chain : nullptr;
+
+  std::vector<Mat> xt(static_cast<size_t>(rows), Mat(frames, feats));
+  std::vector<float> x0(n);
+  std::vector<int> all_rows(static_cast<size_t>(rows));
+  std::iota(all_rows.begin(), all_rows.end(), 0);
+  const size_t per_row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
+  for (int i = 0; i < req.steps; ++i) {
+    if (req.cancel && req.cancel->load()) throw Cancelled();
+    for (int r = 0; r < rows; ++r) {
+      std::copy_n(x.data() + static_cast<size_t>(r) * per_row, per_row, xt[static_cast<size_t>(r)].data());
+    }
+    const int t = static_cast<int>(sampler.timesteps()[static_cast<size_t>(i)]);
+    std::vector<int> ts(static_cast<size_t>(rows), t);
+    opt.step = i;
+    // Guidance 1 is the plain conditional model: no unconditional copy is needed.
+    std::vector<Mat> pred = req.guidance == 1.0f ? model.forward(xt, ts, cond, all_rows, opt)
+                                                 : model.forward_with_cfg(xt, ts, cond, req.guidance, opt);
+    for (int r = 0; r < rows; ++r) {
+      std::copy_n(pred[static_cast<size_t>(r)].data(), per_row, x0.data() + static_cast<size_t>(r) * per_row);
+    }
+    const float* noise = req.step_noise.empty() ? nullptr : req.step_noise[static_cast<size_t>(i)].data();
+    sampler.step(i, x0.data(), x.data(), noise, x.data(), n);
+    if (req.progress && !req.progress(i + 1, req.steps)) throw Cancelled();
+  }
+
+  const auto& mean = model.mean();
+  const auto& stdv = model.stddev();
+  for (int r = 0; r < rows; ++r) {
+    auto& row = result.rows[static_cast<size_t>(r)];
+    row.normalized = Eigen::Map<const RowMat>(x.data() + static_cast<size_t>(r) * per_row, frames, feats);
+    row.features = row.normalized;
+    for (int f = 0; f < feats; ++f) {
+      row.features.col(f) = row.features.col(f).array() * stdv[static_cast<size_t>(f)] + mean[static_cast<size_t>(f)];
+    }
+    Mat joints = motion::recover_from_ric(row.features);
+    motion::postprocess_joints(joints, req.smooth);
+    row.joints = joints;
+  }
+  if (req.capture_attention) result.attention = capture.records();
+  result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return result;
+}
+
+}  // namespace motionclr

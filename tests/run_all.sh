@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Builds everything and runs every test: native (GoogleTest against PyTorch fixtures), Python
+# (pytest), lint (clang-format, clang-tidy, ruff) and a short libFuzzer run. Installs missing
+# dependencies first. Exit status is non-zero when anything fails.
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$here"
+PY="${PYTHON:-python3}"
+step() { printf '\n=== %s ===\n' "$*"; }
+
+step "dependencies"
+bash native/tools/install_deps.sh
+
+step "build"
+bash native/tools/build.sh
+
+step "reference fixtures (PyTorch)"
+"$PY" tests/fixtures/generate_all.py --out build/fixtures
+
+step "native tests"
+ctest --test-dir build --output-on-failure -j 2
+
+step "python tests"
+PYTHONPATH="build/python:$here" "$PY" -m pytest -q tests/python
+
+step "lint: ruff"
+ruff check .
+ruff format --check --diff training tests addon native/python >/dev/null 2>&1 || {
+  echo "ruff format would change files (run: ruff format training tests addon native/python)"; exit 1; }
+
+step "lint: clang-format"
+mapfile -t cpp < <(git ls-files 'native/*.cpp' 'native/*.h' 'tests/native/*.cpp' | grep -v '\.inc$')
+clang-format --dry-run -Werror "${cpp[@]}"
+
+step "lint: clang-tidy"
+mapfile -t srcs < <(git ls-files 'native/src/*.cpp' 'native/cli/*.cpp')
+if ! printf '%s\n' "${srcs[@]}" | xargs -P 2 -n 4 clang-tidy -p build --quiet >build/clang-tidy.log 2>&1; then
+  grep -v -E '^[0-9]+ warnings? (and [0-9]+ errors? )?generated' build/clang-tidy.log | head -n 60
+  echo "clang-tidy found problems (full log: build/clang-tidy.log)"; exit 1
+fi
+
+step "fuzz: safetensors reader (20 s)"
+CXX=clang++ cmake -S . -B build/fuzz -G Ninja -DMOTIONCLR_FUZZ=ON -DMOTIONCLR_BUILD_TESTS=OFF \
+  -DMOTIONCLR_BUILD_PYTHON=OFF -DMOTIONCLR_NATIVE_ARCH=OFF >/dev/null
+cmake --build build/fuzz --target fuzz_safetensors -j 2 >/dev/null
+mkdir -p build/fuzz/corpus
+./build/fuzz/bin/fuzz_safetensors -max_total_time=20 -print_final_stats=0 build/fuzz/corpus native/fuzz/corpus/safetensors 2>&1 | tail -n 2
+
+step "all tests passed"
