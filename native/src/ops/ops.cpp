@@ -23,7 +23,9 @@ namespace {
 // normal float (n in [-126, 127]); exp(88) is already near FLT_MAX.
 inline float fast_exp(float x) {
   x = std::min(88.0f, std::max(-87.3365447504f, x));
-  const float n = std::floor(x * 1.44269504088896341f + 0.5f);
+  // Round to nearest by adding and removing 1.5 * 2^23 (plain float adds vectorise everywhere;
+  // std::floor does not under the default trapping-math rules).
+  const float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
   // Cody-Waite split of ln 2 keeps r exact for |n| <= 128.
   float r = x - n * 0.693145751953125f;
   r = r - n * 1.42860682030941723212e-6f;
@@ -234,10 +236,17 @@ void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld) {
   constexpr int L = 16;
   for (int64_t r = 0; r < rows; ++r) {
     float* xr = x + r * ld;
-    float mx = -INFINITY;
-    for (int64_t i = 0; i < cols; ++i) mx = std::max(mx, xr[i]);
-    float acc[L] = {};
+    // Lane-wise max (a plain max reduction does not vectorise without fast-math).
+    float lane_max[L];
+    for (int l = 0; l < L; ++l) lane_max[l] = -INFINITY;
     int64_t i = 0;
+    for (; i + L <= cols; i += L)
+      for (int l = 0; l < L; ++l) lane_max[l] = std::max(lane_max[l], xr[i + l]);
+    float mx = -INFINITY;
+    for (; i < cols; ++i) mx = std::max(mx, xr[i]);
+    for (int l = 0; l < L; ++l) mx = std::max(mx, lane_max[l]);
+    float acc[L] = {};
+    i = 0;
     for (; i + L <= cols; i += L)
       for (int l = 0; l < L; ++l) {
         const float e = fast_exp(xr[i + l] - mx);
