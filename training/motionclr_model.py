@@ -311,9 +311,7 @@ class CondUnet1D(nn.Module):
         for cin, cout in reversed(pairs):
             target = cout if cin == pairs[0][0] else cin
             ups.append(
-                nn.ModuleList(
-                    [Upsample1d(cout, cout), CLRBlock(2 * cout, target, cfg), CLRBlock(target, target, cfg)]
-                )
+                nn.ModuleList([Upsample1d(cout, cout), CLRBlock(2 * cout, target, cfg), CLRBlock(target, target, cfg)])
             )
         return ups
 

@@ -129,7 +129,9 @@ def main(argv=None) -> int:
 
     model = MotionCLR(mcfg).to(device)
     ema = copy.deepcopy(model).eval().requires_grad_(False)
-    opt = torch.optim.AdamW(model.parameters(), lr=float(tc.get("lr", 2e-4)), weight_decay=float(tc.get("weight_decay", 0.01)))
+    opt = torch.optim.AdamW(
+        model.parameters(), lr=float(tc.get("lr", 2e-4)), weight_decay=float(tc.get("weight_decay", 0.01))
+    )
     steps_total = int(args.max_steps or tc.get("steps", 20000))
     warmup = int(tc.get("warmup", 500))
     batch = int(tc.get("batch_size", 64)) // world

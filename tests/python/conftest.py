@@ -20,7 +20,12 @@ def randomize(model: torch.nn.Module, seed: int = 0, scale: float = 0.05) -> tor
     g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for name, p in model.named_parameters():
-            if name.endswith("norm.weight") or name.endswith("_ln.weight") or ".norm1.weight" in name or ".norm2.weight" in name:
+            if (
+                name.endswith("norm.weight")
+                or name.endswith("_ln.weight")
+                or ".norm1.weight" in name
+                or ".norm2.weight" in name
+            ):
                 p.copy_(1.0 + scale * torch.randn(p.shape, generator=g))
             else:
                 p.copy_(scale * torch.randn(p.shape, generator=g) * (3.0 / max(1, p.shape[-1])) ** 0.5 * 4)
@@ -39,8 +44,10 @@ def motionclr_module():
     try:
         import motionclr
     except ImportError as exc:  # the test command sets PYTHONPATH=build/python
-        pytest.fail(f"the native module is not importable ({exc}); build with native/tools/build.sh and "
-                    "run with PYTHONPATH=build/python")
+        pytest.fail(
+            f"the native module is not importable ({exc}); build with native/tools/build.sh and "
+            "run with PYTHONPATH=build/python"
+        )
     return motionclr
 
 
@@ -52,8 +59,9 @@ def small_model_file(tmp_path_factory, minilm_path):
     from training.export import export_model
     from training.motionclr_model import MotionCLR, MotionCLRConfig
 
-    cfg = MotionCLRConfig(base_dim=32, dim_mults=(1, 2), time_dim=32, text_latent_dim=32, text_ff=64,
-                          text_layers=2, dropout=0.0)
+    cfg = MotionCLRConfig(
+        base_dim=32, dim_mults=(1, 2), time_dim=32, text_latent_dim=32, text_ff=64, text_layers=2, dropout=0.0
+    )
     model = randomize(MotionCLR(cfg).eval())
     out = tmp_path_factory.mktemp("models") / "small.safetensors"
     rng = np.random.default_rng(0)

@@ -43,8 +43,15 @@ def test_whole_run_matches_reference(motionclr_module, small_model_file, sampler
     x_init = rng.standard_normal(frames * 263).astype(np.float32)
     noise = rng.standard_normal((steps, frames * 263)).astype(np.float32)
     engine = motionclr_module.Engine(str(path))
-    out = engine.generate(PROMPT, frames=frames, steps=steps, sampler=sampler, threads=2,
-                          initial_noise=x_init, step_noise=noise if sampler == "dpmpp-sde" else None)
+    out = engine.generate(
+        PROMPT,
+        frames=frames,
+        steps=steps,
+        sampler=sampler,
+        threads=2,
+        initial_noise=x_init,
+        step_noise=noise if sampler == "dpmpp-sde" else None,
+    )
     ref = reference_run(model, PROMPT, frames, steps, sampler, x_init, noise)
     err = nmse(out["normalized"][0], ref)
     print(f"{sampler}: normalised error {err:.3e}")

@@ -45,7 +45,9 @@ SMPL_FROM_BANDAI = {
 
 
 def default_source() -> pathlib.Path:
-    return pathlib.Path(__file__).resolve().parents[3] / "shared" / "data" / "bandai-namco" / "bandai-namco-train.tar.xz"
+    return (
+        pathlib.Path(__file__).resolve().parents[3] / "shared" / "data" / "bandai-namco" / "bandai-namco-train.tar.xz"
+    )
 
 
 def locate_datasets(source: pathlib.Path, cache: pathlib.Path) -> list:

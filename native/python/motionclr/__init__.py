@@ -10,8 +10,8 @@ through a CancelToken or a progress callback returning False raises motionclr.Ca
 """
 
 from ._motionclr import (  # noqa: F401
-    CancelToken,
     Cancelled,
+    CancelToken,
     Engine,
     Error,
     features_to_joints,

@@ -115,8 +115,9 @@ inline void vstore_n(float* p, VReg v, int n) {
 }
 #endif
 
-// One register tile: C[mr x nr] (+)= A_packed[kc x MR] * B_panel[kc x NR].
-// a: packed A (k-major, MR per k); b: packed W^T panel (k-major, NR per k).
+// One register tile: C[mr x nr] (+)= A_tile[MR x kc] * B_panel[kc x NR].
+// a: packed A tile, row i at a + i*kMaxKC (a fixed stride, so the broadcasts use constant
+// displacements and packing is a plain row copy); b: packed W^T panel (k-major, NR per k).
 // Rows >= mr and columns >= nr are computed on zero padding and never stored.
 inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, int64_t ldc, int mr, int nr,
                          Init init, const float* bias) {
@@ -143,55 +144,59 @@ inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, i
     VReg bv[kNV];
     for (int v = 0; v < kNV; ++v) bv[v] = vload(b + v * kLanes);
     for (int i = 0; i < kMR; ++i) {
-      const VReg av = vbroadcast(a + i);
+      const VReg av = vbroadcast(a + i * kMaxKC);
       for (int v = 0; v < kNV; ++v) acc[i][v] = vfma(av, bv[v], acc[i][v]);
     }
-    a += kMR;
+    a += 1;
     b += kNR;
   }
   for (int i = 0; i < mr; ++i)
     for (int v = 0; v < kNV; ++v) vstore_n(c + i * ldc + v * kLanes, acc[i][v], nr - v * kLanes);
 }
 
-// A zero source (kMaxKC floats, the longest stretch pack_tile reads) for rows past the end and
-// window taps that fall outside the sequence.
-const float* zeros() {
-  static const std::vector<float> z(static_cast<size_t>(kMaxKC), 0.0f);
-  return z.data();
-}
+// Floats of one packed A tile (kMR rows of kMaxKC).
+constexpr int64_t kTileFloats = kMR * kMaxKC;
 
-// Packs rows [m0, m0+kMR) x cols [k0, k0+kc) of A into dst[k][kMR] (rows past a.rows are zero).
+// Packs rows [m0, m0+kMR) x cols [k0, k0+kc) of A into dst (row i at dst + i*kMaxKC); rows past
+// a.rows are zero.
 void pack_tile(const GemmA& a, int64_t m0, int64_t k0, int64_t kc, float* dst) {
-  const float* rows[kMR];
+  const size_t bytes = sizeof(float) * static_cast<size_t>(kc);
   if (!a.conv) {
-    for (int i = 0; i < kMR; ++i) rows[i] = m0 + i < a.rows ? a.data + (m0 + i) * a.ld + k0 : zeros();
-    for (int64_t k = 0; k < kc; ++k)
-      for (int i = 0; i < kMR; ++i) dst[k * kMR + i] = rows[i][k];
+    for (int i = 0; i < kMR; ++i) {
+      float* d = dst + i * kMaxKC;
+      if (m0 + i < a.rows)
+        std::memcpy(d, a.data + (m0 + i) * a.ld + k0, bytes);
+      else
+        std::memset(d, 0, bytes);
+    }
     return;
   }
-  // Windows: the k range is cut at tap boundaries; inside one tap every row reads a contiguous
-  // stretch of one input frame (or zeros when the frame is padding).
+  // Windows: the k range is cut at tap boundaries; inside one tap a row is a contiguous stretch
+  // of one input frame (or zeros when the frame is padding).
   const ConvWindows& w = *a.conv;
-  int64_t k = k0;
-  const int64_t kend = k0 + kc;
-  while (k < kend) {
-    const int64_t tap = k / w.channels;
-    const int64_t ch = k - tap * w.channels;
-    const int64_t len = std::min(kend - k, w.channels - ch);
-    for (int i = 0; i < kMR; ++i) {
-      const int64_t m = m0 + i;
-      rows[i] = zeros();
-      if (m < a.rows) {
-        const int64_t seg = m / w.t_out;
-        const int64_t o = m - seg * w.t_out;
-        const int64_t f = o * w.stride - w.pad + tap;
-        if (f >= 0 && f < w.t_in) rows[i] = a.data + (seg * w.t_in + f) * a.ld + ch;
-      }
+  for (int i = 0; i < kMR; ++i) {
+    float* d = dst + i * kMaxKC;
+    const int64_t m = m0 + i;
+    if (m >= a.rows) {
+      std::memset(d, 0, bytes);
+      continue;
     }
-    float* d = dst + (k - k0) * kMR;
-    for (int64_t kk = 0; kk < len; ++kk)
-      for (int i = 0; i < kMR; ++i) d[kk * kMR + i] = rows[i][kk];
-    k += len;
+    const int64_t seg = m / w.t_out;
+    const int64_t o = m - seg * w.t_out;
+    int64_t k = k0;
+    const int64_t kend = k0 + kc;
+    while (k < kend) {
+      const int64_t tap = k / w.channels;
+      const int64_t ch = k - tap * w.channels;
+      const int64_t len = std::min(kend - k, w.channels - ch);
+      const int64_t f = o * w.stride - w.pad + tap;
+      const size_t n = sizeof(float) * static_cast<size_t>(len);
+      if (f >= 0 && f < w.t_in)
+        std::memcpy(d + (k - k0), a.data + (seg * w.t_in + f) * a.ld + ch, n);
+      else
+        std::memset(d + (k - k0), 0, n);
+      k += len;
+    }
   }
 }
 
@@ -224,26 +229,28 @@ void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t
     return;
   }
   const int64_t tiles = (m + kMR - 1) / kMR;
-  const int64_t mpad = tiles * kMR;
   const int64_t kblocks = (k + kMaxKC - 1) / kMaxKC;
   // Equal k blocks (rounded to 8) keep the last block from being a sliver.
   const int64_t kc_nominal = std::min<int64_t>(kMaxKC, ((k + kblocks - 1) / kblocks + 7) / 8 * 8);
 
+  const int64_t nkb = (k + kc_nominal - 1) / kc_nominal;
   auto& buf = pack_buffer();
-  if (buf.size() < static_cast<size_t>(mpad * k)) buf.resize(static_cast<size_t>(mpad * k));
+  const size_t packed_floats = static_cast<size_t>(nkb * tiles * kTileFloats);
+  if (buf.size() < packed_floats) buf.resize(packed_floats);
   float* packed = buf.data();
+  // Tile t of k block kb.
+  auto tile_at = [&](int64_t kb, int64_t t) { return packed + (kb * tiles + t) * kTileFloats; };
 
-  // Pack all of A once: block kb holds [tiles][kc][kMR] at offset k0 * mpad.
+  // Pack all of A once (every k block of every row tile).
   auto pack_range = [&](int64_t t0, int64_t t1, int) {
     for (int64_t t = t0; t < t1; ++t) {
       const int64_t tile = t % tiles;
       const int64_t kb = t / tiles;
       const int64_t k0 = kb * kc_nominal;
       const int64_t kc = std::min(kc_nominal, k - k0);
-      pack_tile(a, tile * kMR, k0, kc, packed + k0 * mpad + tile * kc * kMR);
+      pack_tile(a, tile * kMR, k0, kc, tile_at(kb, tile));
     }
   };
-  const int64_t nkb = (k + kc_nominal - 1) / kc_nominal;
   const int64_t pack_tasks = tiles * nkb;
   parallel_for(m * k >= (1 << 16) ? pool : nullptr, 0, pack_tasks, pack_range);
 
@@ -274,7 +281,7 @@ void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t
         for (int64_t t = tb; t < te; ++t) {
           const int64_t m0 = t * kMR;
           const int mr = static_cast<int>(std::min<int64_t>(kMR, m - m0));
-          micro_kernel(kc, packed + k0 * mpad + t * kc * kMR, bp, c + m0 * ldc + n0, ldc, mr, nr, init,
+          micro_kernel(kc, tile_at(kb, t), bp, c + m0 * ldc + n0, ldc, mr, nr, init,
                        bias ? bias + n0 : nullptr);
         }
       }

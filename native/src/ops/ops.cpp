@@ -232,7 +232,9 @@ void gelu_inplace(float* x, int64_t n) {
   for (int64_t i = 0; i < n; ++i) x[i] = gelu1(x[i]);
 }
 
-void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld) {
+void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld) { softmax_scaled(x, rows, cols, ld, 1.0f); }
+
+void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
   constexpr int L = 16;
   for (int64_t r = 0; r < rows; ++r) {
     float* xr = x + r * ld;
@@ -249,13 +251,13 @@ void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld) {
     i = 0;
     for (; i + L <= cols; i += L)
       for (int l = 0; l < L; ++l) {
-        const float e = fast_exp(xr[i + l] - mx);
+        const float e = fast_exp((xr[i + l] - mx) * scale);
         xr[i + l] = e;
         acc[l] += e;
       }
     float sum = 0.0f;
     for (; i < cols; ++i) {
-      const float e = fast_exp(xr[i] - mx);
+      const float e = fast_exp((xr[i] - mx) * scale);
       xr[i] = e;
       sum += e;
     }
@@ -280,9 +282,8 @@ void head_probs(const float* q, int64_t ldq, const float* k, int64_t ldk, int tq
   float* pk = head_pack_buffer(packed_size(tk, d));
   const PackedB kb = pack_b(pk, tk, d, [k, ldk](int64_t j, int64_t c) { return k[j * ldk + c]; });
   gemm(GemmA::matrix(q, tq, d, ldq), kb, nullptr, probs, tk, false, nullptr);
-  const int64_t n = static_cast<int64_t>(tq) * tk;
-  for (int64_t i = 0; i < n; ++i) probs[i] *= scale;
-  softmax_inplace(probs, tq, tk, tk);
+  // softmax(l * scale) with scale > 0: the max of the scaled logits is the scaled max.
+  softmax_scaled(probs, tq, tk, tk, scale);
 }
 
 void head_apply(const float* probs, const float* v, int64_t ldv, int tq, int tk, int d, float* out, int64_t ldo,

@@ -82,6 +82,8 @@ void mish_inplace(float* x, int64_t n);
 void gelu_inplace(float* x, int64_t n);
 // Row-wise softmax in place on [rows, cols] with stride ld.
 void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld);
+// softmax(x * scale) row-wise in place, scale > 0 (attention logits without a separate pass).
+void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale);
 
 // One attention head: probs[tq, tk] = softmax(q k^T * scale), q [tq, d] (stride ldq), k [tk, d].
 void head_probs(const float* q, int64_t ldq, const float* k, int64_t ldk, int tq, int tk, int d, float scale,
