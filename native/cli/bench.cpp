@@ -36,7 +36,8 @@ double now() {
 double peak_rss_mb() {
 #if defined(_WIN32)
   PROCESS_MEMORY_COUNTERS pmc;
-  if (GetProcessMemoryInfo(GetCurrentProcess(), &pmc, sizeof(pmc))) return pmc.PeakWorkingSetSize / 1048576.0;
+  if (GetProcessMemoryInfo(GetCurrentProcess(), &pmc, sizeof(pmc)))
+    return pmc.PeakWorkingSetSize / 1048576.0;
   return 0.0;
 #else
   struct rusage ru {};
@@ -72,7 +73,9 @@ std::string run_capture(const std::string& cmd) {
   std::array<char, 4096> buf{};
   while (fgets(buf.data(), static_cast<int>(buf.size()), pipe)) out += buf.data();
   int rc = MOTIONCLR_PCLOSE(pipe);
-  if (rc != 0) throw Error("the PyTorch reference failed (exit " + std::to_string(rc) + "): " + cmd + "\n" + out);
+  if (rc != 0)
+    throw Error("the PyTorch reference failed (exit " + std::to_string(rc) + "): " + cmd + "\n" +
+                out);
   return out;
 }
 
@@ -94,9 +97,10 @@ double unet_flops(const std::string& config_json, int frames, int rows) {
   auto block = [&](double cin, double cout, double T, bool cond) {
     double f = k * cin * cout * T + k * cout * cout * T;  // two convs
     if (cin != cout) f += cin * cout * T;                 // residual 1x1 conv
-    f += 3 * cout * cout * T + 2 * T * T * cout;           // self-attention
-    if (cond) f += cout * cout * T + 2 * ntok * tdim * cout + 2 * T * ntok * cout;  // cross-attention
-    f += 8 * cout * cout * T;                               // FFN
+    f += 3 * cout * cout * T + 2 * T * T * cout;          // self-attention
+    if (cond)
+      f += cout * cout * T + 2 * ntok * tdim * cout + 2 * T * ntok * cout;  // cross-attention
+    f += 8 * cout * cout * T;                                               // FFN
     return 2.0 * f;
   };
   double total = 0.0;
@@ -124,8 +128,8 @@ double unet_flops(const std::string& config_json, int frames, int rows) {
   return total;
 }
 
-int cmd_bench(const std::string& model, int frames, int steps, int threads, const std::string& sampler,
-              bool vs_torch, const std::string& python) {
+int cmd_bench(const std::string& model, int frames, int steps, int threads,
+              const std::string& sampler, bool vs_torch, const std::string& python) {
   if (model.empty()) throw Error("missing --model");
   auto engine = Engine::load(model);
   GenerateRequest req;
@@ -150,11 +154,14 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads, cons
   const double peak = gemm_peak_gflops();
   const double gflops = flops / best / 1e9;
   const double rss = peak_rss_mb();
-  std::printf("model            %s (%.1f M parameters)\n", model.c_str(), engine->info().parameters / 1e6);
-  std::printf("generation       %d frames, %d steps %s, CFG (2 rows), %d threads\n", frames, steps, sampler.c_str(),
-              threads);
-  std::printf("C++              %.3f s  (%.1f GFLOP/s; single-core GEMM peak %.1f GFLOP/s, %.0f%% of %d x peak)\n",
-              best, gflops, peak, 100.0 * gflops / (peak * threads), threads);
+  std::printf("model            %s (%.1f M parameters)\n", model.c_str(),
+              engine->info().parameters / 1e6);
+  std::printf("generation       %d frames, %d steps %s, CFG (2 rows), %d threads\n", frames, steps,
+              sampler.c_str(), threads);
+  std::printf(
+      "C++              %.3f s  (%.1f GFLOP/s; single-core GEMM peak %.1f GFLOP/s, %.0f%% of %d x "
+      "peak)\n",
+      best, gflops, peak, 100.0 * gflops / (peak * threads), threads);
   std::printf("peak memory      %.0f MB\n", rss);
   nlohmann::json j;
   j["model"] = model;
@@ -167,11 +174,12 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads, cons
   j["peak_rss_mb"] = rss;
   if (vs_torch) {
     std::ostringstream cmd;
-    cmd << python << " -m training.bench_torch --model \"" << model << "\" --frames " << frames << " --steps " << steps
-        << " --threads " << threads << " --sampler " << sampler;
+    cmd << python << " -m training.bench_torch --model \"" << model << "\" --frames " << frames
+        << " --steps " << steps << " --threads " << threads << " --sampler " << sampler;
     std::string out = run_capture(cmd.str());
     auto last = out.find_last_of('{');
-    if (last == std::string::npos) throw Error("the PyTorch reference printed no JSON line:\n" + out);
+    if (last == std::string::npos)
+      throw Error("the PyTorch reference printed no JSON line:\n" + out);
     auto tj = nlohmann::json::parse(out.substr(last));
     const double torch_s = tj.at("torch_s").get<double>();
     std::printf("PyTorch          %.3f s\n", torch_s);

@@ -6,8 +6,8 @@
 
 namespace motionclr::cli {
 
-int cmd_bench(const std::string& model, int frames, int steps, int threads, const std::string& sampler,
-              bool vs_torch, const std::string& python);
+int cmd_bench(const std::string& model, int frames, int steps, int threads,
+              const std::string& sampler, bool vs_torch, const std::string& python);
 
 // Multiply-add count x2 of one U-Net forward over `rows` rows of `frames` frames (padded).
 double unet_flops(const std::string& config_json, int frames, int rows);

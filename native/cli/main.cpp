@@ -27,10 +27,13 @@ usage:
   motionclr generate --model M --prompt "a person walks forward" [--prompt ...] --out FILE.{bvh,npy,json}
                      [--frames 120] [--seed 0] [--steps 10] [--sampler ddim|dpmpp|dpmpp-sde]
                      [--guidance 2.5] [--threads 0] [--no-smooth] [--text-encoder E]
+                     [--edit-json PLAN.json] [--emphasize WORD=WEIGHT ...]
   motionclr bench --model M [--frames 196] [--steps 10] [--threads 2] [--sampler dpmpp] [--vs-torch]
                   [--python python3]
 
 Several --prompt flags generate several rows; FILE then gets a _<row> suffix per row.
+--edit-json reads an edit plan (docs/editing.md); --emphasize adds weight to a word's
+cross-attention in every row whose prompt has it (negative de-emphasizes), after the plan's edits.
 Frames are at 20 fps (120 = 6 s). Weights trained on Bandai-Namco data are CC BY-NC 4.0.
 )";
 
@@ -38,6 +41,7 @@ struct Args {
   std::string command;
   std::map<std::string, std::string> values;
   std::vector<std::string> prompts;
+  std::vector<std::string> emphasize;  // repeatable WORD=WEIGHT
   std::map<std::string, bool> flags;
 
   std::string get(const std::string& k, const std::string& def = "") const {
@@ -88,11 +92,49 @@ Args parse(int argc, char** argv) {
     std::string value = argv[++i];
     if (key == "prompt") {
       a.prompts.push_back(value);
+    } else if (key == "emphasize") {
+      a.emphasize.push_back(value);
     } else {
       a.values[key] = value;
     }
   }
   return a;
+}
+
+// --edit-json FILE, then one emphasis edit per --emphasize WORD=WEIGHT.
+EditPlan edit_plan(const Args& a) {
+  EditPlan plan;
+  const std::string path = a.get("edit-json");
+  if (!path.empty()) {
+    std::ifstream in(path, std::ios::binary);
+    if (!in) throw Error("cannot open the edit plan '" + path + "'");
+    std::stringstream text;
+    text << in.rdbuf();
+    try {
+      plan = EditPlan::from_json(text.str());
+    } catch (const Error& e) {
+      throw Error(path + ": " + e.what());
+    }
+  }
+  for (const std::string& spec : a.emphasize) {
+    const auto eq = spec.find_last_of('=');
+    if (eq == std::string::npos || eq == 0 || eq + 1 == spec.size()) {
+      throw Error("--emphasize expects WORD=WEIGHT (e.g. waves=0.3), got '" + spec + "'");
+    }
+    if (plan.mode != EditMode::Clean)
+      throw Error("--emphasize names words: it cannot join an official-mode plan");
+    Edit e = Edit::make(EditKind::Emphasize);
+    e.word.text = spec.substr(0, eq);
+    try {
+      size_t used = 0;
+      e.weight = std::stof(spec.substr(eq + 1), &used);
+      if (used != spec.size() - eq - 1) throw std::invalid_argument("trailing");
+    } catch (const std::exception&) {
+      throw Error("--emphasize " + spec + ": the weight is not a number");
+    }
+    plan.edits.push_back(e);
+  }
+  return plan;
 }
 
 std::string require(const Args& a, const std::string& key) {
@@ -123,7 +165,8 @@ int cmd_info(const Args& a) {
   for (const auto& [k, v] : info.metadata) {
     if (k != "config") j["metadata"][k] = v;
   }
-  j["frames"] = {{"min", engine->min_frames()}, {"max", engine->max_frames()}, {"fps", engine->fps()}};
+  j["frames"] = {
+      {"min", engine->min_frames()}, {"max", engine->max_frames()}, {"fps", engine->fps()}};
   std::cout << j.dump(2) << "\n";
   return 0;
 }
@@ -145,6 +188,7 @@ int cmd_generate(const Args& a) {
   req.guidance = static_cast<float>(a.get_double("guidance", 2.5));
   req.threads = a.get_int("threads", 0);
   req.smooth = !a.flag("no-smooth");
+  req.edits = edit_plan(a);
   req.progress = [](int done, int total) {
     std::fprintf(stderr, "\rdenoising %d/%d", done, total);
     if (done == total) std::fprintf(stderr, "\n");
@@ -161,7 +205,8 @@ int cmd_generate(const Args& a) {
     } else {
       motion::write_joints_json(path, joints);
     }
-    std::cout << "wrote " << path << " (" << joints.rows() << " frames, \"" << res.rows[r].prompt << "\")\n";
+    std::cout << "wrote " << path << " (" << joints.rows() << " frames, \"" << res.rows[r].prompt
+              << "\")\n";
   }
   std::cout << "generated in " << res.seconds << " s\n";
   return 0;
@@ -182,9 +227,10 @@ int main(int argc, char** argv) {
     }
     if (a.command == "info") return cmd_info(a);
     if (a.command == "generate") return cmd_generate(a);
-    if (a.command == "bench") return cli::cmd_bench(a.get("model"), a.get_int("frames", 196), a.get_int("steps", 10),
-                                                    a.get_int("threads", 2), a.get("sampler", "dpmpp"),
-                                                    a.flag("vs-torch"), a.get("python", "python3"));
+    if (a.command == "bench")
+      return cli::cmd_bench(a.get("model"), a.get_int("frames", 196), a.get_int("steps", 10),
+                            a.get_int("threads", 2), a.get("sampler", "dpmpp"), a.flag("vs-torch"),
+                            a.get("python", "python3"));
     throw Error("unknown command '" + a.command + "' (info, generate or bench)");
   } catch (const Cancelled& e) {
     std::cerr << "motionclr: " << e.what() << "\n";

@@ -10,6 +10,7 @@
 
 #include "motion/export.h"
 #include "motion/features.h"
+#include "motionclr/edit.h"
 #include "motionclr/engine.h"
 
 namespace py = pybind11;
@@ -28,8 +29,8 @@ py::array_t<float> to_numpy(const RowMat& m, std::vector<py::ssize_t> shape) {
   return a;
 }
 
-py::array_t<float> stack_rows(const std::vector<GeneratedRow>& rows, const RowMat GeneratedRow::*member,
-                              std::vector<py::ssize_t> inner) {
+py::array_t<float> stack_rows(const std::vector<GeneratedRow>& rows,
+                              const RowMat GeneratedRow::*member, std::vector<py::ssize_t> inner) {
   std::vector<py::ssize_t> shape{static_cast<py::ssize_t>(rows.size())};
   shape.insert(shape.end(), inner.begin(), inner.end());
   py::array_t<float> a(shape);
@@ -60,20 +61,54 @@ py::dict tokens_to_dict(const Tokens& t) {
   return d;
 }
 
+// An edit plan from Python: a JSON string, or a dict / list that json.dumps can write.
+EditPlan plan_from_python(const py::object& edits) {
+  if (edits.is_none()) return {};
+  if (py::isinstance<py::str>(edits)) return EditPlan::from_json(edits.cast<std::string>());
+  py::object dumps = py::module_::import("json").attr("dumps");
+  return EditPlan::from_json(dumps(edits).cast<std::string>());
+}
+
+WordRef word_from_python(const py::object& word, int occurrence) {
+  WordRef w;
+  if (py::isinstance<py::str>(word)) {
+    w.text = word.cast<std::string>();
+  } else {
+    w.index = word.cast<int>();
+  }
+  w.occurrence = occurrence;
+  return w;
+}
+
+AttnMatrix matrix_from_numpy(const py::array_t<float, py::array::c_style | py::array::forcecast>& a,
+                             const char* what) {
+  if (a.ndim() != 2) throw Error(std::string(what) + " must be a 2-D array");
+  return Eigen::Map<const AttnMatrix>(a.data(), a.shape(0), a.shape(1));
+}
+
+py::array_t<double> to_numpy(const std::vector<double>& v) {
+  py::array_t<double> a(std::vector<py::ssize_t>{static_cast<py::ssize_t>(v.size())});
+  std::copy(v.begin(), v.end(), a.mutable_data());
+  return a;
+}
+
 RowMat joints_from_numpy(const py::array_t<float, py::array::c_style | py::array::forcecast>& a) {
-  if (!(a.ndim() == 3 && a.shape(1) == 22 && a.shape(2) == 3) && !(a.ndim() == 2 && a.shape(1) == 66)) {
+  if (!(a.ndim() == 3 && a.shape(1) == 22 && a.shape(2) == 3) &&
+      !(a.ndim() == 2 && a.shape(1) == 66)) {
     throw Error("joints must have shape [T, 22, 3] or [T, 66]");
   }
   if (a.shape(0) < 1) throw Error("joints need at least one frame");
   return Eigen::Map<const RowMat>(a.data(), a.shape(0), 66);
 }
 
-py::dict generate(const Engine& engine, const py::object& prompts, int frames, uint64_t seed, int steps,
-                  const std::string& sampler, float guidance, int threads, bool smooth, const py::object& progress,
-                  CancelToken* cancel, bool capture_attention, std::vector<int> capture_layers,
-                  std::vector<int> capture_steps, bool capture_self, bool capture_cross, const py::object& initial_noise,
-                  const py::object& step_noise) {
+py::dict generate(const Engine& engine, const py::object& prompts, int frames, uint64_t seed,
+                  int steps, const std::string& sampler, float guidance, int threads, bool smooth,
+                  const py::object& progress, CancelToken* cancel, bool capture_attention,
+                  std::vector<int> capture_layers, std::vector<int> capture_steps,
+                  bool capture_self, bool capture_cross, const py::object& initial_noise,
+                  const py::object& step_noise, const py::object& edits) {
   GenerateRequest req;
+  req.edits = plan_from_python(edits);
   if (py::isinstance<py::str>(prompts)) {
     req.prompts = {prompts.cast<std::string>()};
   } else {
@@ -101,7 +136,8 @@ py::dict generate(const Engine& engine, const py::object& prompts, int frames, u
     if (a.ndim() < 1) throw Error("step_noise must have a leading step axis");
     const auto per = static_cast<size_t>(a.size() / std::max<py::ssize_t>(1, a.shape(0)));
     for (py::ssize_t s = 0; s < a.shape(0); ++s) {
-      req.step_noise.emplace_back(a.data() + s * static_cast<py::ssize_t>(per), a.data() + (s + 1) * static_cast<py::ssize_t>(per));
+      req.step_noise.emplace_back(a.data() + s * static_cast<py::ssize_t>(per),
+                                  a.data() + (s + 1) * static_cast<py::ssize_t>(per));
     }
   }
   if (!progress.is_none()) {
@@ -162,7 +198,8 @@ PYBIND11_MODULE(_motionclr, m) {
     }
   });
 
-  py::class_<CancelToken>(m, "CancelToken", "Raise with cancel() from any thread to stop a running generate().")
+  py::class_<CancelToken>(m, "CancelToken",
+                          "Raise with cancel() from any thread to stop a running generate().")
       .def(py::init<>())
       .def("cancel", [](CancelToken& c) { c.flag.store(true); })
       .def("reset", [](CancelToken& c) { c.flag.store(false); })
@@ -174,15 +211,32 @@ PYBIND11_MODULE(_motionclr, m) {
              return std::shared_ptr<Engine>(Engine::load(path, text_encoder));
            }),
            py::arg("model"), py::arg("text_encoder") = "")
-      .def("tokenize", [](const Engine& e, const std::string& p) { return tokens_to_dict(e.tokenize(p)); },
-           py::arg("prompt"))
+      .def(
+          "tokenize",
+          [](const Engine& e, const std::string& p) { return tokens_to_dict(e.tokenize(p)); },
+          py::arg("prompt"))
       .def("generate", &generate, py::arg("prompts"), py::arg("frames") = 120, py::arg("seed") = 0,
-           py::arg("steps") = 10, py::arg("sampler") = "dpmpp", py::arg("guidance") = 2.5f, py::arg("threads") = 0,
-           py::arg("smooth") = true, py::arg("progress") = py::none(), py::arg("cancel") = nullptr,
-           py::arg("capture_attention") = false, py::arg("capture_layers") = std::vector<int>{},
+           py::arg("steps") = 10, py::arg("sampler") = "dpmpp", py::arg("guidance") = 2.5f,
+           py::arg("threads") = 0, py::arg("smooth") = true, py::arg("progress") = py::none(),
+           py::arg("cancel") = nullptr, py::arg("capture_attention") = false,
+           py::arg("capture_layers") = std::vector<int>{},
            py::arg("capture_steps") = std::vector<int>{}, py::arg("capture_self") = true,
            py::arg("capture_cross") = true, py::arg("initial_noise") = py::none(),
-           py::arg("step_noise") = py::none())
+           py::arg("step_noise") = py::none(), py::arg("edits") = py::none())
+      .def(
+          "word_positions",
+          [](const Engine& e, const std::string& prompt, const py::object& word, int occurrence) {
+            return word_positions(e.tokenize(prompt), word_from_python(word, occurrence));
+          },
+          py::arg("prompt"), py::arg("word"), py::arg("occurrence") = 0,
+          "Token positions (cross-attention columns) a word or phrase of the prompt covers.")
+      .def(
+          "align_words",
+          [](const Engine& e, const std::string& reference, const std::string& edited) {
+            return align_tokens(e.tokenize(reference), e.tokenize(edited));
+          },
+          py::arg("reference"), py::arg("edited"),
+          "For each token position of `edited`, the matching position in `reference` or -1.")
       .def_property_readonly("min_frames", &Engine::min_frames)
       .def_property_readonly("max_frames", &Engine::max_frames)
       .def_property_readonly("fps", &Engine::fps)
@@ -198,26 +252,99 @@ PYBIND11_MODULE(_motionclr, m) {
         return d;
       });
 
-  m.def("features_to_joints",
-        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& f) {
-          if (f.ndim() != 2 || f.shape(1) != 263) throw Error("features must have shape [T, 263]");
-          Mat j = motion::recover_from_ric(Eigen::Map<const Mat>(f.data(), f.shape(0), 263));
-          return to_numpy(j, {f.shape(0), 22, 3});
-        },
-        py::arg("features"), "HumanML3D recover_from_ric: [T, 263] -> [T, 22, 3]");
-  m.def("joints_to_features",
-        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j) {
-          Mat f = motion::joints_to_features(joints_from_numpy(j));
-          return to_numpy(f, {f.rows(), f.cols()});
-        },
-        py::arg("joints"), "HumanML3D process_file: [T, 22, 3] -> [T-1, 263]");
-  m.def("joints_to_bvh", [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j,
-                            double fps) {
-    motion::BvhOptions o;
-    o.fps = fps;
-    return motion::joints_to_bvh(joints_from_numpy(j), o);
-  }, py::arg("joints"), py::arg("fps") = 20.0);
-  m.def("joints_to_json", [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j, double fps) {
-    return motion::joints_to_json(joints_from_numpy(j), fps);
-  }, py::arg("joints"), py::arg("fps") = 20.0);
+  m.def(
+      "edit_plan",
+      [](const py::object& plan) {
+        py::object loads = py::module_::import("json").attr("loads");
+        return loads(plan_from_python(plan).to_json());
+      },
+      py::arg("plan"),
+      "Parses an edit plan (dict, list or JSON text) and returns it with every default filled in.");
+  m.def(
+      "count_actions",
+      [](const py::array_t<float, py::array::c_style | py::array::forcecast>& map, double sigma,
+         int downsample, double height, double prominence, int distance) {
+        CountOptions o;
+        o.sigma = sigma;
+        o.downsample = downsample;
+        o.height = height;
+        o.prominence = prominence;
+        o.distance = distance;
+        CountResult r = count_actions(matrix_from_numpy(map, "the self-attention map"), o);
+        py::dict d;
+        d["count"] = r.count;
+        d["rounded"] = r.rounded;
+        d["peaks"] = r.peaks;
+        d["processed"] = to_numpy(r.processed, {r.processed.rows(), r.processed.cols()});
+        return d;
+      },
+      py::arg("self_map"), py::arg("sigma") = 1.0, py::arg("downsample") = 1,
+      py::arg("height") = 0.5, py::arg("prominence") = 0.1, py::arg("distance") = 2,
+      "Action count from a self-attention map [T, T]: smoothed, pooled, row-normalised, peaks per "
+      "row averaged.");
+  m.def(
+      "motion_activity",
+      [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j,
+         const std::string& kind, double fps) {
+        if (kind != "root" && kind != "energy")
+          throw Error("kind must be \"root\" or \"energy\", got \"" + kind + "\"");
+        return to_numpy(motion_activity(
+            joints_from_numpy(j),
+            kind == "root" ? ActivityKind::RootVelocity : ActivityKind::JointEnergy, fps));
+      },
+      py::arg("joints"), py::arg("kind") = "root", py::arg("fps") = 20.0,
+      "Per-frame activity: root speed (m/s) or summed squared joint speeds.");
+  m.def(
+      "word_attention_curve",
+      [](const py::array_t<float, py::array::c_style | py::array::forcecast>& map,
+         const std::vector<int>& columns, int frames, int padded_frames) {
+        return to_numpy(word_attention_curve(matrix_from_numpy(map, "the cross-attention map"),
+                                             columns, frames, padded_frames));
+      },
+      py::arg("cross_map"), py::arg("columns"), py::arg("frames"), py::arg("padded_frames") = -1,
+      "A word's attention per clip frame from one layer's head-averaged cross map [Tq, Tk].");
+  m.def(
+      "alignment_iou",
+      [](const std::vector<double>& word_curve, const std::vector<double>& activity, double wt,
+         double mt) {
+        AlignmentResult r = alignment_iou(word_curve, activity, wt, mt);
+        py::dict d;
+        d["iou"] = r.iou;
+        d["word_active"] = std::vector<bool>(r.word_active.begin(), r.word_active.end());
+        d["motion_active"] = std::vector<bool>(r.motion_active.begin(), r.motion_active.end());
+        return d;
+      },
+      py::arg("word_curve"), py::arg("activity"), py::arg("word_threshold") = 0.65,
+      py::arg("motion_threshold") = 0.65,
+      "IoU of the frames where the word's attention is >= word_threshold of its max and the "
+      "frames where the motion's activity is >= motion_threshold of its max.");
+  m.def(
+      "features_to_joints",
+      [](const py::array_t<float, py::array::c_style | py::array::forcecast>& f) {
+        if (f.ndim() != 2 || f.shape(1) != 263) throw Error("features must have shape [T, 263]");
+        Mat j = motion::recover_from_ric(Eigen::Map<const Mat>(f.data(), f.shape(0), 263));
+        return to_numpy(j, {f.shape(0), 22, 3});
+      },
+      py::arg("features"), "HumanML3D recover_from_ric: [T, 263] -> [T, 22, 3]");
+  m.def(
+      "joints_to_features",
+      [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j) {
+        Mat f = motion::joints_to_features(joints_from_numpy(j));
+        return to_numpy(f, {f.rows(), f.cols()});
+      },
+      py::arg("joints"), "HumanML3D process_file: [T, 22, 3] -> [T-1, 263]");
+  m.def(
+      "joints_to_bvh",
+      [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j, double fps) {
+        motion::BvhOptions o;
+        o.fps = fps;
+        return motion::joints_to_bvh(joints_from_numpy(j), o);
+      },
+      py::arg("joints"), py::arg("fps") = 20.0);
+  m.def(
+      "joints_to_json",
+      [](const py::array_t<float, py::array::c_style | py::array::forcecast>& j, double fps) {
+        return motion::joints_to_json(joints_from_numpy(j), fps);
+      },
+      py::arg("joints"), py::arg("fps") = 20.0);
 }

@@ -24,6 +24,7 @@
 #include <Eigen/Core>
 
 #include "motionclr/attention.h"
+#include "motionclr/edit.h"
 #include "motionclr/error.h"
 
 namespace motionclr {
@@ -56,7 +57,10 @@ struct GenerateRequest {
   // Called after every denoising step with (steps done, total); return false to cancel.
   std::function<bool(int, int)> progress;
   const std::atomic<bool>* cancel = nullptr;  // polled between steps
-  // Extra attention controller (edits); runs before the capture controller.
+  // Training-free edits addressed by words (motionclr/edit.h); bound to the prompts before any
+  // denoising work, so a plan that does not fit the request fails early with a message.
+  EditPlan edits;
+  // Extra attention controller; runs after the plan's edits and before the capture controller.
   AttentionController* controller = nullptr;
   // Head-averaged attention maps to return (see AttentionCapture); off by default.
   bool capture_attention = false;
@@ -93,7 +97,8 @@ class Engine {
  public:
   // Loads a model; the text encoder file is found from text_encoder_path, else the model's
   // metadata, else MOTIONCLR_TEXT_ENCODER, else beside the model (see engine.cpp for the order).
-  static std::unique_ptr<Engine> load(const std::string& model_path, const std::string& text_encoder_path = "");
+  static std::unique_ptr<Engine> load(const std::string& model_path,
+                                      const std::string& text_encoder_path = "");
   ~Engine();
   Engine(const Engine&) = delete;
   Engine& operator=(const Engine&) = delete;
@@ -115,6 +120,7 @@ class Engine {
 };
 
 // Where the engine looks for a text encoder when none is given (exposed for error messages).
-std::vector<std::string> text_encoder_search_paths(const std::string& model_path, const std::string& hint);
+std::vector<std::string> text_encoder_search_paths(const std::string& model_path,
+                                                   const std::string& hint);
 
 }  // namespace motionclr

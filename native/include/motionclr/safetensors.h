@@ -41,7 +41,8 @@ class SafeTensors {
   // Converts to float32 (f16 and bf16 widened exactly). Throws if missing.
   std::vector<float> to_f32(const std::string& name) const;
   // Converts and checks the shape in one call; the message names the tensor and both shapes.
-  std::vector<float> to_f32(const std::string& name, const std::vector<int64_t>& expected_shape) const;
+  std::vector<float> to_f32(const std::string& name,
+                            const std::vector<int64_t>& expected_shape) const;
   const std::string& path() const { return path_; }
 
  private:

@@ -18,6 +18,8 @@ from ._motionclr import (  # noqa: F401
     joints_to_bvh,
     joints_to_features,
     joints_to_json,
+    motion_activity,
+    word_attention_curve,
 )
 
 JOINT_NAMES = (

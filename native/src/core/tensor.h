@@ -25,7 +25,9 @@ struct Tensor {
     for (int64_t d : shape) n *= d;
     return n;
   }
-  int64_t dim(int i) const { return shape.at(static_cast<size_t>(i < 0 ? static_cast<int>(shape.size()) + i : i)); }
+  int64_t dim(int i) const {
+    return shape.at(static_cast<size_t>(i < 0 ? static_cast<int>(shape.size()) + i : i));
+  }
 };
 
 }  // namespace motionclr

@@ -11,6 +11,7 @@
 #include "core/threading.h"
 #include "diffusion/rng.h"
 #include "diffusion/sampler.h"
+#include "edit/controllers.h"
 #include "model/motionclr.h"
 #include "motion/features.h"
 #include "motion/filter.h"
@@ -39,7 +40,8 @@ Tokens to_tokens(const text::Encoding& enc) {
 
 }  // namespace
 
-std::vector<std::string> text_encoder_search_paths(const std::string& model_path, const std::string& hint) {
+std::vector<std::string> text_encoder_search_paths(const std::string& model_path,
+                                                   const std::string& hint) {
   std::vector<std::string> out;
   if (!hint.empty()) out.push_back(hint);
   if (const char* env = std::getenv("MOTIONCLR_TEXT_ENCODER")) out.emplace_back(env);
@@ -61,7 +63,8 @@ struct Engine::Impl {
 Engine::Engine() : impl_(std::make_unique<Impl>()) {}
 Engine::~Engine() = default;
 
-std::unique_ptr<Engine> Engine::load(const std::string& model_path, const std::string& text_encoder_path) {
+std::unique_ptr<Engine> Engine::load(const std::string& model_path,
+                                     const std::string& text_encoder_path) {
   std::unique_ptr<Engine> e(new Engine());
   auto file = SafeTensors::open(model_path);
   e->impl_->model = Model::load(*file);
@@ -83,7 +86,8 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path, const std::s
   std::string hint = text_encoder_path;
   if (hint.empty()) {
     auto m = file->metadata().find("text_encoder_file");
-    if (m != file->metadata().end()) hint = (fs::path(model_path).parent_path() / m->second).string();
+    if (m != file->metadata().end())
+      hint = (fs::path(model_path).parent_path() / m->second).string();
   }
   std::string found;
   for (const auto& p : text_encoder_search_paths(model_path, hint)) {
@@ -114,18 +118,20 @@ Tokens Engine::tokenize(const std::string& prompt) const {
     throw Error("the prompt is empty: describe a motion, e.g. \"a person walks forward\"");
   }
   if (prompt.size() > static_cast<size_t>(kMaxPromptChars)) {
-    throw Error("the prompt is too long (" + std::to_string(prompt.size()) + " characters; at most " +
-                std::to_string(kMaxPromptChars) + ")");
+    throw Error("the prompt is too long (" + std::to_string(prompt.size()) +
+                " characters; at most " + std::to_string(kMaxPromptChars) + ")");
   }
   text::Encoding enc = impl_->text->tokenize(prompt);
   if (enc.truncated) {
     throw Error("the prompt is too long for the model: it reads at most " +
-                std::to_string(impl_->text->max_tokens() - 2) + " word pieces; shorten \"" + prompt + "\"");
+                std::to_string(impl_->text->max_tokens() - 2) + " word pieces; shorten \"" +
+                prompt + "\"");
   }
   for (const auto& w : enc.words) {
     for (int t = w.token_begin; t < w.token_end; ++t) {
       if (enc.tokens[static_cast<size_t>(t)] == "[UNK]") {
-        throw Error("unknown word \"" + w.text + "\" in the prompt: the text encoder has no pieces for it");
+        throw Error("unknown word \"" + w.text +
+                    "\" in the prompt: the text encoder has no pieces for it");
       }
     }
   }
@@ -138,7 +144,8 @@ int Engine::feature_dim() const { return impl_->model->config().input_feats; }
 double Engine::fps() const { return impl_->model->config().fps; }
 
 EngineInfo Engine::info() const {
-  return {impl_->model_path, impl_->text_path, impl_->model->metadata(), impl_->parameters, impl_->config_json};
+  return {impl_->model_path, impl_->text_path, impl_->model->metadata(), impl_->parameters,
+          impl_->config_json};
 }
 
 GenerateResult Engine::generate(const GenerateRequest& req) const {
@@ -152,10 +159,11 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   // Validate everything before any work, so a bad request changes nothing and costs nothing.
   if (rows == 0) throw Error("no prompt given: pass at least one prompt");
   if (frames < kMinFrames || frames > cfg.max_frames) {
-    throw Error("frames must be in [" + std::to_string(kMinFrames) + ", " + std::to_string(cfg.max_frames) +
-                "] (1 to " + std::to_string(cfg.max_frames / cfg.fps) + "." +
-                std::to_string((cfg.max_frames % cfg.fps) * 10 / cfg.fps) + " s at " + std::to_string(cfg.fps) +
-                " fps), got " + std::to_string(frames));
+    throw Error("frames must be in [" + std::to_string(kMinFrames) + ", " +
+                std::to_string(cfg.max_frames) + "] (1 to " +
+                std::to_string(cfg.max_frames / cfg.fps) + "." +
+                std::to_string((cfg.max_frames % cfg.fps) * 10 / cfg.fps) + " s at " +
+                std::to_string(cfg.fps) + " fps), got " + std::to_string(frames));
   }
   if (req.steps < 1 || req.steps > 1000) {
     throw Error("steps must be in [1, 1000], got " + std::to_string(req.steps));
@@ -169,10 +177,12 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   } catch (const Error&) {
     throw Error("unknown sampler '" + req.sampler + "': choose ddim, dpmpp or dpmpp-sde");
   }
-  const size_t n = static_cast<size_t>(rows) * static_cast<size_t>(frames) * static_cast<size_t>(feats);
+  const size_t n =
+      static_cast<size_t>(rows) * static_cast<size_t>(frames) * static_cast<size_t>(feats);
   if (!req.initial_noise.empty() && req.initial_noise.size() != n) {
-    throw Error("initial_noise has " + std::to_string(req.initial_noise.size()) + " values, expected rows*frames*" +
-                std::to_string(feats) + " = " + std::to_string(n));
+    throw Error("initial_noise has " + std::to_string(req.initial_noise.size()) +
+                " values, expected rows*frames*" + std::to_string(feats) + " = " +
+                std::to_string(n));
   }
   if (!req.step_noise.empty()) {
     if (static_cast<int>(req.step_noise.size()) != req.steps) {
@@ -192,6 +202,27 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     auto& row = result.rows[static_cast<size_t>(r)];
     row.prompt = req.prompts[static_cast<size_t>(r)];
     row.tokens = tokenize(row.prompt);
+  }
+  // Edits are resolved against the prompts' words before the text is encoded.
+  std::unique_ptr<edit::BoundPlan> edits;
+  if (!req.edits.empty()) {
+    std::vector<Tokens> toks;
+    for (const auto& row : result.rows) toks.push_back(row.tokens);
+    edit::RunInfo run;
+    run.prompts = rows;
+    run.frames = frames;
+    run.padded = (frames + cfg.time_multiple() - 1) / cfg.time_multiple() * cfg.time_multiple();
+    run.levels = cfg.levels();
+    run.num_layers = cfg.num_blocks();
+    run.steps = req.steps;
+    run.max_tokens = cfg.max_tokens;
+    // Guidance 1 runs the plain forward below, which has no unconditional copies.
+    run.cfg = req.guidance != 1.0f;
+    edits = edit::bind(req.edits, toks, run);
+    if (edits->empty()) edits.reset();  // nothing can change: keep the fused, hook-free path
+  }
+  for (int r = 0; r < rows; ++r) {
+    auto& row = result.rows[static_cast<size_t>(r)];
     text::Encoding enc = impl_->text->tokenize(row.prompt);
     cond[static_cast<size_t>(r)] = model.encode_text(impl_->text->encode(enc), &pool);
   }
@@ -210,13 +241,14 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
 
   AttentionCapture capture(req.capture);
   ControllerChain chain;
+  if (edits) chain.add(edits.get());
   if (req.controller) chain.add(req.controller);
   if (req.capture_attention) chain.add(&capture);
   Workspace ws;
   ForwardOptions opt;
   opt.pool = &pool;
   opt.workspace = &ws;
-  opt.controller = (req.controller || req.capture_attention) ? &chain : nullptr;
+  opt.controller = (edits || req.controller || req.capture_attention) ? &chain : nullptr;
 
   std::vector<Mat> xt(static_cast<size_t>(rows), Mat(frames, feats));
   std::vector<float> x0(n);
@@ -226,18 +258,22 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   for (int i = 0; i < req.steps; ++i) {
     if (req.cancel && req.cancel->load()) throw Cancelled();
     for (int r = 0; r < rows; ++r) {
-      std::copy_n(x.data() + static_cast<size_t>(r) * per_row, per_row, xt[static_cast<size_t>(r)].data());
+      std::copy_n(x.data() + static_cast<size_t>(r) * per_row, per_row,
+                  xt[static_cast<size_t>(r)].data());
     }
     const int t = static_cast<int>(sampler.timesteps()[static_cast<size_t>(i)]);
     std::vector<int> ts(static_cast<size_t>(rows), t);
     opt.step = i;
     // Guidance 1 is the plain conditional model: no unconditional copy is needed.
-    std::vector<Mat> pred = req.guidance == 1.0f ? model.forward(xt, ts, cond, all_rows, opt)
-                                                 : model.forward_with_cfg(xt, ts, cond, req.guidance, opt);
+    std::vector<Mat> pred = req.guidance == 1.0f
+                                ? model.forward(xt, ts, cond, all_rows, opt)
+                                : model.forward_with_cfg(xt, ts, cond, req.guidance, opt);
     for (int r = 0; r < rows; ++r) {
-      std::copy_n(pred[static_cast<size_t>(r)].data(), per_row, x0.data() + static_cast<size_t>(r) * per_row);
+      std::copy_n(pred[static_cast<size_t>(r)].data(), per_row,
+                  x0.data() + static_cast<size_t>(r) * per_row);
     }
-    const float* noise = req.step_noise.empty() ? nullptr : req.step_noise[static_cast<size_t>(i)].data();
+    const float* noise =
+        req.step_noise.empty() ? nullptr : req.step_noise[static_cast<size_t>(i)].data();
     sampler.step(i, x0.data(), x.data(), noise, x.data(), n);
     if (req.progress && !req.progress(i + 1, req.steps)) throw Cancelled();
   }
@@ -246,10 +282,12 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   const auto& stdv = model.stddev();
   for (int r = 0; r < rows; ++r) {
     auto& row = result.rows[static_cast<size_t>(r)];
-    row.normalized = Eigen::Map<const RowMat>(x.data() + static_cast<size_t>(r) * per_row, frames, feats);
+    row.normalized =
+        Eigen::Map<const RowMat>(x.data() + static_cast<size_t>(r) * per_row, frames, feats);
     row.features = row.normalized;
     for (int f = 0; f < feats; ++f) {
-      row.features.col(f) = row.features.col(f).array() * stdv[static_cast<size_t>(f)] + mean[static_cast<size_t>(f)];
+      row.features.col(f) =
+          row.features.col(f).array() * stdv[static_cast<size_t>(f)] + mean[static_cast<size_t>(f)];
     }
     Mat joints = motion::recover_from_ric(row.features);
     motion::postprocess_joints(joints, req.smooth);

@@ -1,0 +1,519 @@
+// EditPlan -> controllers for one run: rows, words, frames and steps are resolved against the
+// run's prompts and canvas here, once, so every problem is reported before any denoising work
+// and the controllers themselves only move numbers.
+#include <algorithm>
+#include <climits>
+#include <cmath>
+#include <string>
+
+#include "edit/controllers.h"
+#include "motionclr/error.h"
+
+namespace motionclr::edit {
+
+namespace {
+
+struct Ctx {
+  const EditPlan& plan;
+  const std::vector<Tokens>& tokens;
+  const RunInfo& run;
+};
+
+std::string label(size_t i, const Edit& e) {
+  return "edits[" + std::to_string(i) + "] (" + to_string(e.kind) + ")";
+}
+
+[[noreturn]] void fail(const std::string& at, const std::string& what) {
+  throw Error(at + ": " + what);
+}
+
+std::string range_text(const IndexRange& r) {
+  return "[" + std::to_string(r.begin) + ", " +
+         (r.end < 0 ? std::string("end") : std::to_string(r.end)) + ")";
+}
+
+// False when the range can never be active (so the edit is dropped); an error when it lies past
+// the run, since that is almost certainly a mistake about the step or layer count.
+bool check_range(const IndexRange& r, int count, const std::string& at, const char* what) {
+  if (r.empty()) return false;
+  if (r.begin >= count) {
+    fail(at, std::string(what) + " " + range_text(r) + " never run: this generation has " +
+                 std::to_string(count) + " " + what + " (0.." + std::to_string(count - 1) + ")");
+  }
+  return true;
+}
+
+void check_prompt(int p, const RunInfo& run, const std::string& at, const char* what) {
+  if (p < 0 || p >= run.prompts) {
+    fail(at, std::string(what) + " " + std::to_string(p) +
+                 " is not a prompt of this request (it has " + std::to_string(run.prompts) + ")");
+  }
+}
+
+std::vector<int> positions(const Tokens& t, const WordRef& w, const std::string& at, int row) {
+  try {
+    return word_positions(t, w);
+  } catch (const Error& e) {
+    fail(at, "row " + std::to_string(row) + ": " + e.what());
+  }
+}
+
+Gate clean_gate(const Edit& e, const IndexRange& steps, const RunInfo& run) {
+  Gate g;
+  g.kind = Gate::Kind::Range;
+  g.steps = steps;
+  g.layers = e.layers;
+  g.cfg = run.cfg;
+  return g;
+}
+
+Gate official_gate(Gate::Kind kind, int end, const RunInfo& run) {
+  Gate g;
+  g.kind = kind;
+  g.official_end = end;
+  g.cfg = run.cfg;
+  return g;
+}
+
+// Coverage of canvas frame f ([f, f+1)) by the window, so fractional bounds give partial frames.
+std::vector<double> window_indicator(const FrameWindow& w, const RunInfo& run) {
+  std::vector<double> ind(static_cast<size_t>(run.padded), 1.0);
+  if (!w.set) return ind;
+  const double unit = w.fraction ? run.frames : 1.0;
+  const double b = w.begin * unit;
+  const double e = w.end < 0 ? run.padded : w.end * unit;
+  for (int f = 0; f < run.padded; ++f)
+    ind[static_cast<size_t>(f)] = std::max(0.0, std::min(f + 1.0, e) - std::max(f + 0.0, b));
+  return ind;
+}
+
+// A curve over the clip, linearly resampled to its frames; padding frames repeat the last value.
+std::vector<double> clip_curve(const std::vector<float>& curve, const RunInfo& run) {
+  std::vector<double> out(static_cast<size_t>(run.padded));
+  const int n = static_cast<int>(curve.size());
+  for (int f = 0; f < run.padded; ++f) {
+    double v;
+    if (f >= run.frames) {
+      v = curve.back();
+    } else if (n == run.frames || n == 1) {
+      v = curve[static_cast<size_t>(std::min(f, n - 1))];
+    } else {
+      const double x = run.frames > 1 ? static_cast<double>(f) * (n - 1) / (run.frames - 1) : 0.0;
+      const int i = std::min(static_cast<int>(x), n - 2);
+      const double t = x - i;
+      v = curve[static_cast<size_t>(i)] * (1.0 - t) + curve[static_cast<size_t>(i) + 1] * t;
+    }
+    out[static_cast<size_t>(f)] = v;
+  }
+  return out;
+}
+
+// Python indexing of a token position (negative counts from the end), as the released code indexes.
+int py_index(int c, int n, const std::string& at) {
+  const int r = c < 0 ? c + n : c;
+  if (r < 0 || r >= n) {
+    fail(at, "token position " + std::to_string(c) + " is outside the " + std::to_string(n) +
+                 " text positions (the released code raises IndexError here)");
+  }
+  return r;
+}
+
+// Default and explicit edited rows of a paired edit (replace, shift, style).
+std::vector<int> paired_rows(const Edit& e, const RunInfo& run, const std::string& at,
+                             bool allow_self) {
+  std::vector<int> rows = e.rows;
+  if (rows.empty()) {
+    if (run.prompts < 2) {
+      fail(at, "needs two prompts: the reference (row " + std::to_string(e.reference) +
+                   ") and the edited row (default row 1); or name the edited row with \"rows\"");
+    }
+    rows = {e.reference == 1 ? 0 : 1};
+  }
+  check_prompt(e.reference, run, at, "reference");
+  for (int r : rows) {
+    check_prompt(r, run, at, "row");
+    if (!allow_self && r == e.reference)
+      fail(at, "row " + std::to_string(r) + " is its own reference");
+  }
+  return rows;
+}
+
+void add_pairs(RowSet& set, const std::vector<int>& rows, int ref, const Edit& e,
+               const RunInfo& run) {
+  for (size_t k = 0; k < rows.size(); ++k) {
+    set.pairs.push_back({rows[k], ref, static_cast<int>(k)});
+    if (e.unconditional && run.cfg)
+      set.pairs.push_back({run.prompts + rows[k], run.prompts + ref, static_cast<int>(k)});
+  }
+}
+
+// ---- clean mode --------------------------------------------------------------------------
+
+std::unique_ptr<AttentionController> clean_reweight(const Ctx& c, const Edit& e,
+                                                    const std::string& at) {
+  if (!check_range(e.steps, c.run.steps, at, "steps") ||
+      !check_range(e.layers, c.run.num_layers, at, "layers"))
+    return nullptr;
+  auto ctl = std::make_unique<CrossReweight>();
+  ctl->gate = clean_gate(e, e.steps, c.run);
+  if (e.rows.empty()) {
+    for (int p = 0; p < c.run.prompts; ++p) {
+      try {
+        ctl->targets.push_back({p, word_positions(c.tokens[static_cast<size_t>(p)], e.word)});
+      } catch (const Error&) {
+        // By default the edit applies wherever the word is; rows without it are left alone.
+      }
+    }
+    if (ctl->targets.empty())
+      positions(c.tokens[0], e.word, at, 0);  // reports the word and the words there
+  } else {
+    for (int p : e.rows) {
+      check_prompt(p, c.run, at, "row");
+      ctl->targets.push_back({p, positions(c.tokens[static_cast<size_t>(p)], e.word, at, p)});
+    }
+  }
+  for (const auto& t : ctl->targets)
+    for (int col : t.columns)
+      if (col >= c.run.max_tokens) fail(at, "the word reaches past the model's text positions");
+
+  const size_t n = static_cast<size_t>(c.run.padded);
+  ctl->mul.assign(n, 1.0);
+  ctl->add.assign(n, 0.0);
+  if (e.kind == EditKind::Ground) {
+    std::vector<double> curve;
+    if (!e.curve.empty()) {
+      curve = clip_curve(e.curve, c.run);
+    } else {
+      const std::vector<double> ind = window_indicator(e.frames, c.run);
+      curve.resize(n);
+      for (size_t f = 0; f < n; ++f) curve[f] = e.outside + (e.inside - e.outside) * ind[f];
+    }
+    for (size_t f = 0; f < n; ++f) {
+      ctl->mul[f] = curve[f];
+      ctl->add[f] = static_cast<double>(e.weight) * curve[f];
+    }
+  } else {
+    const std::vector<double> ind = window_indicator(e.frames, c.run);
+    for (size_t f = 0; f < n; ++f) {
+      ctl->mul[f] = 1.0 + (static_cast<double>(e.scale) - 1.0) * ind[f];
+      ctl->add[f] = static_cast<double>(e.weight) * ind[f];
+    }
+  }
+  bool identity = true;
+  for (size_t f = 0; f < n && identity; ++f) identity = ctl->mul[f] == 1.0 && ctl->add[f] == 0.0;
+  if (identity) return nullptr;  // weight 0 and scale 1: the run stays bit-identical to no edit
+  return ctl;
+}
+
+std::unique_ptr<AttentionController> clean_replace(const Ctx& c, const Edit& e,
+                                                   const std::string& at) {
+  const std::vector<int> rows = paired_rows(e, c.run, at, false);
+  const bool self_on = check_range(e.steps, c.run.steps, at, "steps");
+  const bool cross_on = check_range(e.cross_steps, c.run.steps, at, "steps");
+  if (!check_range(e.layers, c.run.num_layers, at, "layers") || (!self_on && !cross_on))
+    return nullptr;
+  auto ctl = std::make_unique<Replace>();
+  ctl->self_gate = clean_gate(e, e.steps, c.run);
+  ctl->cross_gate = clean_gate(e, e.cross_steps, c.run);
+  if (self_on) add_pairs(ctl->self_rows, rows, e.reference, e, c.run);
+  if (cross_on) {
+    const Tokens& ref = c.tokens[static_cast<size_t>(e.reference)];
+    for (size_t k = 0; k < rows.size(); ++k) {
+      const Tokens& ed = c.tokens[static_cast<size_t>(rows[k])];
+      std::vector<int> map = align_tokens(ref, ed);
+      if (e.word.set())
+        for (int col : positions(ed, e.word, at, rows[k])) map[static_cast<size_t>(col)] = -1;
+      ctl->cross_rows.pairs.push_back({rows[k], e.reference, static_cast<int>(k)});
+      ctl->token_maps.push_back(std::move(map));
+    }
+  }
+  return ctl;
+}
+
+std::unique_ptr<AttentionController> clean_shift(const Ctx& c, const Edit& e,
+                                                 const std::string& at) {
+  const std::vector<int> rows = paired_rows(e, c.run, at, true);
+  if (!check_range(e.steps, c.run.steps, at, "steps") ||
+      !check_range(e.layers, c.run.num_layers, at, "layers"))
+    return nullptr;
+  auto ctl = std::make_unique<Shift>();
+  ctl->gate = clean_gate(e, e.steps, c.run);
+  ctl->padded = c.run.padded;
+  ctl->offset = e.by_ratio ? e.ratio * c.run.frames : e.offset;
+  if (e.frames.set) {
+    const double unit = e.frames.fraction ? c.run.frames : 1.0;
+    ctl->segment = true;
+    ctl->seg_begin = e.frames.begin * unit;
+    ctl->seg_end = e.frames.end < 0 ? c.run.padded : e.frames.end * unit;
+  }
+  std::vector<int> edited;
+  for (int r : rows)
+    if (!(r == e.reference && ctl->offset == 0.0))
+      edited.push_back(r);  // rolling a row onto itself by 0
+  if (edited.empty()) return nullptr;
+  add_pairs(ctl->rows, edited, e.reference, e, c.run);
+  return ctl;
+}
+
+std::unique_ptr<AttentionController> clean_variations(const Ctx& c, const Edit& e,
+                                                      const std::string& at) {
+  check_prompt(e.reference, c.run, at, "example");
+  std::vector<int> rows = e.rows;
+  if (rows.empty()) {
+    for (int p = 0; p < c.run.prompts; ++p)
+      if (p != e.reference) rows.push_back(p);
+    if (rows.empty()) fail(at, "needs at least two prompts: the example and one row per variation");
+  }
+  for (int r : rows) {
+    check_prompt(r, c.run, at, "row");
+    if (r == e.reference) fail(at, "row " + std::to_string(r) + " is the example itself");
+  }
+  if (!check_range(e.steps, c.run.steps, at, "steps") ||
+      !check_range(e.layers, c.run.num_layers, at, "layers"))
+    return nullptr;
+  auto ctl = std::make_unique<Variations>();
+  ctl->gate = clean_gate(e, e.steps, c.run);
+  ctl->chunk = e.chunk;
+  ctl->chunk_in_clip_frames = e.chunk_in_clip_frames;
+  ctl->padded = c.run.padded;
+  ctl->seed = e.seed;
+  ctl->stride = e.seed_stride;
+  add_pairs(ctl->rows, rows, e.reference, e, c.run);
+  return ctl;
+}
+
+std::unique_ptr<AttentionController> clean_style(const Ctx& c, const Edit& e,
+                                                 const std::string& at) {
+  const std::vector<int> rows = paired_rows(e, c.run, at, false);
+  if (!check_range(e.steps, c.run.steps, at, "steps") ||
+      !check_range(e.layers, c.run.num_layers, at, "layers"))
+    return nullptr;
+  auto ctl = std::make_unique<Style>();
+  ctl->gate = clean_gate(e, e.steps, c.run);
+  add_pairs(ctl->rows, rows, e.reference, e, c.run);
+  return ctl;
+}
+
+// ---- official mode -----------------------------------------------------------------------
+
+// The released code indexes self-attention rows [p0 .. pB-1 conditional, then unconditional] and
+// cross-attention rows [p0 .. pB-1]; "row 1" is position 1 in those lists.
+int self_rows_of(const RunInfo& run) { return run.cfg ? 2 * run.prompts : run.prompts; }
+
+void need_rows(int have, int need, const std::string& at, const char* which) {
+  if (have < need) {
+    fail(at, std::string("official mode edits ") + which + " row " + std::to_string(need - 1) +
+                 " but this run has " + std::to_string(have) +
+                 " such rows (the released code raises IndexError here; give more prompts)");
+  }
+}
+
+// Official token index from a word: the word's first piece counted after [CLS], as the released
+// code counts BPE tokens.
+int official_idx(const Ctx& c, const Edit& e, const std::string& at, int row) {
+  const int p = std::min(row, c.run.prompts - 1);
+  return positions(c.tokens[static_cast<size_t>(p)], e.word, at, p).front() - 1;
+}
+
+std::unique_ptr<AttentionController> official_reweight(const Ctx& c, const Edit& e,
+                                                       const std::string& at) {
+  const int n = c.run.max_tokens;
+  auto ctl = std::make_unique<CrossReweight>();
+  ctl->positional = true;
+  if (e.kind == EditKind::Emphasize) {
+    if (e.weight == 0.0f) return nullptr;
+    ctl->gate.kind =
+        Gate::Kind::Always;  // reweighting runs at every step and layer, on every frame
+    ctl->official_window = true;
+    ctl->window_a = 0.0;
+    ctl->window_b = 1.0;
+    ctl->add_value = e.weight;
+    std::vector<int> idxs;
+    if (e.word.set()) {
+      idxs = {0, official_idx(c, e, at, 1)};
+    } else if (e.official.idx.size() == 1) {
+      if (e.official.idx[0] == -1) {
+        fail(at,
+             "idx -1 makes the released code read assets/reweighting_idx.txt; give one token index "
+             "per "
+             "prompt as a list (\"idx\": [i0, i1, ...]) or one index for the app's behaviour");
+      }
+      idxs = {0, e.official.idx[0]};  // the app: row 0 gets tokens 1,2 and row 1 gets 1+idx, 2+idx
+    } else {
+      idxs = e.official.idx;  // the CLI: one index per row
+    }
+    need_rows(c.run.prompts, static_cast<int>(idxs.size()), at, "cross-attention");
+    for (size_t r = 0; r < idxs.size(); ++r)
+      ctl->targets.push_back(
+          {static_cast<int>(r), {py_index(1 + idxs[r], n, at), py_index(2 + idxs[r], n, at)}});
+  } else {
+    if (!(std::fabs(e.weight) > 0.01f)) return nullptr;  // the released code's activity test
+    ctl->gate.kind = Gate::Kind::Always;
+    ctl->official_window = true;
+    ctl->window_a = e.official.time_start;
+    ctl->window_b = e.official.time_end;
+    ctl->mul_value = e.weight;
+    const int idx = e.word.set() ? official_idx(c, e, at, 1) : e.official.idx.front();
+    need_rows(c.run.prompts, 2, at, "cross-attention");
+    // No [CLS] offset here, as released: positions idx and idx+1.
+    ctl->targets.push_back({1, {py_index(idx, n, at), py_index(idx + 1, n, at)}});
+  }
+  return ctl;
+}
+
+std::unique_ptr<AttentionController> official_replace(const Ctx& c, const Edit& e,
+                                                      const std::string& at) {
+  need_rows(self_rows_of(c.run), 2, at, "self-attention");
+  need_rows(c.run.prompts, 2, at, "cross-attention");
+  const int word_idx = e.word.set() ? official_idx(c, e, at, 1) : e.official.word_idx;
+  auto ctl = std::make_unique<Replace>();
+  ctl->self_gate = official_gate(Gate::Kind::OfficialAtMost, e.official.steps_end, c.run);
+  ctl->cross_gate =
+      official_gate(Gate::Kind::OfficialAtMost, e.official.steps_end_crossattn, c.run);
+  ctl->self_rows.positional = ctl->cross_rows.positional = true;
+  ctl->self_rows.pairs = {{1, 0, 0}};
+  ctl->cross_rows.pairs = {{1, 0, 0}};
+  std::vector<int> map(static_cast<size_t>(c.run.max_tokens));
+  for (int j = 0; j < c.run.max_tokens; ++j) map[static_cast<size_t>(j)] = j;
+  map[static_cast<size_t>(py_index(1 + word_idx, c.run.max_tokens, at))] = -1;
+  ctl->token_maps.push_back(std::move(map));
+  return ctl;
+}
+
+std::unique_ptr<AttentionController> official_shift(const Ctx& c, const Edit& e,
+                                                    const std::string& at) {
+  need_rows(self_rows_of(c.run), 2, at, "self-attention");
+  for (int l = 0; l <= c.run.levels; ++l) {
+    const int t = c.run.padded >> l;
+    const double p1 = std::floor(t * e.ratio);
+    const double p2 = std::floor(t * (1.0 - e.ratio));
+    if (p1 < 0 || p2 <= 0 || p1 + p2 != t) {
+      fail(at, "with ratio " + std::to_string(e.ratio) + " a layer of " + std::to_string(t) +
+                   " frames splits into " + std::to_string(static_cast<long long>(p1)) + " + " +
+                   std::to_string(static_cast<long long>(p2)) +
+                   " frames, which the released code cannot reassemble (it raises an error); clean "
+                   "mode shifts "
+                   "any length by any ratio");
+    }
+  }
+  auto ctl = std::make_unique<Shift>();
+  ctl->official = true;
+  ctl->ratio = e.ratio;
+  ctl->gate = official_gate(Gate::Kind::OfficialAtMost, e.official.steps_end, c.run);
+  ctl->rows.positional = true;
+  ctl->rows.pairs = {{1, 0, 0}};
+  return ctl;
+}
+
+std::unique_ptr<AttentionController> official_variations(const Ctx& c, const Edit& e,
+                                                         const std::string& at) {
+  need_rows(self_rows_of(c.run), 2, at, "self-attention");
+  auto ctl = std::make_unique<Variations>();
+  ctl->gate = official_gate(Gate::Kind::OfficialExactly, e.official.steps_end, c.run);
+  ctl->rows.positional = true;
+  ctl->rows.all_but_first = true;  // every other row, the unconditional half included
+  ctl->chunk = e.chunk;
+  ctl->seed = e.seed;
+  ctl->stride = e.seed_stride;
+  ctl->padded = c.run.padded;
+  return ctl;
+}
+
+std::unique_ptr<AttentionController> official_style(const Ctx& c, const Edit& e,
+                                                    const std::string& at) {
+  need_rows(self_rows_of(c.run), 2, at, "self-attention");
+  auto ctl = std::make_unique<Style>();
+  ctl->gate = official_gate(Gate::Kind::OfficialAtMost, e.official.steps_end, c.run);
+  ctl->rows.positional = true;
+  ctl->rows.pairs = {{1, 0, 0}};
+  return ctl;
+}
+
+// Position of each kind in the composition order (see motionclr/edit.h).
+int stage(EditKind k) {
+  switch (k) {
+    case EditKind::Style:
+      return 0;
+    case EditKind::Variations:
+      return 1;
+    case EditKind::Shift:
+      return 2;
+    case EditKind::Emphasize:
+      return 3;
+    case EditKind::Ground:
+      return 4;
+    case EditKind::Erase:
+      return 5;
+    case EditKind::Replace:
+      return 6;
+  }
+  return 7;
+}
+
+}  // namespace
+
+std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>& tokens,
+                                const RunInfo& run) {
+  if (static_cast<int>(tokens.size()) != run.prompts)
+    throw Error("internal: edit binding needs one Tokens per prompt");
+  if (run.prompts < 1 || run.padded < 1 || run.steps < 1)
+    throw Error("internal: edit binding needs a run");
+  Ctx c{plan, tokens, run};
+  std::vector<size_t> order(plan.edits.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) {
+    return stage(plan.edits[a].kind) < stage(plan.edits[b].kind);
+  });
+  auto bound = std::make_unique<BoundPlan>();
+  for (size_t i : order) {
+    const Edit& e = plan.edits[i];
+    const std::string at = label(i, e);
+    std::unique_ptr<AttentionController> ctl;
+    if (plan.mode == EditMode::Clean) {
+      switch (e.kind) {
+        case EditKind::Emphasize:
+        case EditKind::Erase:
+        case EditKind::Ground:
+          ctl = clean_reweight(c, e, at);
+          break;
+        case EditKind::Replace:
+          ctl = clean_replace(c, e, at);
+          break;
+        case EditKind::Shift:
+          ctl = clean_shift(c, e, at);
+          break;
+        case EditKind::Variations:
+          ctl = clean_variations(c, e, at);
+          break;
+        case EditKind::Style:
+          ctl = clean_style(c, e, at);
+          break;
+      }
+    } else {
+      switch (e.kind) {
+        case EditKind::Emphasize:
+        case EditKind::Erase:
+          ctl = official_reweight(c, e, at);
+          break;
+        case EditKind::Replace:
+          ctl = official_replace(c, e, at);
+          break;
+        case EditKind::Shift:
+          ctl = official_shift(c, e, at);
+          break;
+        case EditKind::Variations:
+          ctl = official_variations(c, e, at);
+          break;
+        case EditKind::Style:
+          ctl = official_style(c, e, at);
+          break;
+        case EditKind::Ground:
+          fail(at, "grounded generation is not in the released code (spec 5.7)");
+      }
+    }
+    if (ctl) bound->add(std::move(ctl));
+  }
+  return bound;
+}
+
+}  // namespace motionclr::edit
