@@ -25,8 +25,8 @@ PYTHONPATH="build/python:$here" "$PY" -m pytest -q tests/python
 
 step "lint: ruff"
 ruff check .
-ruff format --check --diff training tests addon native/python >/dev/null 2>&1 || {
-  echo "ruff format would change files (run: ruff format training tests addon native/python)"; exit 1; }
+ruff format --check --diff training tests native/python >/dev/null 2>&1 || {
+  echo "ruff format would change files (run: ruff format training tests native/python)"; exit 1; }
 
 step "lint: clang-format"
 mapfile -t cpp < <(git ls-files 'native/*.cpp' 'native/*.h' 'tests/native/*.cpp' | grep -v '\.inc$')

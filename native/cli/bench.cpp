@@ -91,7 +91,8 @@ double unet_flops(const std::string& config_json, int frames, int rows) {
   const int ntok = c.value("max_tokens", 32);
   const int levels = static_cast<int>(mults.size());
   const int mult = 1 << levels;
-  const double T0 = static_cast<double>((frames + mult - 1) / mult * mult);
+  const int padded = (frames + mult - 1) / mult * mult;  // the U-Net pads to a multiple of 2^levels
+  const double T0 = padded;
   std::vector<int> dims{feats};
   for (int m : mults) dims.push_back(base * m);
   auto block = [&](double cin, double cout, double T, bool cond) {
@@ -107,9 +108,8 @@ double unet_flops(const std::string& config_json, int frames, int rows) {
   double T = T0;
   for (int l = 0; l < levels; ++l) {
     const double cin = dims[static_cast<size_t>(l)], cout = dims[static_cast<size_t>(l) + 1];
-    for (bool cond : {true, false}) {
-      const double share = cond ? 0.5 : 0.5;  // under CFG half the rows are conditional
-      total += share * rows * (block(cin, cout, T, cond) + block(cout, cout, T, cond));
+    for (bool cond : {true, false}) {  // under CFG half the rows are conditional
+      total += 0.5 * rows * (block(cin, cout, T, cond) + block(cout, cout, T, cond));
     }
     total += rows * 2.0 * 3 * cout * cout * (T / 2);  // downsample conv
     T /= 2;

@@ -29,7 +29,8 @@ const std::string kFixture = std::string(MOTIONCLR_FIXTURE_DIR) + "/samplers.saf
 std::unique_ptr<SafeTensors> load_fixture() {
   if (!std::ifstream(kFixture, std::ios::binary).good()) {
     ADD_FAILURE() << "missing fixture " << kFixture
-                  << "; run: python tests/fixtures/generate_all.py --out <build>/fixtures (e.g. --only samplers)";
+                  << "; run: python tests/fixtures/generate_all.py --out <build>/fixtures (e.g. "
+                     "--only samplers)";
     return nullptr;
   }
   return SafeTensors::open(kFixture);
@@ -47,7 +48,8 @@ double normalised_error(const float* a, const float* b, size_t n) {
 
 void fake_model(int, int64_t t, const float* x, float* x0, size_t n) {
   for (size_t k = 0; k < n; ++k)
-    x0[k] = static_cast<float>(std::tanh(0.5 * static_cast<double>(x[k])) + 0.1 * static_cast<double>(t) / 1000.0);
+    x0[k] = static_cast<float>(std::tanh(0.5 * static_cast<double>(x[k])) +
+                               0.1 * static_cast<double>(t) / 1000.0);
 }
 
 std::vector<int64_t> as_ints(const std::vector<float>& v) {
@@ -107,7 +109,8 @@ TEST(DiffusionSampler, TimestepsAndSigmasMatchDiffusers) {
     if (st->has(name + ".sigmas")) {
       const auto ref = st->to_f32(name + ".sigmas");
       ASSERT_EQ(s.sigmas().size(), ref.size()) << name;
-      for (size_t k = 0; k < ref.size(); ++k) EXPECT_EQ(s.sigmas()[k], ref[k]) << name << " sigma " << k;
+      for (size_t k = 0; k < ref.size(); ++k)
+        EXPECT_EQ(s.sigmas()[k], ref[k]) << name << " sigma " << k;
     }
     ++checked;
   }
@@ -117,8 +120,8 @@ TEST(DiffusionSampler, TimestepsAndSigmasMatchDiffusers) {
 TEST(DiffusionSampler, WholeRunsMatchDiffusers) {
   auto st = load_fixture();
   if (!st) return;
-  const RunCase cases[] = {{"ddim", 10}, {"ddim", 7}, {"dpmpp", 10}, {"dpmpp", 20}, {"dpmpp", 3},
-                           {"dpmpp-sde", 10}, {"dpmpp-sde", 25}, {"dpmpp-sde", 1}};
+  const RunCase cases[] = {{"ddim", 10}, {"ddim", 7},       {"dpmpp", 10},     {"dpmpp", 20},
+                           {"dpmpp", 3}, {"dpmpp-sde", 10}, {"dpmpp-sde", 25}, {"dpmpp-sde", 1}};
   for (const auto& c : cases) {
     const std::string key = std::string(c.kind) + "." + std::to_string(c.steps);
     Sampler s(sampler_kind_from_string(c.kind), c.steps);
@@ -126,7 +129,8 @@ TEST(DiffusionSampler, WholeRunsMatchDiffusers) {
     if (st->has(key + ".sigmas")) {
       const auto ref = st->to_f32(key + ".sigmas");
       ASSERT_EQ(ref.size(), s.sigmas().size());
-      for (size_t k = 0; k < ref.size(); ++k) EXPECT_EQ(s.sigmas()[k], ref[k]) << key << " sigma " << k;
+      for (size_t k = 0; k < ref.size(); ++k)
+        EXPECT_EQ(s.sigmas()[k], ref[k]) << key << " sigma " << k;
     }
     std::vector<float> x = st->to_f32(key + ".x_T");
     const size_t n = x.size();
@@ -136,7 +140,8 @@ TEST(DiffusionSampler, WholeRunsMatchDiffusers) {
     ASSERT_EQ(noise.size(), n * static_cast<size_t>(c.steps));
     ASSERT_EQ(traj.size(), n * static_cast<size_t>(c.steps));
     std::vector<std::vector<float>> per_step;
-    for (int i = 0; i < c.steps; ++i) per_step.emplace_back(noise.begin() + i * n, noise.begin() + (i + 1) * n);
+    for (int i = 0; i < c.steps; ++i)
+      per_step.emplace_back(noise.begin() + i * n, noise.begin() + (i + 1) * n);
     std::vector<std::vector<float>> got;
     run_sampler(s, x, fake_model, noise_from_list(per_step), &got);
     double worst = 0;
@@ -147,7 +152,8 @@ TEST(DiffusionSampler, WholeRunsMatchDiffusers) {
     }
     const double ef = normalised_error(x.data(), fin.data(), n);
     EXPECT_LE(ef, 1e-8) << key << " final";
-    std::printf("[ sampler ] %-12s normalised error: worst step %.3g, final %.3g\n", key.c_str(), worst, ef);
+    std::printf("[ sampler ] %-12s normalised error: worst step %.3g, final %.3g\n", key.c_str(),
+                worst, ef);
   }
 }
 
@@ -234,7 +240,7 @@ TEST(DiffusionRng, NormalsLookStandard) {
   const double mean = s1 / n, var = s2 / n - mean * mean;
   EXPECT_NEAR(mean, 0.0, 5.0 / std::sqrt(static_cast<double>(n)));
   EXPECT_NEAR(var, 1.0, 0.01);
-  EXPECT_NEAR(s4 / n, 3.0, 0.05);                                   // kurtosis of N(0,1)
+  EXPECT_NEAR(s4 / n, 3.0, 0.05);                                    // kurtosis of N(0,1)
   EXPECT_NEAR(static_cast<double>(beyond3) / n, 0.0026998, 0.0005);  // P(|z| > 3)
   double u = 0;
   for (size_t i = 0; i < n; ++i) u += r.uniform();

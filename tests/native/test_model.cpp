@@ -21,10 +21,13 @@ namespace {
 
 constexpr double kTol = 1e-8;
 
-std::string fixture_path(const std::string& name) { return std::string(MOTIONCLR_FIXTURE_DIR) + "/" + name; }
+std::string fixture_path(const std::string& name) {
+  return std::string(MOTIONCLR_FIXTURE_DIR) + "/" + name;
+}
 bool file_exists(const std::string& p) { return std::ifstream(p).good(); }
 std::string missing_message(const std::string& p) {
-  return "missing fixture " + p + "; run `python tests/fixtures/generate_all.py --out <build>/fixtures` (for this "
+  return "missing fixture " + p +
+         "; run `python tests/fixtures/generate_all.py --out <build>/fixtures` (for this "
          "build: --out " MOTIONCLR_FIXTURE_DIR ")";
 }
 
@@ -60,7 +63,8 @@ bool same_bits(const std::vector<Mat>& a, const std::vector<Mat>& b) {
   if (a.size() != b.size()) return false;
   for (size_t i = 0; i < a.size(); ++i)
     if (a[i].rows() != b[i].rows() || a[i].cols() != b[i].cols() ||
-        std::memcmp(a[i].data(), b[i].data(), sizeof(float) * static_cast<size_t>(a[i].size())) != 0)
+        std::memcmp(a[i].data(), b[i].data(), sizeof(float) * static_cast<size_t>(a[i].size())) !=
+            0)
       return false;
   return true;
 }
@@ -89,8 +93,9 @@ std::vector<int> ints(const SafeTensors& st, const std::string& name) {
 
 // Re-serialises a safetensors file as float32 after an edit (drop or reshape tensors), so the
 // loader's error paths can be exercised on otherwise valid files.
-std::vector<uint8_t> rewrite(const SafeTensors& src,
-                             const std::function<bool(const std::string&, std::vector<int64_t>&)>& keep) {
+std::vector<uint8_t> rewrite(
+    const SafeTensors& src,
+    const std::function<bool(const std::string&, std::vector<int64_t>&)>& keep) {
   nlohmann::json header;
   header["__metadata__"] = src.metadata();
   std::vector<uint8_t> data;
@@ -135,6 +140,22 @@ class Passthrough : public AttentionController {
   int qkv_calls = 0, probs_calls = 0;
 };
 
+// The fixture's editing hook: self-attention row 1 takes row 0's maps, cross-attention token 2
+// gets +0.3 on every row.
+class ProbEdit : public AttentionController {
+ public:
+  unsigned hooks(const AttentionContext&) override { return kHookProbs; }
+  void on_probs(const AttentionContext& ctx, const AttentionProbs& p) override {
+    for (int h = 0; h < p.heads(); ++h) {
+      if (ctx.kind == AttentionKind::Self) {
+        p.map(1, h) = p.map(0, h);
+      } else {
+        for (int r = 0; r < p.rows(); ++r) p.map(r, h).col(2).array() += 0.3f;
+      }
+    }
+  }
+};
+
 // ---------------------------------------------------------------------------------------------
 
 class ModelSmall : public ::testing::Test {
@@ -143,7 +164,8 @@ class ModelSmall : public ::testing::Test {
     const std::string w = fixture_path("model_small_weights.safetensors");
     const std::string r = fixture_path("model_small.safetensors");
     if (!file_exists(w) || !file_exists(r)) return;
-    model_ = Model::load(w).release();
+    ThreadPool pool(2);  // parallel load path
+    model_ = Model::load(w, &pool).release();
     ref_ = SafeTensors::open(r).release();
   }
   static void TearDownTestSuite() {
@@ -193,7 +215,8 @@ TEST_F(ModelSmall, Blocks) {
     const int layer = ints(*ref_, n + ".layer")[0];
     ForwardOptions opt;
     opt.pool = &pool;
-    const std::vector<Mat> y = model_->forward_block(layer, rows_of(*ref_, n + ".x"), temb, text, ci, opt);
+    const std::vector<Mat> y =
+        model_->forward_block(layer, rows_of(*ref_, n + ".x"), temb, text, ci, opt);
     expect_close(y, rows_of(*ref_, n + ".y"), "CLR block " + std::string(name));
   }
 }
@@ -204,11 +227,14 @@ TEST_F(ModelSmall, Forwards) {
   opt.pool = &pool;
   const std::vector<Mat> x = rows_of(*ref_, "x");
   const std::vector<int> t = ints(*ref_, "timesteps");
-  expect_close(model_->forward(x, t, cond(), {0, 1}, opt), rows_of(*ref_, "fwd.cond"), "forward, all conditional");
-  expect_close(model_->forward(x, t, {}, {}, opt), rows_of(*ref_, "fwd.uncond"), "forward, unconditional");
-  expect_close(model_->forward(rows_of(*ref_, "mixed.x"), ints(*ref_, "mixed.timesteps"), rows_of(*ref_, "mixed.cond"),
-                               ints(*ref_, "mixed.cond_indices"), opt),
-               rows_of(*ref_, "mixed.y"), "forward, mixed cond_indices");
+  expect_close(model_->forward(x, t, cond(), {0, 1}, opt), rows_of(*ref_, "fwd.cond"),
+               "forward, all conditional");
+  expect_close(model_->forward(x, t, {}, {}, opt), rows_of(*ref_, "fwd.uncond"),
+               "forward, unconditional");
+  expect_close(
+      model_->forward(rows_of(*ref_, "mixed.x"), ints(*ref_, "mixed.timesteps"),
+                      rows_of(*ref_, "mixed.cond"), ints(*ref_, "mixed.cond_indices"), opt),
+      rows_of(*ref_, "mixed.y"), "forward, mixed cond_indices");
 }
 
 TEST_F(ModelSmall, GuidedForwardMapsAndDeterminism) {
@@ -229,7 +255,8 @@ TEST_F(ModelSmall, GuidedForwardMapsAndDeterminism) {
     ThreadPool other(threads);
     ForwardOptions o2;
     o2.pool = &other;
-    EXPECT_TRUE(same_bits(plain, model_->forward_with_cfg(x, t, cond(), 2.5f, o2))) << threads << " threads";
+    EXPECT_TRUE(same_bits(plain, model_->forward_with_cfg(x, t, cond(), 2.5f, o2)))
+        << threads << " threads";
   }
 
   // A controller that leaves everything as it is changes no bit.
@@ -271,10 +298,55 @@ TEST_F(ModelSmall, GuidedForwardMapsAndDeterminism) {
       worst = std::max(worst, nmse(ConstMatMap(rec->data.data(), rec->tq, rec->tk), want));
       ++compared;
     }
-    EXPECT_EQ(cap.find(3, layer, AttentionKind::Cross, B), nullptr);  // unconditional rows skip cross
+    EXPECT_EQ(cap.find(3, layer, AttentionKind::Cross, B),
+              nullptr);  // unconditional rows skip cross
   }
-  std::printf("  [nmse] %-34s %.3e (worst of %d maps)\n", "captured attention maps", worst, compared);
+  std::printf("  [nmse] %-34s %.3e (worst of %d maps)\n", "captured attention maps", worst,
+              compared);
   EXPECT_LE(worst, kTol);
+}
+
+TEST_F(ModelSmall, ProbabilityEditMatchesReference) {
+  ThreadPool pool(2);
+  ProbEdit edit;
+  ForwardOptions opt;
+  opt.pool = &pool;
+  opt.controller = &edit;
+  expect_close(
+      model_->forward_with_cfg(rows_of(*ref_, "x"), ints(*ref_, "timesteps"), cond(), 2.5f, opt),
+      rows_of(*ref_, "edit.cfg.y"), "forward_with_cfg, edited maps");
+}
+
+TEST_F(ModelSmall, QkvHookReachesEveryRow) {
+  // Under CFG with one prompt, self-attention sees the conditional row 0 and its unconditional
+  // copy 1. Overwriting row 1's queries, keys and values with row 0's must reach the network
+  // (the guided result changes), and the hook must see both rows with their roles.
+  class CopyQkv : public AttentionController {
+   public:
+    unsigned hooks(const AttentionContext& ctx) override {
+      return ctx.kind == AttentionKind::Self ? kHookQKV : kHookNone;
+    }
+    void on_qkv(const AttentionContext& ctx, const AttentionQKV& qkv) override {
+      ASSERT_EQ(ctx.num_rows(), 2);
+      EXPECT_TRUE(ctx.row(0).conditional);
+      EXPECT_FALSE(ctx.row(1).conditional);
+      EXPECT_EQ(ctx.index_of(1), 1);
+      qkv.q(1) = qkv.q(0);
+      qkv.k(1) = qkv.k(0);
+      qkv.v(1) = qkv.v(0);
+      ++calls;
+    }
+    int calls = 0;
+  } copy;
+  const std::vector<Mat> x = {rows_of(*ref_, "x")[0]};
+  const std::vector<int> t = {ints(*ref_, "timesteps")[0]};
+  const std::vector<Mat> c = {cond()[0]};
+  ForwardOptions opt;
+  opt.controller = &copy;
+  const std::vector<Mat> edited = model_->forward_with_cfg(x, t, c, 2.5f, opt);
+  EXPECT_EQ(copy.calls, model_->config().num_blocks());
+  const std::vector<Mat> plain = model_->forward_with_cfg(x, t, c, 2.5f);
+  EXPECT_GT(nmse(edited, plain), 1e-6);  // the edit changed the result
 }
 
 TEST_F(ModelSmall, Bf16Weights) {
@@ -284,14 +356,16 @@ TEST_F(ModelSmall, Bf16Weights) {
   ThreadPool pool(2);
   ForwardOptions opt;
   opt.pool = &pool;
-  expect_close(m->forward_with_cfg(rows_of(*ref_, "x"), ints(*ref_, "timesteps"), cond(), 2.5f, opt),
-               rows_of(*ref_, "bf16.cfg.y"), "forward_with_cfg (bf16 weights)");
+  expect_close(
+      m->forward_with_cfg(rows_of(*ref_, "x"), ints(*ref_, "timesteps"), cond(), 2.5f, opt),
+      rows_of(*ref_, "bf16.cfg.y"), "forward_with_cfg (bf16 weights)");
 }
 
 TEST_F(ModelSmall, LoaderErrorsNameTheTensor) {
   auto src = SafeTensors::open(fixture_path("model_small_weights.safetensors"));
   const std::string gone = "unet.mid_block1.ffn.linear1.weight";
-  auto no_tensor = rewrite(*src, [&](const std::string& n, std::vector<int64_t>&) { return n != gone; });
+  auto no_tensor =
+      rewrite(*src, [&](const std::string& n, std::vector<int64_t>&) { return n != gone; });
   auto st1 = SafeTensors::from_buffer(no_tensor.data(), no_tensor.size());
   try {
     Model::load(*st1);
@@ -318,10 +392,10 @@ TEST_F(ModelSmall, InputErrors) {
   const std::vector<int> t = ints(*ref_, "timesteps");
   const std::vector<Mat> c = cond();
   EXPECT_THROW(model_->forward({Mat::Zero(10, 262)}, {1}, {}, {}), Error);
-  EXPECT_THROW(model_->forward(x, {1}, c, {0, 1}), Error);             // timesteps count
-  EXPECT_THROW(model_->forward(x, {1, 5000}, c, {0, 1}), Error);       // timestep range
-  EXPECT_THROW(model_->forward(x, t, c, {1, 0}), Error);               // not ascending
-  EXPECT_THROW(model_->forward(x, t, {}, {0}), Error);                 // cond missing
+  EXPECT_THROW(model_->forward(x, {1}, c, {0, 1}), Error);        // timesteps count
+  EXPECT_THROW(model_->forward(x, {1, 5000}, c, {0, 1}), Error);  // timestep range
+  EXPECT_THROW(model_->forward(x, t, c, {1, 0}), Error);          // not ascending
+  EXPECT_THROW(model_->forward(x, t, {}, {0}), Error);            // cond missing
   EXPECT_THROW(model_->forward(x, t, {Mat::Zero(5, 63), c[1]}, {0, 1}), Error);
   EXPECT_THROW(model_->forward_with_cfg(x, t, {c[0]}), Error);
   EXPECT_THROW(model_->encode_text(Mat::Zero(4, 383)), Error);
@@ -338,11 +412,11 @@ TEST(ModelRelease, GuidedForwardF16Weights) {
   const std::string w = fixture_path("model_release_weights.safetensors");
   const std::string r = fixture_path("model_release.safetensors");
   if (!file_exists(w) || !file_exists(r)) FAIL() << missing_message(w);
-  auto model = Model::load(w);
+  ThreadPool pool(2);
+  auto model = Model::load(w, &pool);
   auto ref = SafeTensors::open(r);
   EXPECT_EQ(model->config().base_dim, 512);
   EXPECT_EQ(model->config().num_blocks(), 18);
-  ThreadPool pool(2);
   const std::vector<Mat> feats = rows_of(*ref, "text.features");
   std::vector<Mat> cond;
   for (const Mat& f : feats) cond.push_back(model->encode_text(f, &pool));
@@ -356,15 +430,17 @@ TEST(ModelRelease, GuidedForwardF16Weights) {
   ForwardOptions opt;
   opt.pool = &pool;
   opt.controller = &cap;
-  const std::vector<Mat> y = model->forward_with_cfg(rows_of(*ref, "x"), ints(*ref, "timesteps"), ref_cond, 2.5f, opt);
+  const std::vector<Mat> y =
+      model->forward_with_cfg(rows_of(*ref, "x"), ints(*ref, "timesteps"), ref_cond, 2.5f, opt);
   expect_close(y, rows_of(*ref, "cfg.y"), "forward_with_cfg (release, f16)");
   double worst = 0;
   for (int layer : co.layers) {
     for (int r = 0; r < 2; ++r) {
       const auto* rec = cap.find(-1, layer, AttentionKind::Self, r);
       ASSERT_NE(rec, nullptr);
-      worst = std::max(worst, nmse(ConstMatMap(rec->data.data(), rec->tq, rec->tk),
-                                   mat2(*ref, "attn.self." + std::to_string(layer) + "." + std::to_string(r))));
+      worst = std::max(
+          worst, nmse(ConstMatMap(rec->data.data(), rec->tq, rec->tk),
+                      mat2(*ref, "attn.self." + std::to_string(layer) + "." + std::to_string(r))));
     }
     const auto* rec = cap.find(-1, layer, AttentionKind::Cross, 0);
     ASSERT_NE(rec, nullptr);

@@ -29,24 +29,30 @@ namespace {
 
 const std::string kData = std::string(MOTIONCLR_SOURCE_DIR) + "/../shared/data/humanml3d";
 
-bool have_data() { return std::ifstream(kData + "/new_joints/000000.npy", std::ios::binary).good(); }
+bool have_data() {
+  return std::ifstream(kData + "/new_joints/000000.npy", std::ios::binary).good();
+}
 
-#define REQUIRE_DATA()                                                                                  \
-  if (!have_data()) GTEST_SKIP() << "HumanML3D golden files not found under " << kData                  \
-                                 << " (expects new_joints/ and new_joint_vecs/ 000000.npy, 012314.npy)"
+#define REQUIRE_DATA()                                               \
+  if (!have_data())                                                  \
+  GTEST_SKIP() << "HumanML3D golden files not found under " << kData \
+               << " (expects new_joints/ and new_joint_vecs/ 000000.npy, 012314.npy)"
 
 Mat load_mat(const std::string& rel, int cols) {
   const NpyArray a = read_npy(kData + "/" + rel);
   Mat m(static_cast<Eigen::Index>(a.shape.at(0)), cols);
   if (a.numel() != m.size()) throw Error(rel + ": unexpected shape");
-  for (Eigen::Index i = 0; i < m.size(); ++i) m.data()[i] = static_cast<float>(a.data[static_cast<size_t>(i)]);
+  for (Eigen::Index i = 0; i < m.size(); ++i)
+    m.data()[i] = static_cast<float>(a.data[static_cast<size_t>(i)]);
   return m;
 }
 
-double max_abs_diff(const Mat& a, const Mat& b, Eigen::Index r0, Eigen::Index r1, Eigen::Index c0, Eigen::Index c1) {
+double max_abs_diff(const Mat& a, const Mat& b, Eigen::Index r0, Eigen::Index r1, Eigen::Index c0,
+                    Eigen::Index c1) {
   double e = 0;
   for (Eigen::Index r = r0; r < r1; ++r)
-    for (Eigen::Index c = c0; c < c1; ++c) e = std::max(e, std::fabs(static_cast<double>(a(r, c)) - b(r, c)));
+    for (Eigen::Index c = c0; c < c1; ++c)
+      e = std::max(e, std::fabs(static_cast<double>(a(r, c)) - b(r, c)));
   return e;
 }
 
@@ -56,8 +62,9 @@ struct Slice {
   const char* name;
   int begin, end;
 };
-const Slice kSlices[] = {{"root yaw vel", 0, 1}, {"root xz vel", 1, 3}, {"root height", 3, 4}, {"ric", 4, 67},
-                         {"rot6d", 67, 193},     {"local vel", 193, 259}, {"contacts", 259, 263}};
+const Slice kSlices[] = {{"root yaw vel", 0, 1}, {"root xz vel", 1, 3}, {"root height", 3, 4},
+                         {"ric", 4, 67},         {"rot6d", 67, 193},    {"local vel", 193, 259},
+                         {"contacts", 259, 263}};
 
 using V3 = Eigen::Vector3d;
 using M3 = Eigen::Matrix3d;
@@ -117,7 +124,7 @@ Bvh parse_bvh(const std::string& text) {
         ch.push_back(tok);
       }
     } else if (tok == "MOTION") {
-      in >> tok >> b.frames;           // Frames:
+      in >> tok >> b.frames;             // Frames:
       in >> tok >> tok >> b.frame_time;  // Frame Time:
       size_t nch = 0;
       for (auto& j : b.joints) nch += j.channels.size();
@@ -153,10 +160,14 @@ Mat bvh_fk(const Bvh& b) {
       M3 R = M3::Identity();
       for (const auto& c : J.channels) {
         const double v = b.motion[static_cast<size_t>(f)][k++];
-        if (c == "Xposition") trans.x() = v;
-        else if (c == "Yposition") trans.y() = v;
-        else if (c == "Zposition") trans.z() = v;
-        else R = R * axis_rot(c[0], v);  // channel order = multiplication order
+        if (c == "Xposition")
+          trans.x() = v;
+        else if (c == "Yposition")
+          trans.y() = v;
+        else if (c == "Zposition")
+          trans.z() = v;
+        else
+          R = R * axis_rot(c[0], v);  // channel order = multiplication order
       }
       if (J.parent < 0) {
         P[j] = J.offset + trans;
@@ -187,7 +198,8 @@ Mat synthetic_motion(int T, uint64_t seed) {
     std::vector<V3> P(kNumJoints);
     for (int j = 0; j < kNumJoints; ++j) {
       // Large range (up to ~+-150 deg) to exercise Euler continuity and near-gimbal poses.
-      const double ang = (j == 0 ? 2.6 : 1.2) * std::sin(0.07 * t + phase[j][0]) + 0.3 * std::sin(0.19 * t + phase[j][1]);
+      const double ang = (j == 0 ? 2.6 : 1.2) * std::sin(0.07 * t + phase[j][0]) +
+                         0.3 * std::sin(0.19 * t + phase[j][1]);
       const M3 L = Eigen::AngleAxisd(ang, axis[j]).toRotationMatrix();
       const V3 off(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]);
       if (j == 0) {
@@ -235,17 +247,17 @@ TEST(MotionNpy, RejectsMalformedFiles) {
   EXPECT_THROW(bad("hello")(), Error);
   std::string s = good;
   s[1] = 'X';
-  EXPECT_THROW(bad(s)(), Error);                                 // magic
-  EXPECT_THROW(bad(good.substr(0, good.size() - 1))(), Error);   // truncated data
-  EXPECT_THROW(bad(good + "xxxx")(), Error);                      // trailing bytes
-  EXPECT_THROW(bad(good.substr(0, 20))(), Error);                // truncated header
+  EXPECT_THROW(bad(s)(), Error);                                // magic
+  EXPECT_THROW(bad(good.substr(0, good.size() - 1))(), Error);  // truncated data
+  EXPECT_THROW(bad(good + "xxxx")(), Error);                    // trailing bytes
+  EXPECT_THROW(bad(good.substr(0, 20))(), Error);               // truncated header
   auto with = [&](const std::string& from, const std::string& to) {
     std::string t = good;
     t.replace(t.find(from), from.size(), to);
     return t;
   };
-  EXPECT_THROW(bad(with("<f4", ">f4"))(), Error);  // big-endian
-  EXPECT_THROW(bad(with("<f4", "<i4"))(), Error);  // integer dtype
+  EXPECT_THROW(bad(with("<f4", ">f4"))(), Error);      // big-endian
+  EXPECT_THROW(bad(with("<f4", "<i4"))(), Error);      // integer dtype
   EXPECT_THROW(bad(with("False", "True "))(), Error);  // Fortran order
   EXPECT_THROW(bad(with("(4,)", "(5,)"))(), Error);    // shape/data mismatch
   EXPECT_THROW(bad(with("'shape'", "'shope'"))(), Error);
@@ -283,7 +295,8 @@ TEST(MotionSkeleton, TargetOffsetsMatchGoldenBoneLengths) {
     for (Eigen::Index t = 0; t < J.rows(); ++t)
       for (int j = 1; j < kNumJoints; ++j) {
         const int p = kParents[static_cast<size_t>(j)];
-        const V3 d(J(t, 3 * j) - J(t, 3 * p), J(t, 3 * j + 1) - J(t, 3 * p + 1), J(t, 3 * j + 2) - J(t, 3 * p + 2));
+        const V3 d(J(t, 3 * j) - J(t, 3 * p), J(t, 3 * j + 1) - J(t, 3 * p + 1),
+                   J(t, 3 * j + 2) - J(t, 3 * p + 2));
         const V3 o(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]);
         worst = std::max(worst, std::fabs(d.norm() - o.norm()));
       }
@@ -326,7 +339,8 @@ TEST(MotionFeatures, JointsToFeaturesMatchesNewJointVecs) {
       EXPECT_LT(e_clean, 2e-5) << clip << " " << s.name;
       EXPECT_LT(e_all, 0.05) << clip << " " << s.name;
     }
-    EXPECT_EQ(max_abs_diff(G, F, 0, G.rows(), 259, 263), 0.0) << clip << ": foot contacts must be exact";
+    EXPECT_EQ(max_abs_diff(G, F, 0, G.rows(), 259, 263), 0.0)
+        << clip << ": foot contacts must be exact";
     EXPECT_LT(max_abs_diff(G, F, 0, G.rows(), 3, 4), 1e-6) << clip << ": root height";
   }
 }
@@ -341,7 +355,8 @@ TEST(MotionFeatures, JointsToFeaturesWithRebuiltLastFrameMatchesAllRows) {
     const Eigen::Index T = J.rows();
     double a = 0;  // half yaw at frame T-1
     for (Eigen::Index t = 0; t + 1 < T; ++t) a += F(t, 0);
-    const Eigen::Quaterniond rinv(std::cos(a), 0, -std::sin(a), 0);  // inverse of (cos a, 0, sin a, 0)
+    const Eigen::Quaterniond rinv(std::cos(a), 0, -std::sin(a),
+                                  0);  // inverse of (cos a, 0, sin a, 0)
     Mat Jx(T + 1, 66);
     Jx.topRows(T) = J;
     for (int j = 0; j < kNumJoints; ++j) {
@@ -395,8 +410,11 @@ TEST(MotionFeatures, ProcessesArbitraryPlacementAndScale) {
   EXPECT_NEAR(R(0, 2), 0.0f, 1e-6f);
   for (int j = 1; j < kNumJoints; ++j) {
     const int p = kParents[static_cast<size_t>(j)];
-    const V3 d(R(5, 3 * j) - R(5, 3 * p), R(5, 3 * j + 1) - R(5, 3 * p + 1), R(5, 3 * j + 2) - R(5, 3 * p + 2));
-    EXPECT_NEAR(d.norm(), V3(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]).norm(), 1e-5) << j;
+    const V3 d(R(5, 3 * j) - R(5, 3 * p), R(5, 3 * j + 1) - R(5, 3 * p + 1),
+               R(5, 3 * j + 2) - R(5, 3 * p + 2));
+    EXPECT_NEAR(d.norm(),
+                V3(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]).norm(), 1e-5)
+        << j;
   }
   EXPECT_THROW(joints_to_features(Mat(1, 66)), Error);
   EXPECT_THROW(joints_to_features(Mat(5, 63)), Error);
@@ -410,20 +428,24 @@ TEST(MotionFeatures, ProcessesArbitraryPlacementAndScale) {
 TEST(MotionFilter, GaussianMatchesScipyNearest) {
   const double x[10] = {0, 1, 0, 0, 3, 2, -1, 0, 0, 5};
   // scipy.ndimage.gaussian_filter1d(x, sigma, mode="nearest") (scipy 1.17)
-  const double s1[10] = {0.24237293753044495, 0.41250671546542106, 0.41267472053416177, 0.8834558576118842,
-                         1.6312140335808216,  1.2826328137730854,  0.2698012654424469,  0.17209049237165397,
-                         1.457915414302958,   3.4931944730194426};
-  const double s20[10] = {1.7751457838857987, 1.867932452606876,  1.9622189007789714, 2.057795916954019,
-                          2.1544450129168062, 2.2519399128332114, 2.350048136560391,  2.4485326587297798,
-                          2.5471536239195105, 2.64567009726476};
-  const double s25[10] = {0.31614694631412743, 0.46601110095844517, 0.6280237989740615, 0.7787775984918351,
-                          0.9100276698224457,  1.054866379161861,   1.2893712045692318, 1.690924603610773,
-                          2.2767958556250116,  2.975758552317921};
+  const double s1[10] = {0.24237293753044495, 0.41250671546542106, 0.41267472053416177,
+                         0.8834558576118842,  1.6312140335808216,  1.2826328137730854,
+                         0.2698012654424469,  0.17209049237165397, 1.457915414302958,
+                         3.4931944730194426};
+  const double s20[10] = {1.7751457838857987, 1.867932452606876,  1.9622189007789714,
+                          2.057795916954019,  2.1544450129168062, 2.2519399128332114,
+                          2.350048136560391,  2.4485326587297798, 2.5471536239195105,
+                          2.64567009726476};
+  const double s25[10] = {0.31614694631412743, 0.46601110095844517, 0.6280237989740615,
+                          0.7787775984918351,  0.9100276698224457,  1.054866379161861,
+                          1.2893712045692318,  1.690924603610773,   2.2767958556250116,
+                          2.975758552317921};
   double y[10];
   const std::pair<double, const double*> cases[] = {{1.0, s1}, {20.0, s20}, {2.5, s25}};
   for (const auto& c : cases) {
     gaussian_filter1d_nearest(x, y, 10, 1, c.first);
-    for (int i = 0; i < 10; ++i) EXPECT_NEAR(y[i], c.second[i], 1e-14) << "sigma " << c.first << " i " << i;
+    for (int i = 0; i < 10; ++i)
+      EXPECT_NEAR(y[i], c.second[i], 1e-14) << "sigma " << c.first << " i " << i;
   }
   EXPECT_EQ(gaussian_kernel1d(1.0).size(), 9u);
   EXPECT_EQ(gaussian_kernel1d(20.0).size(), 161u);
@@ -458,7 +480,8 @@ TEST(MotionExport, NpyAndJson) {
   write_joints_npy(path, J);
   const NpyArray a = read_npy(path);
   EXPECT_EQ(a.shape, (std::vector<int64_t>{7, 22, 3}));
-  for (Eigen::Index i = 0; i < J.size(); ++i) EXPECT_EQ(a.data[static_cast<size_t>(i)], J.data()[i]);
+  for (Eigen::Index i = 0; i < J.size(); ++i)
+    EXPECT_EQ(a.data[static_cast<size_t>(i)], J.data()[i]);
   std::remove(path.c_str());
 
   const auto doc = nlohmann::json::parse(joints_to_json(J));
@@ -492,17 +515,20 @@ TEST(MotionExport, BvhHierarchyAndReplay) {
     for (const auto& bj : b.joints) {
       int j = 0;
       while (kJointNames[static_cast<size_t>(j)] != bj.name) ++j;
-      const V3 o2 = j == 0 ? V3::Zero() : V3(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]);
+      const V3 o2 = j == 0 ? V3::Zero()
+                           : V3(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]);
       EXPECT_LT((bj.offset - o2).norm(), 2e-6) << bj.name;
     }
     const double e = max_err(bvh_fk(b), J);
-    std::printf("[ motion  ] BVH replay of an FK-consistent motion (fit=%d): max error %.3g m\n", fit, e);
+    std::printf("[ motion  ] BVH replay of an FK-consistent motion (fit=%d): max error %.3g m\n",
+                fit, e);
     EXPECT_LT(e, 1e-3);
     // Euler curves stay continuous (no 360-degree wraps between frames).
     double jump = 0;
     for (int f = 1; f < b.frames; ++f)
       for (size_t k = 3; k < b.motion[0].size(); ++k)
-        jump = std::max(jump, std::fabs(b.motion[static_cast<size_t>(f)][k] - b.motion[static_cast<size_t>(f) - 1][k]));
+        jump = std::max(jump, std::fabs(b.motion[static_cast<size_t>(f)][k] -
+                                        b.motion[static_cast<size_t>(f) - 1][k]));
     EXPECT_LT(jump, 90.0);
   }
   EXPECT_THROW(joints_to_bvh(Mat(0, 66)), Error);
@@ -516,8 +542,10 @@ TEST(MotionExport, BvhReplaysGoldenJoints) {
     BvhOptions tpose;
     tpose.fit_branch_rest_to_motion = false;
     const double e_tpose = max_err(bvh_fk(parse_bvh(joints_to_bvh(J, tpose))), J);
-    std::printf("[ motion  ] %s BVH replay max error: fitted branch rest %.3g m, plain T-pose rest %.3g m\n", clip,
-                e_fit, e_tpose);
+    std::printf(
+        "[ motion  ] %s BVH replay max error: fitted branch rest %.3g m, plain T-pose rest %.3g "
+        "m\n",
+        clip, e_fit, e_tpose);
     EXPECT_LT(e_fit, 1e-3) << clip;
   }
 }

@@ -21,7 +21,9 @@ namespace {
 
 constexpr double kTol = 1e-8;  // normalised squared error ||a-b||^2 / ||b||^2
 
-std::string fixture_path(const std::string& name) { return std::string(MOTIONCLR_FIXTURE_DIR) + "/" + name; }
+std::string fixture_path(const std::string& name) {
+  return std::string(MOTIONCLR_FIXTURE_DIR) + "/" + name;
+}
 
 bool file_exists(const std::string& p) { return std::ifstream(p).good(); }
 
@@ -38,7 +40,8 @@ class OpsFixture : public ::testing::Test {
   void SetUp() override {
     if (!st_)
       FAIL() << "missing fixture " << fixture_path("ops.safetensors")
-             << "; run `python tests/fixtures/generate_all.py --out <build>/fixtures` (for this build: --out "
+             << "; run `python tests/fixtures/generate_all.py --out <build>/fixtures` (for this "
+                "build: --out "
              << MOTIONCLR_FIXTURE_DIR << ")";
   }
   // A tensor as [rows, cols]; 1-D tensors become one row.
@@ -86,13 +89,14 @@ TEST_F(OpsFixture, Linear) {
 
 TEST_F(OpsFixture, Conv1d) {
   ThreadPool pool(2);
-  for (const char* name : {"conv1d.k5", "conv1d.k5_wide", "conv1d.down", "conv1d.k1", "conv1d.k4s3"}) {
+  for (const char* name :
+       {"conv1d.k5", "conv1d.k5_wide", "conv1d.down", "conv1d.k1", "conv1d.k4s3"}) {
     const auto c = cases()[name];
     const std::string n = name;
     const TensorInfo& wi = st_->info(n + ".w");
     std::vector<float> w = raw(n + ".w"), b = raw(n + ".b");
-    Mat y = ops::conv1d(mat(n + ".x"), w.data(), wi.shape[0], static_cast<int>(wi.shape[2]), b.data(),
-                        c["stride"].get<int>(), c["padding"].get<int>(), &pool);
+    Mat y = ops::conv1d(mat(n + ".x"), w.data(), wi.shape[0], static_cast<int>(wi.shape[2]),
+                        b.data(), c["stride"].get<int>(), c["padding"].get<int>(), &pool);
     expect_close(y, mat(n + ".y"), n);
   }
 }
@@ -103,17 +107,20 @@ TEST_F(OpsFixture, ConvTranspose1d) {
     const std::string n = name;
     const TensorInfo& wi = st_->info(n + ".w");
     std::vector<float> w = raw(n + ".w"), b = raw(n + ".b");
-    Mat y = ops::conv_transpose1d(mat(n + ".x"), w.data(), wi.shape[1], static_cast<int>(wi.shape[2]), b.data(),
-                                  c["stride"].get<int>(), c["padding"].get<int>());
+    Mat y =
+        ops::conv_transpose1d(mat(n + ".x"), w.data(), wi.shape[1], static_cast<int>(wi.shape[2]),
+                              b.data(), c["stride"].get<int>(), c["padding"].get<int>());
     expect_close(y, mat(n + ".y"), n);
   }
 }
 
 TEST_F(OpsFixture, Norms) {
-  expect_close(ops::group_norm_frames(mat("group_norm.x"), 8, vec("group_norm.gamma"), vec("group_norm.beta")),
+  expect_close(ops::group_norm_frames(mat("group_norm.x"), 8, vec("group_norm.gamma"),
+                                      vec("group_norm.beta")),
                mat("group_norm.y"), "group_norm (per frame)");
-  expect_close(ops::layer_norm(mat("layer_norm.x"), vec("layer_norm.gamma"), vec("layer_norm.beta")),
-               mat("layer_norm.y"), "layer_norm");
+  expect_close(
+      ops::layer_norm(mat("layer_norm.x"), vec("layer_norm.gamma"), vec("layer_norm.beta")),
+      mat("layer_norm.y"), "layer_norm");
 }
 
 TEST_F(OpsFixture, Activations) {
@@ -127,20 +134,22 @@ TEST_F(OpsFixture, Activations) {
 
 TEST_F(OpsFixture, Attention) {
   const int heads = cases()["attention"]["heads"].get<int>();
-  expect_close(ops::attention(mat("attention.q"), mat("attention.k"), mat("attention.v"), heads), mat("attention.y"),
-               "attention (8 heads)");
+  expect_close(ops::attention(mat("attention.q"), mat("attention.k"), mat("attention.v"), heads),
+               mat("attention.y"), "attention (8 heads)");
 }
 
 TEST_F(OpsFixture, TimestepTable) {
   const auto c = cases()["timestep"];
-  expect_close(ops::timestep_table(c["len"].get<int>(), c["dim"].get<int>()), mat("timestep.pe"), "timestep table");
+  expect_close(ops::timestep_table(c["len"].get<int>(), c["dim"].get<int>()), mat("timestep.pe"),
+               "timestep table");
 }
 
 // ---- GEMM contracts (no fixture needed) ----
 
 // Plain double loops (an Eigen double product would do too, but this keeps the test independent
 // of the library's own GEMM paths).
-Mat reference_product(const Mat& a, const Mat& w, const Vec* bias, const Mat* c0, Mat* magnitude = nullptr) {
+Mat reference_product(const Mat& a, const Mat& w, const Vec* bias, const Mat* c0,
+                      Mat* magnitude = nullptr) {
   Mat r(a.rows(), w.rows());
   if (magnitude) magnitude->resize(a.rows(), w.rows());
   for (int64_t i = 0; i < a.rows(); ++i)
@@ -163,7 +172,8 @@ Mat reference_product(const Mat& a, const Mat& w, const Vec* bias, const Mat* c0
 double product_error(const Mat& got, const Mat& a, const Mat& w, const Vec* bias, const Mat* c0) {
   Mat mag;
   const Mat want = reference_product(a, w, bias, c0, &mag);
-  return (got.cast<double>() - want.cast<double>()).squaredNorm() / mag.cast<double>().squaredNorm();
+  return (got.cast<double>() - want.cast<double>()).squaredNorm() /
+         mag.cast<double>().squaredNorm();
 }
 
 TEST(OpsGemm, ShapesAndModes) {
@@ -186,7 +196,8 @@ TEST(OpsGemm, ShapesAndModes) {
         ASSERT_LE(product_error(y, a, w, &b, nullptr), 1e-12) << m << "x" << n << "x" << k;
         Mat acc = c0;
         gemm(GemmA::matrix(a.data(), m, k, k), pw, b.data(), acc.data(), n, true, &pool);
-        ASSERT_LE(product_error(acc, a, w, &b, &c0), 1e-12) << "accumulate " << m << "x" << n << "x" << k;
+        ASSERT_LE(product_error(acc, a, w, &b, &c0), 1e-12)
+            << "accumulate " << m << "x" << n << "x" << k;
         Mat nob(m, n);
         gemm(GemmA::matrix(a.data(), m, k, k), pw, nullptr, nob.data(), n, false, nullptr);
         ASSERT_LE(product_error(nob, a, w, nullptr, nullptr), 1e-12);
@@ -227,7 +238,8 @@ TEST(OpsGemm, StackedConvSegmentsAreIndependent) {
   ops::conv1d(x.data(), 2, T, C, C, pw, 5, 1, 2, nullptr, both.data(), O, false, nullptr);
   for (int s = 0; s < 2; ++s) {
     Mat one(T, O);
-    ops::conv1d(x.data() + s * T * C, 1, T, C, C, pw, 5, 1, 2, nullptr, one.data(), O, false, nullptr);
+    ops::conv1d(x.data() + s * T * C, 1, T, C, C, pw, 5, 1, 2, nullptr, one.data(), O, false,
+                nullptr);
     EXPECT_TRUE(same_bits(one, both.middleRows(s * T, T)));
   }
 }
@@ -249,17 +261,38 @@ TEST(OpsThreadPool, CoversEveryIndexOnce) {
   }
 }
 
+TEST(OpsThreadPool, ManyShortJobsOfVaryingWidth) {
+  // Jobs that need fewer workers than the pool has, back to back: a worker skipped by one job
+  // must neither run nor miss the next one.
+  ThreadPool pool(4);
+  std::vector<int64_t> sums(5000);
+  for (size_t j = 0; j < sums.size(); ++j) {
+    const int64_t n = static_cast<int64_t>(j % 7);
+    std::atomic<int64_t> s{0};
+    pool.parallel_for(0, n, [&](int64_t a, int64_t b, int) {
+      for (int64_t i = a; i < b; ++i) s += i + 1;
+    });
+    sums[j] = s.load();
+  }
+  for (size_t j = 0; j < sums.size(); ++j) {
+    const int64_t n = static_cast<int64_t>(j % 7);
+    ASSERT_EQ(sums[j], n * (n + 1) / 2) << "job " << j;
+  }
+}
+
 TEST(OpsThreadPool, NestedCallsRunInlineAndErrorsPropagate) {
   ThreadPool pool(3);
   std::atomic<int> total{0};
   pool.parallel_for(0, 6, [&](int64_t a, int64_t b, int) {
     for (int64_t i = a; i < b; ++i)
-      pool.parallel_for(0, 10, [&](int64_t c, int64_t d, int) { total += static_cast<int>(d - c); });
+      pool.parallel_for(0, 10,
+                        [&](int64_t c, int64_t d, int) { total += static_cast<int>(d - c); });
   });
   EXPECT_EQ(total.load(), 60);
-  EXPECT_THROW(pool.parallel_for(0, 8, [](int64_t a, int64_t, int) {
-    if (a > 0) throw std::runtime_error("task failed");
-  }),
+  EXPECT_THROW(pool.parallel_for(0, 8,
+                                 [](int64_t a, int64_t, int) {
+                                   if (a > 0) throw std::runtime_error("task failed");
+                                 }),
                std::runtime_error);
   // The pool is still usable afterwards.
   std::atomic<int> after{0};

@@ -35,22 +35,22 @@ enum class AttentionKind { Self, Cross };
 
 // One attention row, i.e. one sequence the layer attends over.
 struct AttentionRow {
-  int batch_row = 0;         // index in the forward's batch (under CFG: 0..B-1 cond, B..2B-1 uncond)
-  int source = 0;            // input row it was made from (under CFG: batch_row % B; else batch_row)
+  int batch_row = 0;  // index in the forward's batch (under CFG: 0..B-1 cond, B..2B-1 uncond)
+  int source = 0;     // input row it was made from (under CFG: batch_row % B; else batch_row)
   bool conditional = false;  // true when the row gets the text condition (cross-attention runs)
 };
 
 struct AttentionContext {
-  int step = -1;        // caller-supplied denoising step index (ForwardOptions::step), -1 if unset
-  int layer = 0;        // CLR block index 0..num_layers-1 in forward order (spec 1.2)
+  int step = -1;  // caller-supplied denoising step index (ForwardOptions::step), -1 if unset
+  int layer = 0;  // CLR block index 0..num_layers-1 in forward order (spec 1.2)
   int num_layers = 0;
   AttentionKind kind = AttentionKind::Self;
-  int batch_rows = 0;   // rows in the whole forward batch
+  int batch_rows = 0;  // rows in the whole forward batch
   int heads = 0;
   int head_dim = 0;
-  int tq = 0;           // query frames at this layer (padded length / 2^level)
-  int tk = 0;           // keys: tq for self-attention, text tokens for cross-attention
-  int frames = 0;       // padded frame count at the top level of this forward
+  int tq = 0;      // query frames at this layer (padded length / 2^level)
+  int tk = 0;      // keys: tq for self-attention, text tokens for cross-attention
+  int frames = 0;  // padded frame count at the top level of this forward
   // Attention rows in tensor order: self-attention has every batch row, cross-attention only the
   // conditional ones. Index r used by the views below is the position in this list.
   const std::vector<AttentionRow>* rows = nullptr;
@@ -70,11 +70,21 @@ struct AttentionContext {
 // [h*head_dim, (h+1)*head_dim). Values are as the reference computes them (no 1/sqrt(d) scaling).
 class AttentionQKV {
  public:
-  AttentionQKV(float* q, int64_t ldq, float* k, int64_t ldk, float* v, int64_t ldv, int tq, int tk, int width)
+  AttentionQKV(float* q, int64_t ldq, float* k, int64_t ldk, float* v, int64_t ldv, int tq, int tk,
+               int width)
       : q_(q), k_(k), v_(v), ldq_(ldq), ldk_(ldk), ldv_(ldv), tq_(tq), tk_(tk), width_(width) {}
-  AttnMap q(int r) const { return AttnMap(q_ + static_cast<int64_t>(r) * tq_ * ldq_, tq_, width_, Eigen::OuterStride<>(ldq_)); }
-  AttnMap k(int r) const { return AttnMap(k_ + static_cast<int64_t>(r) * tk_ * ldk_, tk_, width_, Eigen::OuterStride<>(ldk_)); }
-  AttnMap v(int r) const { return AttnMap(v_ + static_cast<int64_t>(r) * tk_ * ldv_, tk_, width_, Eigen::OuterStride<>(ldv_)); }
+  AttnMap q(int r) const {
+    return AttnMap(q_ + static_cast<int64_t>(r) * tq_ * ldq_, tq_, width_,
+                   Eigen::OuterStride<>(ldq_));
+  }
+  AttnMap k(int r) const {
+    return AttnMap(k_ + static_cast<int64_t>(r) * tk_ * ldk_, tk_, width_,
+                   Eigen::OuterStride<>(ldk_));
+  }
+  AttnMap v(int r) const {
+    return AttnMap(v_ + static_cast<int64_t>(r) * tk_ * ldv_, tk_, width_,
+                   Eigen::OuterStride<>(ldv_));
+  }
 
  private:
   float *q_, *k_, *v_;

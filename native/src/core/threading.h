@@ -10,10 +10,12 @@
 // A parallel_for issued from inside a task (nested) runs inline on that worker.
 // One pool serves one caller at a time; concurrent runs each own their pool.
 #pragma once
+#include <atomic>
 #include <condition_variable>
 #include <cstdint>
 #include <exception>
 #include <functional>
+#include <memory>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -29,6 +31,8 @@ class ThreadPool {
   ThreadPool& operator=(const ThreadPool&) = delete;
 
   int size() const { return size_; }
+  // True on a thread that is executing a pool task (a parallel_for there would run inline).
+  static bool in_task();
 
   // Task signature: fn(chunk_begin, chunk_end, worker_index). Chunks are contiguous; there are at
   // most min(size(), ceil((end - begin) / grain)) of them. Blocks until all chunks are done.
@@ -48,24 +52,53 @@ class ThreadPool {
   void worker_loop(int index);
   void run_chunk(int index);
 
+  // One mailbox per worker: the caller bumps the ticket of each worker a job needs, so workers a
+  // job does not use are neither woken nor allowed to read a job that is being replaced.
+  struct alignas(64) Slot {
+    std::atomic<uint64_t> ticket{0};
+  };
+
   int size_ = 1;
   std::vector<std::thread> threads_;
+  std::unique_ptr<Slot[]> slots_;
+  uint64_t job_ = 0;  // last ticket issued (caller side)
   std::mutex mutex_;
   std::condition_variable wake_;
   std::condition_variable done_;
-  // Current job, valid while pending_ > 0.
+  // Current job: written by the caller before the tickets, stable until pending_ reaches 0.
   const RangeFn* fn_ = nullptr;
   int64_t begin_ = 0, end_ = 0;
   int chunks_ = 0;
-  uint64_t generation_ = 0;  // bumped per job so sleeping workers notice a new one
-  int pending_ = 0;          // chunks not finished yet (worker 0's included)
-  bool stop_ = false;
+  unsigned fp_mode_ = 0;         // caller's floating-point control state, applied by workers
+  std::atomic<int> pending_{0};  // worker chunks not finished yet
+  std::atomic<int> sleepers_{0};
+  std::atomic<bool> caller_sleeping_{false};
+  std::atomic<bool> stop_{false};
+  std::mutex error_mutex_;
   std::exception_ptr error_;
 };
 
+// Flush-to-zero / denormals-are-zero for the current thread while in scope (x86; elsewhere a
+// no-op). Denormal floats make every FMA that touches them take a microcode assist, which
+// turned whole forward passes several times slower; values that small are far below the
+// model's precision, so the engine runs with them flushed. The previous mode is restored, so the
+// host application's floating-point environment is left as it was.
+// Pool workers adopt the calling thread's mode for each job, so results do not depend on
+// which thread computed what.
+class ScopedFlushDenormals {
+ public:
+  ScopedFlushDenormals();
+  ~ScopedFlushDenormals();
+  ScopedFlushDenormals(const ScopedFlushDenormals&) = delete;
+  ScopedFlushDenormals& operator=(const ScopedFlushDenormals&) = delete;
+
+ private:
+  unsigned saved_ = 0;
+};
+
 // Runs fn over [begin, end) on pool when given (and useful), inline otherwise.
-inline void parallel_for(ThreadPool* pool, int64_t begin, int64_t end, const ThreadPool::RangeFn& fn,
-                         int64_t grain = 1) {
+inline void parallel_for(ThreadPool* pool, int64_t begin, int64_t end,
+                         const ThreadPool::RangeFn& fn, int64_t grain = 1) {
   if (pool && pool->size() > 1 && end - begin > grain) {
     pool->parallel_for(begin, end, fn, grain);
   } else if (end > begin) {

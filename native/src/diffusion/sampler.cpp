@@ -17,9 +17,12 @@ SamplerKind sampler_kind_from_string(const std::string& name) {
 
 const char* to_string(SamplerKind kind) {
   switch (kind) {
-    case SamplerKind::Ddim: return "ddim";
-    case SamplerKind::DpmSolverPP: return "dpmpp";
-    case SamplerKind::DpmSolverPPSde: return "dpmpp-sde";
+    case SamplerKind::Ddim:
+      return "ddim";
+    case SamplerKind::DpmSolverPP:
+      return "dpmpp";
+    case SamplerKind::DpmSolverPPSde:
+      return "dpmpp-sde";
   }
   return "?";
 }
@@ -28,19 +31,22 @@ Sampler::Sampler(SamplerKind kind, int num_steps, uint64_t noise_seed, const Ddp
     : kind_(kind), schedule_(&schedule), seed_(noise_seed), rng_(noise_seed) {
   const int T = schedule.num_train_timesteps;
   if (num_steps < 1 || num_steps > T)
-    throw Error("Sampler: num_steps must be in [1, " + std::to_string(T) + "], got " + std::to_string(num_steps));
+    throw Error("Sampler: num_steps must be in [1, " + std::to_string(T) + "], got " +
+                std::to_string(num_steps));
   timesteps_.resize(static_cast<size_t>(num_steps));
   if (kind == SamplerKind::Ddim) {
     // "leading" spacing: multiples of T // num_steps counted from 0, largest first.
     const int ratio = T / num_steps;
-    for (int i = 0; i < num_steps; ++i) timesteps_[static_cast<size_t>(i)] = static_cast<int64_t>(num_steps - 1 - i) * ratio;
+    for (int i = 0; i < num_steps; ++i)
+      timesteps_[static_cast<size_t>(i)] = static_cast<int64_t>(num_steps - 1 - i) * ratio;
     return;
   }
   // DPM-Solver with Karras sigmas: the sigma range of the train schedule is resampled with
   // rho = 7 and each sigma is mapped back to a (rounded) train timestep for the network.
   std::vector<float> log_sigmas(schedule.sigmas.size());
   for (size_t k = 0; k < log_sigmas.size(); ++k)
-    log_sigmas[k] = static_cast<float>(std::log(static_cast<double>(schedule.sigmas[k])));  // float32 like numpy
+    log_sigmas[k] = static_cast<float>(
+        std::log(static_cast<double>(schedule.sigmas[k])));  // float32 like numpy
   const std::vector<double> ks =
       karras_sigmas(schedule.sigmas.front(), schedule.sigmas.back(), num_steps);
   sigmas_.resize(ks.size() + 1);
@@ -63,19 +69,25 @@ void Sampler::set_noise_seed(uint64_t seed) {
   rng_.reseed(seed);
 }
 
-void Sampler::step(int i, const float* x0_pred, const float* x_t, const float* noise, float* out, size_t n) {
+void Sampler::step(int i, const float* x0_pred, const float* x_t, const float* noise, float* out,
+                   size_t n) {
   const int N = num_steps();
-  if (i < 0 || i >= N) throw Error("Sampler::step: step " + std::to_string(i) + " out of range [0, " + std::to_string(N) + ")");
+  if (i < 0 || i >= N)
+    throw Error("Sampler::step: step " + std::to_string(i) + " out of range [0, " +
+                std::to_string(N) + ")");
   if (i == 0) {
     // Step 0 starts a new run; the RNG keeps going (reset() replays it).
     next_ = 0;
     prev_x0_.clear();
   }
   if (i != next_)
-    throw Error("Sampler::step: steps must be taken in order; expected " + std::to_string(next_) + ", got " + std::to_string(i));
+    throw Error("Sampler::step: steps must be taken in order; expected " + std::to_string(next_) +
+                ", got " + std::to_string(i));
   if (i > 0 && kind_ != SamplerKind::Ddim && prev_x0_.size() != n)
-    throw Error("Sampler::step: buffer length changed from " + std::to_string(prev_x0_.size()) + " to " + std::to_string(n));
-  if (n > 0 && (x0_pred == nullptr || x_t == nullptr || out == nullptr)) throw Error("Sampler::step: null buffer");
+    throw Error("Sampler::step: buffer length changed from " + std::to_string(prev_x0_.size()) +
+                " to " + std::to_string(n));
+  if (n > 0 && (x0_pred == nullptr || x_t == nullptr || out == nullptr))
+    throw Error("Sampler::step: null buffer");
 
   if (kind_ == SamplerKind::Ddim) {
     // DDIM with eta = 0 for an x0 model: recover eps from x_t and x0, then move both to the
@@ -85,7 +97,8 @@ void Sampler::step(int i, const float* x0_pred, const float* x_t, const float* n
     const int64_t t = timesteps_[static_cast<size_t>(i)];
     const int64_t prev = t - T / N;
     const float a_t = schedule_->alphas_cumprod[static_cast<size_t>(t)];
-    const float a_prev = prev >= 0 ? schedule_->alphas_cumprod[static_cast<size_t>(prev)] : 1.0f;  // set_alpha_to_one
+    const float a_prev = prev >= 0 ? schedule_->alphas_cumprod[static_cast<size_t>(prev)]
+                                   : 1.0f;  // set_alpha_to_one
     const double sa_t = std::sqrt(a_t);
     const double sb_t = std::sqrt(1.0f - a_t);
     const double sa_prev = std::sqrt(a_prev);
@@ -157,12 +170,14 @@ void Sampler::step(int i, const float* x0_pred, const float* x_t, const float* n
 
 Mat Sampler::step(int i, const Mat& x0_pred, const Mat& x_t, const Mat* noise) {
   if (x0_pred.rows() != x_t.rows() || x0_pred.cols() != x_t.cols())
-    throw Error("Sampler::step: x0_pred is " + std::to_string(x0_pred.rows()) + "x" + std::to_string(x0_pred.cols()) +
-                " but x_t is " + std::to_string(x_t.rows()) + "x" + std::to_string(x_t.cols()));
+    throw Error("Sampler::step: x0_pred is " + std::to_string(x0_pred.rows()) + "x" +
+                std::to_string(x0_pred.cols()) + " but x_t is " + std::to_string(x_t.rows()) + "x" +
+                std::to_string(x_t.cols()));
   if (noise && (noise->rows() != x_t.rows() || noise->cols() != x_t.cols()))
     throw Error("Sampler::step: noise shape differs from x_t");
   Mat out(x_t.rows(), x_t.cols());
-  step(i, x0_pred.data(), x_t.data(), noise ? noise->data() : nullptr, out.data(), static_cast<size_t>(x_t.size()));
+  step(i, x0_pred.data(), x_t.data(), noise ? noise->data() : nullptr, out.data(),
+       static_cast<size_t>(x_t.size()));
   return out;
 }
 
@@ -173,16 +188,18 @@ NoiseSource noise_from_rng(Rng& rng) {
 NoiseSource noise_from_list(std::vector<std::vector<float>> per_step) {
   return [list = std::move(per_step)](int step, float* out, size_t n) {
     if (step < 0 || static_cast<size_t>(step) >= list.size())
-      throw Error("noise_from_list: no noise for step " + std::to_string(step) + " (have " + std::to_string(list.size()) + ")");
+      throw Error("noise_from_list: no noise for step " + std::to_string(step) + " (have " +
+                  std::to_string(list.size()) + ")");
     const auto& v = list[static_cast<size_t>(step)];
     if (v.size() != n)
-      throw Error("noise_from_list: step " + std::to_string(step) + " has " + std::to_string(v.size()) + " values, need " + std::to_string(n));
+      throw Error("noise_from_list: step " + std::to_string(step) + " has " +
+                  std::to_string(v.size()) + " values, need " + std::to_string(n));
     for (size_t k = 0; k < n; ++k) out[k] = v[k];
   };
 }
 
-void run_sampler(Sampler& sampler, std::vector<float>& x, const X0Model& model, const NoiseSource& noise,
-                 std::vector<std::vector<float>>* trajectory) {
+void run_sampler(Sampler& sampler, std::vector<float>& x, const X0Model& model,
+                 const NoiseSource& noise, std::vector<std::vector<float>>* trajectory) {
   if (!model) throw Error("run_sampler: no model callback");
   sampler.reset();
   const size_t n = x.size();

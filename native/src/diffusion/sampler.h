@@ -70,7 +70,8 @@ class Sampler {
   // otherwise); after the last one the result is the clean sample. noise: n standard normals
   // for dpmpp-sde (nullptr: drawn from rng()), ignored by the deterministic samplers.
   // out may alias x_t or x0_pred.
-  void step(int i, const float* x0_pred, const float* x_t, const float* noise, float* out, size_t n);
+  void step(int i, const float* x0_pred, const float* x_t, const float* noise, float* out,
+            size_t n);
   // Same on matrices of equal shape; returns the new sample.
   Mat step(int i, const Mat& x0_pred, const Mat& x_t, const Mat* noise = nullptr);
 
@@ -82,7 +83,7 @@ class Sampler {
   uint64_t seed_;
   Rng rng_;
   int next_ = 0;
-  std::vector<float> prev_x0_;     // DPM-Solver: x0 prediction of the previous step
+  std::vector<float> prev_x0_;  // DPM-Solver: x0 prediction of the previous step
   std::vector<float> noise_buf_;
 };
 
@@ -99,6 +100,7 @@ NoiseSource noise_from_list(std::vector<std::vector<float>> per_step);
 // Runs every step of `sampler` (after reset()) starting from x = x_T, in place. noise may be
 // empty (the sampler's own RNG is used). If trajectory is given it receives x after each step.
 void run_sampler(Sampler& sampler, std::vector<float>& x, const X0Model& model,
-                 const NoiseSource& noise = {}, std::vector<std::vector<float>>* trajectory = nullptr);
+                 const NoiseSource& noise = {},
+                 std::vector<std::vector<float>>* trajectory = nullptr);
 
 }  // namespace motionclr::diffusion

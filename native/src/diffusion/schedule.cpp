@@ -9,7 +9,8 @@
 namespace motionclr::diffusion {
 
 DdpmSchedule::DdpmSchedule(int n, float beta_start, float beta_end) : num_train_timesteps(n) {
-  if (n < 2) throw Error("DdpmSchedule: num_train_timesteps must be >= 2, got " + std::to_string(n));
+  if (n < 2)
+    throw Error("DdpmSchedule: num_train_timesteps must be >= 2, got " + std::to_string(n));
   if (!(beta_start > 0.0f) || !(beta_end < 1.0f) || !(beta_start <= beta_end))
     throw Error("DdpmSchedule: need 0 < beta_start <= beta_end < 1");
   betas.resize(static_cast<size_t>(n));
@@ -49,7 +50,8 @@ std::vector<double> karras_sigmas(double sigma_min, double sigma_max, int num_st
   // numpy.linspace(0, 1, n): i * (1 / (n - 1)), with the last value forced to exactly 1.
   const double ramp_step = num_steps > 1 ? 1.0 / static_cast<double>(num_steps - 1) : 0.0;
   for (int i = 0; i < num_steps; ++i) {
-    const double ramp = (num_steps > 1 && i == num_steps - 1) ? 1.0 : static_cast<double>(i) * ramp_step;
+    const double ramp =
+        (num_steps > 1 && i == num_steps - 1) ? 1.0 : static_cast<double>(i) * ramp_step;
     out[static_cast<size_t>(i)] = std::pow(max_inv_rho + ramp * (min_inv_rho - max_inv_rho), rho);
   }
   return out;

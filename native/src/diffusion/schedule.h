@@ -28,7 +28,8 @@ struct DdpmSchedule {
 
 // Karras et al. (2022) sigmas, rho = 7, from sigma_max down to sigma_min (num_steps values),
 // in double as diffusers' _convert_to_karras computes them.
-std::vector<double> karras_sigmas(double sigma_min, double sigma_max, int num_steps, double rho = 7.0);
+std::vector<double> karras_sigmas(double sigma_min, double sigma_max, int num_steps,
+                                  double rho = 7.0);
 
 // Continuous train timestep of a sigma: linear interpolation of log(sigma) between the two
 // neighbouring train steps, as diffusers' _sigma_to_t (log_sigmas are float32 there).

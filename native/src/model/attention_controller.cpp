@@ -35,7 +35,9 @@ bool AttentionCapture::wanted(const AttentionContext& ctx) const {
   return true;
 }
 
-unsigned AttentionCapture::hooks(const AttentionContext& ctx) { return wanted(ctx) ? kHookProbs : kHookNone; }
+unsigned AttentionCapture::hooks(const AttentionContext& ctx) {
+  return wanted(ctx) ? kHookProbs : kHookNone;
+}
 
 void AttentionCapture::on_probs(const AttentionContext& ctx, const AttentionProbs& probs) {
   if (!wanted(ctx)) return;
@@ -45,7 +47,8 @@ void AttentionCapture::on_probs(const AttentionContext& ctx, const AttentionProb
   std::vector<double> acc(n);
   for (int r = 0; r < probs.rows(); ++r) {
     const AttentionRow& row = ctx.row(r);
-    if (!row.conditional && !(ctx.kind == AttentionKind::Self && options_.unconditional_rows)) continue;
+    if (!row.conditional && !(ctx.kind == AttentionKind::Self && options_.unconditional_rows))
+      continue;
     std::fill(acc.begin(), acc.end(), 0.0);
     for (int h = 0; h < probs.heads(); ++h) {
       const float* p = probs.map(r, h).data();
@@ -65,9 +68,11 @@ void AttentionCapture::on_probs(const AttentionContext& ctx, const AttentionProb
   }
 }
 
-const AttentionCapture::Record* AttentionCapture::find(int step, int layer, AttentionKind kind, int batch_row) const {
+const AttentionCapture::Record* AttentionCapture::find(int step, int layer, AttentionKind kind,
+                                                       int batch_row) const {
   for (const Record& r : records_)
-    if (r.step == step && r.layer == layer && r.kind == kind && r.row.batch_row == batch_row) return &r;
+    if (r.step == step && r.layer == layer && r.kind == kind && r.row.batch_row == batch_row)
+      return &r;
   return nullptr;
 }
 

@@ -21,7 +21,8 @@ void read(const nlohmann::json& j, const char* key, T& out) {
   try {
     out = it->get<T>();
   } catch (const nlohmann::json::exception&) {
-    throw Error(std::string("model config: key '") + key + "' has the wrong type (" + it->type_name() + ")");
+    throw Error(std::string("model config: key '") + key + "' has the wrong type (" +
+                it->type_name() + ")");
   }
 }
 
@@ -32,7 +33,8 @@ ModelConfig ModelConfig::from_json(const std::string& text) {
   try {
     j = nlohmann::json::parse(text);
   } catch (const nlohmann::json::exception& e) {
-    throw Error(std::string("model config: metadata 'config' is not valid JSON (") + e.what() + ")");
+    throw Error(std::string("model config: metadata 'config' is not valid JSON (") + e.what() +
+                ")");
   }
   if (!j.is_object()) throw Error("model config: metadata 'config' must be a JSON object");
   ModelConfig c;
@@ -78,10 +80,12 @@ void ModelConfig::validate() const {
   for (int d : dims()) {
     if (d == input_feats) continue;
     need(d % n_groups == 0, "channel width " + std::to_string(d) + " is not divisible by n_groups");
-    need(d % num_heads == 0, "channel width " + std::to_string(d) + " is not divisible by num_heads");
+    need(d % num_heads == 0,
+         "channel width " + std::to_string(d) + " is not divisible by num_heads");
   }
   const int first = base_dim * dim_mults[0];
-  need(first % n_groups == 0 && first % num_heads == 0, "first level width must divide into groups and heads");
+  need(first % n_groups == 0 && first % num_heads == 0,
+       "first level width must divide into groups and heads");
 }
 
 }  // namespace motionclr

@@ -3,7 +3,9 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <functional>
 #include <string>
+#include <utility>
 
 #include "core/threading.h"
 #include "motionclr/error.h"
@@ -59,10 +61,13 @@ class Reader {
 
   std::vector<float> get(const std::string& name, const std::vector<int64_t>& shape) const {
     if (!st_.has(name))
-      throw Error(st_.path() + ": missing tensor '" + name + "' (expected shape " + shape_str(shape) + ")");
+      throw Error(st_.path() + ": missing tensor '" + name + "' (expected shape " +
+                  shape_str(shape) + ")");
     return st_.to_f32(name, shape);
   }
-  Norm norm(const std::string& p, int64_t n) const { return Norm{get(p + ".weight", {n}), get(p + ".bias", {n})}; }
+  Norm norm(const std::string& p, int64_t n) const {
+    return Norm{get(p + ".weight", {n}), get(p + ".bias", {n})};
+  }
   Linear linear(const std::string& p, int64_t out, int64_t in) const {
     Linear l;
     l.w = ops::pack_linear(get(p + ".weight", {out, in}).data(), out, in);
@@ -127,6 +132,7 @@ enum Slot {
 
 struct Workspace::Impl {
   std::vector<Buf> slots;
+  std::vector<std::unique_ptr<Workspace>> parts;  // per thread when rows run in parallel
   float* get(int slot, size_t n) {
     if (slots.size() <= static_cast<size_t>(slot)) slots.resize(static_cast<size_t>(slot) + 1);
     Buf& b = slots[static_cast<size_t>(slot)];
@@ -164,7 +170,8 @@ struct Model::Weights {
     add(time1);
     add(time2);
     for (const auto& b : blocks) {
-      for (const Linear* l : {&b.time, &b.conv1, &b.conv2, &b.res, &b.sa_qkv, &b.ca_q, &b.ca_kv, &b.ffn1, &b.ffn2})
+      for (const Linear* l :
+           {&b.time, &b.conv1, &b.conv2, &b.res, &b.sa_qkv, &b.ca_q, &b.ca_kv, &b.ffn1, &b.ffn2})
         add(*l);
     }
     for (const auto& l : down) add(l);
@@ -178,12 +185,19 @@ struct Model::Weights {
 struct Model::Batch {
   int rows = 0;
   int64_t frames = 0;
-  std::vector<const Mat*> x;       // per row
-  std::vector<int> timesteps;      // per row
-  std::vector<const Mat*> cond;    // per row, null when the row is unconditional
-  std::vector<int> cond_rows;      // ascending
-  std::vector<int> source;         // per row: input row it came from
+  std::vector<const Mat*> x;     // per row
+  std::vector<int> timesteps;    // per row
+  std::vector<const Mat*> cond;  // per row, null when the row is unconditional
+  std::vector<int> cond_rows;    // ascending
+  std::vector<int> source;       // per row: input row it came from
   int64_t tokens = 0;
+  // Rows [pairs, 2*pairs) repeat rows [0, pairs) with the same timesteps (forward_with_cfg);
+  // 0 when not. Until the first attention sub-layer the copies are bit-identical, so the first
+  // block's convolution part runs once for both.
+  int pairs = 0;
+  // Whether the full batch has a conditioned row. The attention sub-layer is skipped only for an
+  // all-unconditional batch, which is a property of the whole batch, not of a slice of its rows.
+  bool any_cond = false;
 };
 
 Model::Model() = default;
@@ -191,12 +205,12 @@ Model::~Model() = default;
 
 size_t Model::weight_bytes() const { return w_ ? w_->bytes() : 0; }
 
-std::unique_ptr<Model> Model::load(const std::string& path) {
+std::unique_ptr<Model> Model::load(const std::string& path, ThreadPool* pool) {
   auto st = SafeTensors::open(path);
-  return load(*st);
+  return load(*st, pool);
 }
 
-std::unique_ptr<Model> Model::load(const SafeTensors& st) {
+std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
   const auto& meta = st.metadata();
   auto fmt = meta.find("format");
   if (fmt == meta.end() || fmt->second != "motionclr")
@@ -218,32 +232,38 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st) {
 
   auto w = std::make_unique<Weights>();
   const int64_t D = c.text_latent_dim;
-  w->embed_text = rd.linear("embed_text", D, c.text_dim);
-  for (int i = 0; i < c.text_layers; ++i) {
-    const std::string p = "textTransEncoder.layers." + std::to_string(i);
-    TextLayer t;
-    // nn.MultiheadAttention keeps q, k, v stacked in in_proj; that is already our GEMM layout.
-    t.in_proj.w = ops::pack_linear(rd.get(p + ".self_attn.in_proj_weight", {3 * D, D}).data(), 3 * D, D);
-    t.in_proj.b = rd.get(p + ".self_attn.in_proj_bias", {3 * D});
-    t.out_proj = rd.linear(p + ".self_attn.out_proj", D, D);
-    t.lin1 = rd.linear(p + ".linear1", c.text_ff, D);
-    t.lin2 = rd.linear(p + ".linear2", D, c.text_ff);
-    t.n1 = rd.norm(p + ".norm1", D);
-    t.n2 = rd.norm(p + ".norm2", D);
-    w->text.push_back(std::move(t));
-  }
-  w->text_ln = rd.norm("text_ln", D);
-
   const int64_t td = c.time_dim;
-  w->pe = ops::timestep_table(c.pe_len, c.time_dim);  // not stored in the file: regenerated
-  w->time1 = rd.linear("unet.time_mlp.1", 4 * td, td);
-  w->time2 = rd.linear("unet.time_mlp.3", td, 4 * td);
-
   const int k = c.kernel_size;
-  auto block = [&](const std::string& p, int64_t cin, int64_t cout) {
-    Block b;
-    b.cin = cin;
-    b.cout = cout;
+  const std::vector<int> dims = c.dims();
+  const int L = c.levels();
+  // Converting and packing ~500 M weights is the cost of a load; the tensors are independent, so
+  // every slot is laid out first and then filled by one job each, in parallel when a pool is given.
+  std::vector<std::function<void()>> jobs;
+  jobs.push_back([&, W = w.get()] { W->embed_text = rd.linear("embed_text", D, c.text_dim); });
+  w->text.resize(static_cast<size_t>(c.text_layers));
+  for (int i = 0; i < c.text_layers; ++i) {
+    jobs.push_back([&, i, t = &w->text[static_cast<size_t>(i)]] {
+      const std::string p = "textTransEncoder.layers." + std::to_string(i);
+      // nn.MultiheadAttention keeps q, k, v stacked in in_proj; that is already our GEMM layout.
+      t->in_proj.w =
+          ops::pack_linear(rd.get(p + ".self_attn.in_proj_weight", {3 * D, D}).data(), 3 * D, D);
+      t->in_proj.b = rd.get(p + ".self_attn.in_proj_bias", {3 * D});
+      t->out_proj = rd.linear(p + ".self_attn.out_proj", D, D);
+      t->lin1 = rd.linear(p + ".linear1", c.text_ff, D);
+      t->lin2 = rd.linear(p + ".linear2", D, c.text_ff);
+      t->n1 = rd.norm(p + ".norm1", D);
+      t->n2 = rd.norm(p + ".norm2", D);
+    });
+  }
+  jobs.push_back([&, W = w.get()] {
+    W->text_ln = rd.norm("text_ln", D);
+    W->pe = ops::timestep_table(c.pe_len, c.time_dim);  // not stored in the file: regenerated
+    W->time1 = rd.linear("unet.time_mlp.1", 4 * td, td);
+    W->time2 = rd.linear("unet.time_mlp.3", td, 4 * td);
+  });
+
+  auto block = [&](Block& b, const std::string& p) {
+    const int64_t cin = b.cin, cout = b.cout;
     b.time = rd.linear(p + ".conv1d.time_mlp.1", 2 * cout, td);
     b.conv1 = rd.conv(p + ".conv1d.blocks.0.block", cout, cin, k);
     b.gn1 = rd.norm(p + ".conv1d.blocks.0.group_norm", cout);
@@ -261,18 +281,18 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st) {
     b.ca_kv = rd.stacked({ca + ".key", ca + ".value"}, cout, D);
     b.ffn1 = rd.linear(p + ".ffn.linear1", 4 * cout, cout);
     b.ffn2 = rd.linear(p + ".ffn.linear2", cout, 4 * cout);
-    return b;
   };
-  const std::vector<int> dims = c.dims();
-  const int L = c.levels();
+  // Block prefixes and widths in forward order.
+  std::vector<std::pair<std::string, std::pair<int64_t, int64_t>>> plan;
   for (int i = 0; i < L; ++i) {
     const std::string p = "unet.downs." + std::to_string(i);
-    w->blocks.push_back(block(p + ".0", dims[i], dims[i + 1]));
-    w->blocks.push_back(block(p + ".1", dims[i + 1], dims[i + 1]));
-    w->down.push_back(rd.conv(p + ".2.conv", dims[i + 1], dims[i + 1], 3));
+    plan.push_back({p + ".0", {dims[i], dims[i + 1]}});
+    plan.push_back({p + ".1", {dims[i + 1], dims[i + 1]}});
   }
-  w->blocks.push_back(block("unet.mid_block1", dims[L], dims[L]));
-  w->blocks.push_back(block("unet.mid_block2", dims[L], dims[L]));
+  plan.push_back({"unet.mid_block1", {dims[L], dims[L]}});
+  plan.push_back({"unet.mid_block2", {dims[L], dims[L]}});
+  w->down.resize(static_cast<size_t>(L));
+  w->up.resize(static_cast<size_t>(L));
   for (int i = 0; i < L; ++i) {
     // Mirrors down level L-1-i; the reference keeps the hidden width where the pair's input is
     // the feature width (compared by value, reproduced as is).
@@ -280,13 +300,31 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st) {
     const int64_t cin = dims[lvl], cout = dims[lvl + 1];
     const int64_t target = cin == dims[0] ? cout : cin;
     const std::string p = "unet.ups." + std::to_string(i);
-    w->up.push_back(rd.conv_transpose(p + ".0.conv", cout, cout, 4));
     w->up_width.push_back(cout);
-    w->blocks.push_back(block(p + ".1", 2 * cout, target));
-    w->blocks.push_back(block(p + ".2", target, target));
+    plan.push_back({p + ".1", {2 * cout, target}});
+    plan.push_back({p + ".2", {target, target}});
+    jobs.push_back([&, p, cout, u = &w->up[static_cast<size_t>(i)]] {
+      *u = rd.conv_transpose(p + ".0.conv", cout, cout, 4);
+    });
+    const int64_t dw = dims[i + 1];
+    jobs.push_back([&, i, dw, d = &w->down[static_cast<size_t>(i)]] {
+      *d = rd.conv("unet.downs." + std::to_string(i) + ".2.conv", dw, dw, 3);
+    });
+  }
+  w->blocks.resize(plan.size());
+  for (size_t j = 0; j < plan.size(); ++j) {
+    Block& b = w->blocks[j];
+    b.cin = plan[j].second.first;
+    b.cout = plan[j].second.second;
+    jobs.push_back([&, j, bp = &b] { block(*bp, plan[j].first); });
   }
   w->final_in = w->blocks.back().cout;
-  w->final_conv = rd.conv("unet.final_conv", c.input_feats, w->final_in, 1);
+  jobs.push_back([&, W = w.get()] {
+    W->final_conv = rd.conv("unet.final_conv", c.input_feats, W->final_in, 1);
+  });
+  parallel_for(pool, 0, static_cast<int64_t>(jobs.size()), [&](int64_t a, int64_t b, int) {
+    for (int64_t j = a; j < b; ++j) jobs[static_cast<size_t>(j)]();
+  });
   m->w_ = std::move(w);
   return m;
 }
@@ -295,10 +333,11 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st) {
 // Text head
 
 Mat Model::encode_text(const Mat& features, ThreadPool* pool) const {
+  ScopedFlushDenormals flush;
   const ModelConfig& c = config_;
   if (features.cols() != c.text_dim)
-    throw Error("encode_text: token features have " + std::to_string(features.cols()) + " channels, the model expects " +
-                std::to_string(c.text_dim));
+    throw Error("encode_text: token features have " + std::to_string(features.cols()) +
+                " channels, the model expects " + std::to_string(c.text_dim));
   if (features.rows() < 1) throw Error("encode_text: no tokens");
   const int64_t n = features.rows();
   const int64_t D = c.text_latent_dim;
@@ -307,7 +346,8 @@ Mat Model::encode_text(const Mat& features, ThreadPool* pool) const {
   const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
   const Weights& w = *w_;
   Mat x(n, D);
-  ops::linear(features.data(), n, features.cols(), w.embed_text.w, w.embed_text.bias(), x.data(), D, false, pool);
+  ops::linear(features.data(), n, features.cols(), w.embed_text.w, w.embed_text.bias(), x.data(), D,
+              false, pool);
   Mat qkv(n, 3 * D), att(n, D), hidden(n, c.text_ff);
   std::vector<float> probs(static_cast<size_t>(heads * n * n));
   for (const TextLayer& t : w.text) {
@@ -316,20 +356,23 @@ Mat Model::encode_text(const Mat& features, ThreadPool* pool) const {
     parallel_for(pool, 0, heads, [&](int64_t h0, int64_t h1, int) {
       for (int64_t h = h0; h < h1; ++h) {
         float* p = probs.data() + h * n * n;
-        ops::head_probs(qkv.data() + h * dh, 3 * D, qkv.data() + D + h * dh, 3 * D, static_cast<int>(n),
-                        static_cast<int>(n), dh, scale, p);
-        ops::head_apply(p, qkv.data() + 2 * D + h * dh, 3 * D, static_cast<int>(n), static_cast<int>(n), dh,
-                        att.data() + h * dh, D, false);
+        ops::head_probs(qkv.data() + h * dh, 3 * D, qkv.data() + D + h * dh, 3 * D,
+                        static_cast<int>(n), static_cast<int>(n), dh, scale, p);
+        ops::head_apply(p, qkv.data() + 2 * D + h * dh, 3 * D, static_cast<int>(n),
+                        static_cast<int>(n), dh, att.data() + h * dh, D, false);
       }
     });
     ops::linear(att.data(), n, D, t.out_proj.w, t.out_proj.bias(), x.data(), D, true, pool);
-    ops::layer_norm(x.data(), n, D, D, t.n1.g.data(), t.n1.b.data(), ops::kNormEps, x.data(), D, pool);
+    ops::layer_norm(x.data(), n, D, D, t.n1.g.data(), t.n1.b.data(), ops::kNormEps, x.data(), D,
+                    pool);
     ops::linear(x.data(), n, D, t.lin1.w, t.lin1.bias(), hidden.data(), c.text_ff, false, pool);
     ops::gelu_inplace(hidden.data(), hidden.size());
     ops::linear(hidden.data(), n, c.text_ff, t.lin2.w, t.lin2.bias(), x.data(), D, true, pool);
-    ops::layer_norm(x.data(), n, D, D, t.n2.g.data(), t.n2.b.data(), ops::kNormEps, x.data(), D, pool);
+    ops::layer_norm(x.data(), n, D, D, t.n2.g.data(), t.n2.b.data(), ops::kNormEps, x.data(), D,
+                    pool);
   }
-  ops::layer_norm(x.data(), n, D, D, w.text_ln.g.data(), w.text_ln.b.data(), ops::kNormEps, x.data(), D, pool);
+  ops::layer_norm(x.data(), n, D, D, w.text_ln.g.data(), w.text_ln.b.data(), ops::kNormEps,
+                  x.data(), D, pool);
   return x;
 }
 
@@ -353,21 +396,24 @@ struct Pass {
   int unique_t = 0;
   const float* mish_temb = nullptr;  // [unique_t, time_dim]
   const float* text = nullptr;       // [cond rows * tokens, text_latent_dim]
+  int pairs = 0;                     // Batch::pairs
+  bool any_cond = false;             // Batch::any_cond
   // scratch
   float *h1, *normed, *qkv, *ffn, *cross_q, *text_normed, *cross_kv, *probs, *film;
 };
 
 // Attention over every attention row and head, with the controller hooks in between.
 // q/k/v of row r start at q + r*tq*ldq (etc.); the output of row r is added to out[r].
-void attend(const Pass& ps, AttentionContext& ctx, float* q, int64_t ldq, float* k, int64_t ldk, float* v, int64_t ldv,
-            const std::vector<float*>& out, int64_t ldo) {
+void attend(const Pass& ps, AttentionContext& ctx, float* q, int64_t ldq, float* k, int64_t ldk,
+            float* v, int64_t ldv, const std::vector<float*>& out, int64_t ldo) {
   const int R = ctx.num_rows();
   const int H = ctx.heads;
   const int d = ctx.head_dim;
   const int tq = ctx.tq;
   const int tk = ctx.tk;
   const unsigned hooks = ps.controller ? ps.controller->hooks(ctx) : kHookNone;
-  if (hooks & kHookQKV) ps.controller->on_qkv(ctx, AttentionQKV(q, ldq, k, ldk, v, ldv, tq, tk, H * d));
+  if (hooks & kHookQKV)
+    ps.controller->on_qkv(ctx, AttentionQKV(q, ldq, k, ldk, v, ldv, tq, tk, H * d));
   const float scale = 1.0f / std::sqrt(static_cast<float>(d));
   const int64_t map = static_cast<int64_t>(tq) * tk;
   // Both paths use the same buffers, kernels and addresses, so a hook that leaves the
@@ -379,8 +425,8 @@ void attend(const Pass& ps, AttentionContext& ctx, float* q, int64_t ldq, float*
   };
   auto apply_task = [&](int64_t task) {
     const int64_t r = task / H, h = task % H;
-    ops::head_apply(ps.probs + task * map, v + r * tk * ldv + h * d, ldv, tq, tk, d, out[static_cast<size_t>(r)] + h * d,
-                    ldo, true);
+    ops::head_apply(ps.probs + task * map, v + r * tk * ldv + h * d, ldv, tq, tk, d,
+                    out[static_cast<size_t>(r)] + h * d, ldo, true);
   };
   const int64_t tasks = static_cast<int64_t>(R) * H;
   if (hooks & kHookProbs) {
@@ -402,17 +448,22 @@ void attend(const Pass& ps, AttentionContext& ctx, float* q, int64_t ldq, float*
 }
 
 void add_inplace(float* y, const float* x, int64_t n, ThreadPool* pool) {
-  parallel_for(pool, 0, n, [&](int64_t a, int64_t b, int) {
-    for (int64_t i = a; i < b; ++i) y[i] += x[i];
-  }, 1 << 15);
+  parallel_for(
+      pool, 0, n,
+      [&](int64_t a, int64_t b, int) {
+        for (int64_t i = a; i < b; ++i) y[i] += x[i];
+      },
+      1 << 15);
 }
 
 void gelu_parallel(float* x, int64_t n, ThreadPool* pool) {
-  parallel_for(pool, 0, n, [&](int64_t a, int64_t b, int) { ops::gelu_inplace(x + a, b - a); }, 1 << 14);
+  parallel_for(
+      pool, 0, n, [&](int64_t a, int64_t b, int) { ops::gelu_inplace(x + a, b - a); }, 1 << 14);
 }
 
 // One CLR block: x [rows*t, cin] (row stride ldx) -> y [rows*t, cout] (contiguous, y != x).
-void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_t ldx, float* y, int64_t t) {
+void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_t ldx, float* y,
+               int64_t t) {
   const ModelConfig& c = *ps.cfg;
   const int R = ps.rows;
   const int64_t C = b.cout;
@@ -420,28 +471,37 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
   const int k = c.kernel_size;
   ThreadPool* pool = ps.pool;
 
-  // (a) Residual temporal block: conv -> GroupNorm -> FiLM -> Mish, conv -> GroupNorm -> Mish, + residual.
-  ops::linear(ps.mish_temb, ps.unique_t, c.time_dim, b.time.w, b.time.bias(), ps.film, 2 * C, false, pool);
-  ops::conv1d(x, R, t, b.cin, ldx, b.conv1.w, k, 1, k / 2, b.conv1.bias(), ps.h1, C, false, pool);
+  // (a) Residual temporal block: conv -> GroupNorm -> FiLM -> Mish, conv -> GroupNorm -> Mish, +
+  // residual. In the first block of a guided batch the unconditional copies equal their conditional
+  // rows up to here: compute the first half and copy it.
+  const int Rconv = (layer == 0 && ps.pairs > 0 && 2 * ps.pairs == R) ? ps.pairs : R;
+  const int64_t Mc = Rconv * t;
+  ops::linear(ps.mish_temb, ps.unique_t, c.time_dim, b.time.w, b.time.bias(), ps.film, 2 * C, false,
+              pool);
+  ops::conv1d(x, Rconv, t, b.cin, ldx, b.conv1.w, k, 1, k / 2, b.conv1.bias(), ps.h1, C, false,
+              pool);
   ops::Film film;
   film.scale = ps.film;
   film.shift = ps.film + C;
   film.ld = 2 * C;
   film.film_of_segment = ps.film_of_row.data();
   film.frames_per_segment = t;
-  ops::group_norm_frames(ps.h1, M, C, C, c.n_groups, b.gn1.g.data(), b.gn1.b.data(), ops::kNormEps, &film, true, pool);
-  ops::conv1d(ps.h1, R, t, C, C, b.conv2.w, k, 1, k / 2, b.conv2.bias(), y, C, false, pool);
-  ops::group_norm_frames(y, M, C, C, c.n_groups, b.gn2.g.data(), b.gn2.b.data(), ops::kNormEps, nullptr, true, pool);
+  ops::group_norm_frames(ps.h1, Mc, C, C, c.n_groups, b.gn1.g.data(), b.gn1.b.data(), ops::kNormEps,
+                         &film, true, pool);
+  ops::conv1d(ps.h1, Rconv, t, C, C, b.conv2.w, k, 1, k / 2, b.conv2.bias(), y, C, false, pool);
+  ops::group_norm_frames(y, Mc, C, C, c.n_groups, b.gn2.g.data(), b.gn2.b.data(), ops::kNormEps,
+                         nullptr, true, pool);
   if (b.has_res) {
-    ops::linear(x, M, ldx, b.res.w, b.res.bias(), y, C, true, pool);
+    ops::linear(x, Mc, ldx, b.res.w, b.res.bias(), y, C, true, pool);
   } else {
     if (ldx != C) throw Error("internal: identity residual needs a contiguous input");
-    add_inplace(y, x, M * C, pool);
+    add_inplace(y, x, Mc * C, pool);
   }
+  if (Rconv < R) std::memcpy(y + Mc * C, y, sizeof(float) * static_cast<size_t>((M - Mc) * C));
 
   // (b) Attention sub-layer, skipped entirely when no row is conditioned.
   const std::vector<int>& cond = *ps.cond_rows;
-  if (!cond.empty()) {
+  if (ps.any_cond) {
     const int H = c.num_heads;
     AttentionContext ctx;
     ctx.step = ps.step;
@@ -454,7 +514,8 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
     std::vector<float*> out;
 
     // Self-attention on every row; q, k, v from one shared LayerNorm, one GEMM.
-    ops::layer_norm(y, M, C, C, b.sa_norm.g.data(), b.sa_norm.b.data(), ops::kNormEps, ps.normed, C, pool);
+    ops::layer_norm(y, M, C, C, b.sa_norm.g.data(), b.sa_norm.b.data(), ops::kNormEps, ps.normed, C,
+                    pool);
     ops::linear(ps.normed, M, C, b.sa_qkv.w, b.sa_qkv.bias(), ps.qkv, 3 * C, false, pool);
     ctx.kind = AttentionKind::Self;
     ctx.tq = ctx.tk = static_cast<int>(t);
@@ -467,12 +528,13 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
     const int64_t D = c.text_latent_dim;
     const int64_t N = ps.tokens;
     for (int i = 0; i < Rc; ++i)
-      ops::layer_norm(y + cond[static_cast<size_t>(i)] * t * C, t, C, C, b.ca_norm.g.data(), b.ca_norm.b.data(),
-                      ops::kNormEps, ps.normed + i * t * C, C, pool);
+      ops::layer_norm(y + cond[static_cast<size_t>(i)] * t * C, t, C, C, b.ca_norm.g.data(),
+                      b.ca_norm.b.data(), ops::kNormEps, ps.normed + i * t * C, C, pool);
     ops::linear(ps.normed, Rc * t, C, b.ca_q.w, b.ca_q.bias(), ps.cross_q, C, false, pool);
-    ops::layer_norm(ps.text, Rc * N, D, D, b.ca_text_norm.g.data(), b.ca_text_norm.b.data(), ops::kNormEps,
-                    ps.text_normed, D, pool);
-    ops::linear(ps.text_normed, Rc * N, D, b.ca_kv.w, b.ca_kv.bias(), ps.cross_kv, 2 * C, false, pool);
+    ops::layer_norm(ps.text, Rc * N, D, D, b.ca_text_norm.g.data(), b.ca_text_norm.b.data(),
+                    ops::kNormEps, ps.text_normed, D, pool);
+    ops::linear(ps.text_normed, Rc * N, D, b.ca_kv.w, b.ca_kv.bias(), ps.cross_kv, 2 * C, false,
+                pool);
     ctx.kind = AttentionKind::Cross;
     ctx.tq = static_cast<int>(t);
     ctx.tk = static_cast<int>(N);
@@ -487,7 +549,6 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
   gelu_parallel(ps.ffn, M * 4 * C, pool);
   ops::linear(ps.ffn, M, 4 * C, b.ffn2.w, b.ffn2.bias(), y, C, true, pool);
 }
-
 
 // Sizes the per-forward scratch (every slot before any pointer is taken: a later resize would
 // move data) and fills the row lists and the stacked text of the conditioned rows.
@@ -519,7 +580,8 @@ int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Mo
   ps.cross_kv = ws.get(kCrossKV, static_cast<size_t>(std::max<int64_t>(1, Rc * N * 2 * cmax)));
   const size_t H = static_cast<size_t>(c.num_heads);
   const size_t tp = static_cast<size_t>(Tp);
-  const size_t probs_n = H * std::max(rows_max * tp, static_cast<size_t>(Rc) * tp * static_cast<size_t>(N));
+  const size_t probs_n =
+      H * std::max(rows_max * tp, static_cast<size_t>(Rc) * tp * static_cast<size_t>(N));
   ps.probs = ws.get(kProbs, std::max<size_t>(1, probs_n));
   ps.film = ws.get(kFilm, static_cast<size_t>(R) * 2 * cm);
   float* text = ws.get(kText, static_cast<size_t>(std::max<int64_t>(1, Rc * N * D)));
@@ -536,12 +598,62 @@ int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Mo
     std::memcpy(text + i * N * D, m.data(), sizeof(float) * static_cast<size_t>(N * D));
   }
   ps.text = text;
+  ps.pairs = batch.pairs;
+  ps.any_cond = batch.any_cond;
   return cmax;
 }
 
 }  // namespace
 
 std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const {
+  ScopedFlushDenormals flush;
+  // Rows are independent except through the attention hooks, and a row's result does not depend
+  // on which rows share its GEMMs. Without a controller, and with at least as many rows as
+  // threads, each thread therefore runs whole rows on its own: one synchronisation per forward
+  // instead of a few per layer, same bits as the batched path.
+  ThreadPool* pool = opt.pool;
+  const int P = pool ? pool->size() : 1;
+  if (P < 2 || opt.controller || batch.rows < P || ThreadPool::in_task())
+    return run_rows(batch, opt);
+  Workspace local;
+  Workspace::Impl& ws = (opt.workspace ? *opt.workspace : local).impl();
+  if (ws.parts.size() < static_cast<size_t>(P)) ws.parts.resize(static_cast<size_t>(P));
+  for (auto& p : ws.parts)
+    if (!p) p = std::make_unique<Workspace>();
+  std::vector<Batch> parts(static_cast<size_t>(P));
+  for (int g = 0; g < P; ++g) {
+    Batch& part = parts[static_cast<size_t>(g)];
+    const int r0 = static_cast<int>(ThreadPool::chunk_begin(0, batch.rows, P, g));
+    const int r1 = static_cast<int>(ThreadPool::chunk_begin(0, batch.rows, P, g + 1));
+    part.rows = r1 - r0;
+    part.frames = batch.frames;
+    part.tokens = batch.tokens;
+    part.any_cond = batch.any_cond;
+    for (int r = r0; r < r1; ++r) {
+      const size_t ri = static_cast<size_t>(r);
+      part.x.push_back(batch.x[ri]);
+      part.timesteps.push_back(batch.timesteps[ri]);
+      part.cond.push_back(batch.cond[ri]);
+      part.source.push_back(batch.source[ri]);
+      if (batch.cond[ri]) part.cond_rows.push_back(r - r0);
+    }
+  }
+  std::vector<std::vector<Mat>> outs(static_cast<size_t>(P));
+  pool->parallel_for(0, P, [&](int64_t g0, int64_t g1, int) {
+    for (int64_t g = g0; g < g1; ++g) {
+      ForwardOptions o;
+      o.step = opt.step;
+      o.workspace = ws.parts[static_cast<size_t>(g)].get();
+      outs[static_cast<size_t>(g)] = run_rows(parts[static_cast<size_t>(g)], o);
+    }
+  });
+  std::vector<Mat> result;
+  for (auto& o : outs)
+    for (auto& m : o) result.push_back(std::move(m));
+  return result;
+}
+
+std::vector<Mat> Model::run_rows(const Batch& batch, const ForwardOptions& opt) const {
   const ModelConfig& c = config_;
   const Weights& w = *w_;
   const int R = batch.rows;
@@ -567,7 +679,8 @@ std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const
   std::vector<float*> skip(static_cast<size_t>(L));
   for (int l = 0; l < L; ++l)
     skip[static_cast<size_t>(l)] =
-        ws.get(kSkip0 + l, static_cast<size_t>(R) * static_cast<size_t>(Tp >> l) * static_cast<size_t>(dims[l + 1]));
+        ws.get(kSkip0 + l, static_cast<size_t>(R) * static_cast<size_t>(Tp >> l) *
+                               static_cast<size_t>(dims[l + 1]));
   float* out = ws.get(kOut, static_cast<size_t>(R * T * F));
 
   // Timestep embedding, once per distinct timestep (CFG rows share theirs).
@@ -583,7 +696,9 @@ std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const
   float* time_in = ws.get(kTimeIn, static_cast<size_t>(U * td));
   float* time_hidden = ws.get(kTimeHidden, static_cast<size_t>(U * 4 * td));
   float* temb = ws.get(kTemb, static_cast<size_t>(U * td));
-  for (int u = 0; u < U; ++u) std::memcpy(time_in + u * td, w.pe.row(uniq[static_cast<size_t>(u)]).data(), sizeof(float) * td);
+  for (int u = 0; u < U; ++u)
+    std::memcpy(time_in + u * td, w.pe.row(uniq[static_cast<size_t>(u)]).data(),
+                sizeof(float) * td);
   ops::linear(time_in, U, td, w.time1.w, w.time1.bias(), time_hidden, 4 * td, false, pool);
   ops::mish_inplace(time_hidden, U * 4 * td);
   ops::linear(time_hidden, U, 4 * td, w.time2.w, w.time2.bias(), temb, td, false, pool);
@@ -594,7 +709,8 @@ std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const
   // Input, zero-padded on the right to Tp frames: [R*Tp, F].
   for (int r = 0; r < R; ++r) {
     float* dst = act_a + static_cast<int64_t>(r) * Tp * F;
-    std::memcpy(dst, batch.x[static_cast<size_t>(r)]->data(), sizeof(float) * static_cast<size_t>(T * F));
+    std::memcpy(dst, batch.x[static_cast<size_t>(r)]->data(),
+                sizeof(float) * static_cast<size_t>(T * F));
     std::fill(dst + T * F, dst + Tp * F, 0.0f);
   }
 
@@ -629,12 +745,17 @@ std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const
     const Linear& up = w.up[static_cast<size_t>(i)];
     const int64_t t_up = ops::conv_transpose1d_out_len(t, 4, 2, 1);
     // torch.cat([upsampled, skip], dim=channels): upsample writes the left half directly.
-    ops::conv_transpose1d(cur, R, t, width, up.w, 4, 2, 1, up.bias(), concat, 2 * cu, up_scratch, pool);
+    ops::conv_transpose1d(cur, R, t, width, up.w, 4, 2, 1, up.bias(), concat, 2 * cu, up_scratch,
+                          pool);
     const float* s = skip[static_cast<size_t>(lvl)];
-    parallel_for(pool, 0, R * t_up, [&](int64_t a, int64_t e, int) {
-      for (int64_t r = a; r < e; ++r)
-        std::memcpy(concat + r * 2 * cu + cu, s + r * cu, sizeof(float) * static_cast<size_t>(cu));
-    }, 64);
+    parallel_for(
+        pool, 0, R * t_up,
+        [&](int64_t a, int64_t e, int) {
+          for (int64_t r = a; r < e; ++r)
+            std::memcpy(concat + r * 2 * cu + cu, s + r * cu,
+                        sizeof(float) * static_cast<size_t>(cu));
+        },
+        64);
     t = t_up;
     const Block& b1 = w.blocks[static_cast<size_t>(layer)];
     clr_block(ps, b1, layer, concat, 2 * cu, other, t);
@@ -658,21 +779,25 @@ std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const
 
   std::vector<Mat> result;
   result.reserve(static_cast<size_t>(R));
-  for (int r = 0; r < R; ++r) result.push_back(ConstMatMap(out + static_cast<int64_t>(r) * T * F, T, F));
+  for (int r = 0; r < R; ++r)
+    result.push_back(ConstMatMap(out + static_cast<int64_t>(r) * T * F, T, F));
   return result;
 }
 
 namespace {
 
-void check_rows(const ModelConfig& c, const std::vector<Mat>& x, const std::vector<int>& timesteps, const char* fn) {
+void check_rows(const ModelConfig& c, const std::vector<Mat>& x, const std::vector<int>& timesteps,
+                const char* fn) {
   if (x.empty()) throw Error(std::string(fn) + ": empty batch");
   const int64_t T = x[0].rows();
   for (size_t r = 0; r < x.size(); ++r) {
     if (x[r].cols() != c.input_feats)
-      throw Error(std::string(fn) + ": row " + std::to_string(r) + " has " + std::to_string(x[r].cols()) +
-                  " features, the model expects " + std::to_string(c.input_feats));
+      throw Error(std::string(fn) + ": row " + std::to_string(r) + " has " +
+                  std::to_string(x[r].cols()) + " features, the model expects " +
+                  std::to_string(c.input_feats));
     if (x[r].rows() != T || T < 1)
-      throw Error(std::string(fn) + ": row " + std::to_string(r) + " has " + std::to_string(x[r].rows()) +
+      throw Error(std::string(fn) + ": row " + std::to_string(r) + " has " +
+                  std::to_string(x[r].rows()) +
                   " frames; all rows need the same number (>= 1) of frames");
   }
   if (timesteps.size() != x.size())
@@ -680,16 +805,18 @@ void check_rows(const ModelConfig& c, const std::vector<Mat>& x, const std::vect
                 std::to_string(x.size()) + " rows");
   for (int tv : timesteps)
     if (tv < 0 || tv >= c.pe_len)
-      throw Error(std::string(fn) + ": timestep " + std::to_string(tv) + " outside [0, " + std::to_string(c.pe_len) + ")");
+      throw Error(std::string(fn) + ": timestep " + std::to_string(tv) + " outside [0, " +
+                  std::to_string(c.pe_len) + ")");
 }
 
 int64_t check_cond(const ModelConfig& c, const Mat& m, size_t row, int64_t tokens, const char* fn) {
   if (m.cols() != c.text_latent_dim || m.rows() < 1)
-    throw Error(std::string(fn) + ": cond row " + std::to_string(row) + " has shape [" + std::to_string(m.rows()) +
-                ", " + std::to_string(m.cols()) + "], expected [tokens, " + std::to_string(c.text_latent_dim) + "]");
+    throw Error(std::string(fn) + ": cond row " + std::to_string(row) + " has shape [" +
+                std::to_string(m.rows()) + ", " + std::to_string(m.cols()) +
+                "], expected [tokens, " + std::to_string(c.text_latent_dim) + "]");
   if (tokens >= 0 && m.rows() != tokens)
-    throw Error(std::string(fn) + ": cond rows have different token counts (" + std::to_string(m.rows()) + " vs " +
-                std::to_string(tokens) + ")");
+    throw Error(std::string(fn) + ": cond rows have different token counts (" +
+                std::to_string(m.rows()) + " vs " + std::to_string(tokens) + ")");
   return m.rows();
 }
 
@@ -713,12 +840,14 @@ std::vector<Mat> Model::forward(const std::vector<Mat>& x, const std::vector<int
     if (static_cast<size_t>(ci) >= cond.size())
       throw Error("forward: row " + std::to_string(ci) + " is conditioned but cond has only " +
                   std::to_string(cond.size()) + " entries");
-    tokens = check_cond(config_, cond[static_cast<size_t>(ci)], static_cast<size_t>(ci), tokens, "forward");
+    tokens = check_cond(config_, cond[static_cast<size_t>(ci)], static_cast<size_t>(ci), tokens,
+                        "forward");
     b.cond[static_cast<size_t>(ci)] = &cond[static_cast<size_t>(ci)];
     prev = ci;
   }
   b.tokens = std::max<int64_t>(tokens, 0);
   b.cond_rows = cond_indices;
+  b.any_cond = !cond_indices.empty();
   for (int r = 0; r < b.rows; ++r) {
     b.x.push_back(&x[static_cast<size_t>(r)]);
     b.source.push_back(r);
@@ -727,18 +856,22 @@ std::vector<Mat> Model::forward(const std::vector<Mat>& x, const std::vector<int
 }
 
 std::vector<Mat> Model::forward_block(int layer, const std::vector<Mat>& x, const Mat& temb,
-                                      const std::vector<Mat>& text, const std::vector<int>& cond_indices,
+                                      const std::vector<Mat>& text,
+                                      const std::vector<int>& cond_indices,
                                       const ForwardOptions& options) const {
   const ModelConfig& c = config_;
   if (layer < 0 || layer >= static_cast<int>(w_->blocks.size()))
-    throw Error("forward_block: layer " + std::to_string(layer) + " outside [0, " + std::to_string(w_->blocks.size()) + ")");
+    throw Error("forward_block: layer " + std::to_string(layer) + " outside [0, " +
+                std::to_string(w_->blocks.size()) + ")");
   const Block& blk = w_->blocks[static_cast<size_t>(layer)];
   if (x.empty()) throw Error("forward_block: empty batch");
+  ScopedFlushDenormals flush;
   const int R = static_cast<int>(x.size());
   const int64_t T = x[0].rows();
   for (const Mat& m : x)
     if (m.rows() != T || m.cols() != blk.cin)
-      throw Error("forward_block: every row must be [" + std::to_string(T) + ", " + std::to_string(blk.cin) + "]");
+      throw Error("forward_block: every row must be [" + std::to_string(T) + ", " +
+                  std::to_string(blk.cin) + "]");
   if (temb.rows() != R || temb.cols() != c.time_dim)
     throw Error("forward_block: temb must be [rows, " + std::to_string(c.time_dim) + "]");
   Batch b;
@@ -747,12 +880,15 @@ std::vector<Mat> Model::forward_block(int layer, const std::vector<Mat>& x, cons
   b.cond.assign(x.size(), nullptr);
   int64_t tokens = -1;
   for (int ci : cond_indices) {
-    if (ci < 0 || ci >= R || static_cast<size_t>(ci) >= text.size()) throw Error("forward_block: bad cond index");
-    tokens = check_cond(c, text[static_cast<size_t>(ci)], static_cast<size_t>(ci), tokens, "forward_block");
+    if (ci < 0 || ci >= R || static_cast<size_t>(ci) >= text.size())
+      throw Error("forward_block: bad cond index");
+    tokens = check_cond(c, text[static_cast<size_t>(ci)], static_cast<size_t>(ci), tokens,
+                        "forward_block");
     b.cond[static_cast<size_t>(ci)] = &text[static_cast<size_t>(ci)];
   }
   b.tokens = std::max<int64_t>(tokens, 0);
   b.cond_rows = cond_indices;
+  b.any_cond = !cond_indices.empty();
   for (int r = 0; r < R; ++r) {
     b.x.push_back(&x[static_cast<size_t>(r)]);
     b.source.push_back(r);
@@ -774,18 +910,22 @@ std::vector<Mat> Model::forward_block(int layer, const std::vector<Mat>& x, cons
   return result;
 }
 
-std::vector<Mat> Model::forward_with_cfg(const std::vector<Mat>& x, const std::vector<int>& timesteps,
+std::vector<Mat> Model::forward_with_cfg(const std::vector<Mat>& x,
+                                         const std::vector<int>& timesteps,
                                          const std::vector<Mat>& cond, float scale,
                                          const ForwardOptions& options) const {
   check_rows(config_, x, timesteps, "forward_with_cfg");
   const int B = static_cast<int>(x.size());
   if (cond.size() != x.size())
-    throw Error("forward_with_cfg: " + std::to_string(cond.size()) + " cond entries for " + std::to_string(B) + " rows");
+    throw Error("forward_with_cfg: " + std::to_string(cond.size()) + " cond entries for " +
+                std::to_string(B) + " rows");
   Batch b;
   b.rows = 2 * B;
   b.frames = x[0].rows();
   int64_t tokens = -1;
-  for (int i = 0; i < B; ++i) tokens = check_cond(config_, cond[static_cast<size_t>(i)], static_cast<size_t>(i), tokens, "forward_with_cfg");
+  for (int i = 0; i < B; ++i)
+    tokens = check_cond(config_, cond[static_cast<size_t>(i)], static_cast<size_t>(i), tokens,
+                        "forward_with_cfg");
   b.tokens = tokens;
   for (int r = 0; r < 2 * B; ++r) {
     const size_t src = static_cast<size_t>(r % B);
@@ -795,6 +935,8 @@ std::vector<Mat> Model::forward_with_cfg(const std::vector<Mat>& x, const std::v
     b.source.push_back(r % B);
     if (r < B) b.cond_rows.push_back(r);
   }
+  b.pairs = B;
+  b.any_cond = true;
   std::vector<Mat> out = run(b, options);
   std::vector<Mat> guided;
   guided.reserve(static_cast<size_t>(B));

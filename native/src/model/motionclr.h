@@ -46,16 +46,17 @@ class Workspace {
 struct ForwardOptions {
   ThreadPool* pool = nullptr;                 // null: run on the calling thread only
   AttentionController* controller = nullptr;  // null: no hooks, fused attention
-  int step = -1;                              // reported to the controller as AttentionContext::step
-  Workspace* workspace = nullptr;             // null: a temporary one per call
+  int step = -1;                   // reported to the controller as AttentionContext::step
+  Workspace* workspace = nullptr;  // null: a temporary one per call
 };
 
 class Model {
  public:
-  // Loads an exported file; weights may be F32, F16 or BF16 (computed in float32).
-  // Throws motionclr::Error naming the file and, for tensor problems, the tensor.
-  static std::unique_ptr<Model> load(const std::string& path);
-  static std::unique_ptr<Model> load(const SafeTensors& file);
+  // Loads an exported file; weights may be F32, F16 or BF16 (computed in float32). With a pool,
+  // tensors are converted and packed in parallel. Throws motionclr::Error naming the file and,
+  // for tensor problems, the tensor.
+  static std::unique_ptr<Model> load(const std::string& path, ThreadPool* pool = nullptr);
+  static std::unique_ptr<Model> load(const SafeTensors& file, ThreadPool* pool = nullptr);
   ~Model();
   Model(const Model&) = delete;
   Model& operator=(const Model&) = delete;
@@ -79,8 +80,9 @@ class Model {
   // cond_indices: the conditioned rows, ascending and unique; the others skip cross-attention, and
   // when it is empty the whole attention sub-layer is skipped (reference semantics).
   // Returns the x0 prediction [T, input_feats] per row.
-  std::vector<Mat> forward(const std::vector<Mat>& x, const std::vector<int>& timesteps, const std::vector<Mat>& cond,
-                           const std::vector<int>& cond_indices, const ForwardOptions& options = {}) const;
+  std::vector<Mat> forward(const std::vector<Mat>& x, const std::vector<int>& timesteps,
+                           const std::vector<Mat>& cond, const std::vector<int>& cond_indices,
+                           const ForwardOptions& options = {}) const;
 
   // Classifier-free guidance, as the reference's forward_with_cfg: the batch [x; x] runs with the
   // first half conditioned on cond and the second half unconditioned; returns
@@ -93,8 +95,9 @@ class Model {
   // Diagnostics and tests: runs CLR block `layer` (forward order, 0..num_blocks-1) on its own.
   // x: one [T, block input width] per row; temb: [rows, time_dim], the output of the U-Net's time
   // MLP per row; text and cond_indices as in forward(). Returns [T, block output width] per row.
-  std::vector<Mat> forward_block(int layer, const std::vector<Mat>& x, const Mat& temb, const std::vector<Mat>& text,
-                                 const std::vector<int>& cond_indices, const ForwardOptions& options = {}) const;
+  std::vector<Mat> forward_block(int layer, const std::vector<Mat>& x, const Mat& temb,
+                                 const std::vector<Mat>& text, const std::vector<int>& cond_indices,
+                                 const ForwardOptions& options = {}) const;
 
   struct Weights;  // internal: packed parameters
   struct Batch;    // internal: one forward's rows
@@ -102,6 +105,7 @@ class Model {
  private:
   Model();
   std::vector<Mat> run(const Batch& batch, const ForwardOptions& options) const;
+  std::vector<Mat> run_rows(const Batch& batch, const ForwardOptions& options) const;
 
   ModelConfig config_;
   std::map<std::string, std::string> metadata_;

@@ -22,9 +22,10 @@ constexpr double kPi = 3.14159265358979323846;
 
 void check_joints(const Mat& joints, const char* what) {
   if (joints.cols() != 3 * kNumJoints || joints.rows() < 1)
-    throw Error(std::string(what) + ": joints must be [T, 66] with T >= 1, got [" + std::to_string(joints.rows()) + ", " +
-                std::to_string(joints.cols()) + "]");
-  if (!joints.allFinite()) throw Error(std::string(what) + ": joints contain NaN or infinite values");
+    throw Error(std::string(what) + ": joints must be [T, 66] with T >= 1, got [" +
+                std::to_string(joints.rows()) + ", " + std::to_string(joints.cols()) + "]");
+  if (!joints.allFinite())
+    throw Error(std::string(what) + ": joints contain NaN or infinite values");
 }
 
 void write_text(const std::string& path, const std::string& text) {
@@ -48,7 +49,9 @@ void append_fixed(std::string& out, double v) {
   out += frac;
 }
 
-V3 joint(const Mat& m, Eigen::Index t, int j) { return V3(m(t, 3 * j), m(t, 3 * j + 1), m(t, 3 * j + 2)); }
+V3 joint(const Mat& m, Eigen::Index t, int j) {
+  return V3(m(t, 3 * j), m(t, 3 * j + 1), m(t, 3 * j + 2));
+}
 
 std::array<std::vector<int>, kNumJoints> children_of() {
   std::array<std::vector<int>, kNumJoints> ch;
@@ -76,7 +79,9 @@ V3 euler_zyx(const M3& R) {
   return V3(std::atan2(-R(0, 1), R(1, 1)), y, 0.0);
 }
 
-double unwrap_near(double a, double ref) { return a - 2.0 * kPi * std::round((a - ref) / (2.0 * kPi)); }
+double unwrap_near(double a, double ref) {
+  return a - 2.0 * kPi * std::round((a - ref) / (2.0 * kPi));
+}
 
 // Of the two ZYX solutions (z, y, x) and (z + pi, pi - y, x + pi), each shifted by whole turns,
 // picks the one closest to the previous frame so curves do not jump by 360 degrees.
@@ -86,7 +91,8 @@ V3 continuous_euler(const V3& e, const V3* prev) {
   V3 best;
   double best_d = 1e300;
   for (const V3& c : {e, alt}) {
-    V3 u(unwrap_near(c[0], (*prev)[0]), unwrap_near(c[1], (*prev)[1]), unwrap_near(c[2], (*prev)[2]));
+    V3 u(unwrap_near(c[0], (*prev)[0]), unwrap_near(c[1], (*prev)[1]),
+         unwrap_near(c[2], (*prev)[2]));
     const double d = (u - *prev).squaredNorm();
     if (d < best_d) {
       best_d = d;
@@ -106,21 +112,27 @@ Tensor joints_tensor(const Mat& joints) {
   return t;
 }
 
-void write_joints_npy(const std::string& path, const Mat& joints) { write_npy(path, joints_tensor(joints)); }
+void write_joints_npy(const std::string& path, const Mat& joints) {
+  write_npy(path, joints_tensor(joints));
+}
 
 std::string joints_to_json(const Mat& joints, double fps) {
   check_joints(joints, "joints_to_json");
   // A json type whose numbers are float: nlohmann then prints the shortest text that reads
   // back as the same float (7-9 digits instead of 17), locale-independently.
-  using FJson = nlohmann::basic_json<std::map, std::vector, std::string, bool, std::int64_t, std::uint64_t, float>;
+  using FJson = nlohmann::basic_json<std::map, std::vector, std::string, bool, std::int64_t,
+                                     std::uint64_t, float>;
   FJson frames = FJson::array();
   for (Eigen::Index t = 0; t < joints.rows(); ++t) {
     FJson fr = FJson::array();
-    for (int j = 0; j < kNumJoints; ++j) fr.push_back({joints(t, 3 * j), joints(t, 3 * j + 1), joints(t, 3 * j + 2)});
+    for (int j = 0; j < kNumJoints; ++j)
+      fr.push_back({joints(t, 3 * j), joints(t, 3 * j + 1), joints(t, 3 * j + 2)});
     frames.push_back(std::move(fr));
   }
   FJson doc = FJson::object();
-  doc["fps"] = (fps == std::floor(fps) && std::fabs(fps) < 1e9) ? FJson(static_cast<std::int64_t>(fps)) : FJson(static_cast<float>(fps));
+  doc["fps"] = (fps == std::floor(fps) && std::fabs(fps) < 1e9)
+                   ? FJson(static_cast<std::int64_t>(fps))
+                   : FJson(static_cast<float>(fps));
   doc["joints"] = std::move(frames);
   FJson names = FJson::array(), parents = FJson::array();
   for (int j = 0; j < kNumJoints; ++j) {
@@ -138,13 +150,15 @@ void write_joints_json(const std::string& path, const Mat& joints, double fps) {
 
 std::string joints_to_bvh(const Mat& joints, const BvhOptions& opt) {
   check_joints(joints, "joints_to_bvh");
-  if (!(opt.fps > 0.0) || !std::isfinite(opt.fps)) throw Error("joints_to_bvh: fps must be positive");
+  if (!(opt.fps > 0.0) || !std::isfinite(opt.fps))
+    throw Error("joints_to_bvh: fps must be positive");
   const Eigen::Index T = joints.rows();
   const auto children = children_of();
 
   // Rest offsets (bone = joint minus parent, in the parent's frame at rest).
   std::array<V3, kNumJoints> off;
-  for (int j = 0; j < kNumJoints; ++j) off[j] = V3(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]);
+  for (int j = 0; j < kNumJoints; ++j)
+    off[j] = V3(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]);
   if (opt.fit_branch_rest_to_motion) {
     for (int b = 0; b < kNumJoints; ++b) {
       const auto& ch = children[static_cast<size_t>(b)];
@@ -175,15 +189,17 @@ std::string joints_to_bvh(const Mat& joints, const BvhOptions& opt) {
   std::function<void(int, int)> emit = [&](int j, int depth) {
     const std::string ind(static_cast<size_t>(depth) * 2, ' ');
     order.push_back(j);
-    hier += ind + (j == 0 ? "ROOT " : "JOINT ") + kJointNames[static_cast<size_t>(j)] + "\n" + ind + "{\n";
+    hier += ind + (j == 0 ? "ROOT " : "JOINT ") + kJointNames[static_cast<size_t>(j)] + "\n" + ind +
+            "{\n";
     hier += ind + "  OFFSET ";
     const V3 o = j == 0 ? V3::Zero() : off[j];
     for (int c = 0; c < 3; ++c) {
       append_fixed(hier, o[c]);
       hier += c < 2 ? " " : "\n";
     }
-    hier += ind + (j == 0 ? "  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n"
-                          : "  CHANNELS 3 Zrotation Yrotation Xrotation\n");
+    hier +=
+        ind + (j == 0 ? "  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n"
+                      : "  CHANNELS 3 Zrotation Yrotation Xrotation\n");
     const auto& ch = children[static_cast<size_t>(j)];
     if (ch.empty()) {
       // End Site half a bone further along the rest direction, so importers draw the last bone.

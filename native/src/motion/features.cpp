@@ -18,13 +18,16 @@ using Pose = std::array<V3, kNumJoints>;
 using Rots = std::array<Quat, kNumJoints>;
 
 V3 raw_offset(int j) { return V3(kRawOffsets[j][0], kRawOffsets[j][1], kRawOffsets[j][2]); }
-V3 target_offset(int j) { return V3(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]); }
+V3 target_offset(int j) {
+  return V3(kTargetOffsets[j][0], kTargetOffsets[j][1], kTargetOffsets[j][2]);
+}
 
 std::vector<Pose> to_poses(const Mat& joints) {
   std::vector<Pose> P(static_cast<size_t>(joints.rows()));
   for (Eigen::Index t = 0; t < joints.rows(); ++t)
     for (int j = 0; j < kNumJoints; ++j)
-      P[static_cast<size_t>(t)][j] = V3(joints(t, 3 * j), joints(t, 3 * j + 1), joints(t, 3 * j + 2));
+      P[static_cast<size_t>(t)][j] =
+          V3(joints(t, 3 * j), joints(t, 3 * j + 1), joints(t, 3 * j + 2));
   return P;
 }
 
@@ -45,7 +48,8 @@ std::vector<Rots> inverse_kinematics(const std::vector<Pose>& P, bool smooth_for
   }
   if (smooth_forward) {
     std::vector<double> sm(3 * T);
-    for (int c = 0; c < 3; ++c) gaussian_filter1d_nearest(fwd.data() + c, sm.data() + c, T, 3, 20.0);
+    for (int c = 0; c < 3; ++c)
+      gaussian_filter1d_nearest(fwd.data() + c, sm.data() + c, T, 3, 20.0);
     fwd.swap(sm);
   }
   std::vector<Rots> Q(T);
@@ -93,12 +97,12 @@ void check_finite(const Mat& m, const char* what) {
 
 Mat recover_from_ric(const Mat& f) {
   if (f.cols() != kFeatureDim)
-    throw Error("recover_from_ric: features must be [T, 263], got [" + std::to_string(f.rows()) + ", " +
-                std::to_string(f.cols()) + "]");
+    throw Error("recover_from_ric: features must be [T, 263], got [" + std::to_string(f.rows()) +
+                ", " + std::to_string(f.cols()) + "]");
   const Eigen::Index T = f.rows();
   Mat out(T, 3 * kNumJoints);
-  double angle = 0.0;   // yaw/2, accumulated from the previous frames' feature 0
-  V3 root(0, 0, 0);     // XZ integrated in the world frame
+  double angle = 0.0;  // yaw/2, accumulated from the previous frames' feature 0
+  V3 root(0, 0, 0);    // XZ integrated in the world frame
   for (Eigen::Index t = 0; t < T; ++t) {
     if (t > 0) angle += f(t - 1, kRootYawVel);
     // r_t = (cos a, 0, sin a, 0); its inverse takes facing-frame vectors back to the world.
@@ -121,8 +125,8 @@ Mat recover_from_ric(const Mat& f) {
 
 Mat joints_to_features(const Mat& joints, double feet_threshold) {
   if (joints.cols() != 3 * kNumJoints || joints.rows() < 2)
-    throw Error("joints_to_features: joints must be [T, 66] with T >= 2, got [" + std::to_string(joints.rows()) + ", " +
-                std::to_string(joints.cols()) + "]");
+    throw Error("joints_to_features: joints must be [T, 66] with T >= 2, got [" +
+                std::to_string(joints.rows()) + ", " + std::to_string(joints.cols()) + "]");
   check_finite(joints, "joints_to_features");
   std::vector<Pose> P = to_poses(joints);
   const size_t T = P.size();
@@ -136,7 +140,8 @@ Mat joints_to_features(const Mat& joints, double feet_threshold) {
     // Source offsets are length * raw direction, so their largest |component| is the length.
     const double src_leg = (P[0][5] - P[0][2]).norm() + (P[0][8] - P[0][5]).norm();
     const double tgt_leg = max_abs(tgt[5]) + max_abs(tgt[8]);
-    if (!(src_leg > 0.0)) throw Error("joints_to_features: degenerate skeleton (zero leg length in frame 0)");
+    if (!(src_leg > 0.0))
+      throw Error("joints_to_features: degenerate skeleton (zero leg length in frame 0)");
     const double scale = tgt_leg / src_leg;
     const std::vector<Rots> q = inverse_kinematics(P, false);
     for (size_t t = 0; t < T; ++t) P[t] = forward_kinematics(q[t], P[t][0] * scale, tgt);
@@ -151,7 +156,8 @@ Mat joints_to_features(const Mat& joints, double feet_threshold) {
   //    across vector uses process_file's (r_hip, l_hip) = (2, 1) order: no quirk).
   const Pose init = P[0];
   const V3 origin(init[0].x(), 0.0, init[0].z());
-  V3 across = (init[kFaceRightHip] - init[kFaceLeftHip]) + (init[kFaceRightShoulder] - init[kFaceLeftShoulder]);
+  V3 across = (init[kFaceRightHip] - init[kFaceLeftHip]) +
+              (init[kFaceRightShoulder] - init[kFaceLeftShoulder]);
   across.normalize();
   V3 forward_init = V3::UnitY().cross(across);
   forward_init.normalize();
@@ -166,7 +172,8 @@ Mat joints_to_features(const Mat& joints, double feet_threshold) {
     const auto r = static_cast<Eigen::Index>(t);
     const int feet[4] = {kFootLeft[0], kFootLeft[1], kFootRight[0], kFootRight[1]};
     for (int k = 0; k < 4; ++k)
-      out(r, kContactBegin + k) = (G[t + 1][feet[k]] - G[t][feet[k]]).squaredNorm() < feet_threshold ? 1.0f : 0.0f;
+      out(r, kContactBegin + k) =
+          (G[t + 1][feet[k]] - G[t][feet[k]]).squaredNorm() < feet_threshold ? 1.0f : 0.0f;
   }
   // 5. IK with a smoothed facing direction; the root rotation r_t turns the world into the
   //    body's facing frame.
@@ -216,7 +223,8 @@ Mat joints_matrix(const Tensor& j) {
     for (size_t i = 0; i < j.shape.size(); ++i) s += (i ? ", " : "") + std::to_string(j.shape[i]);
     throw Error("joints must be [T, 22, 3] or [T, 66], got [" + s + "]");
   }
-  if (static_cast<int64_t>(j.data.size()) != j.numel()) throw Error("joints tensor: data size does not match its shape");
+  if (static_cast<int64_t>(j.data.size()) != j.numel())
+    throw Error("joints tensor: data size does not match its shape");
   Mat m(static_cast<Eigen::Index>(j.shape[0]), 3 * kNumJoints);
   std::copy(j.data.begin(), j.data.end(), m.data());
   return m;
@@ -224,7 +232,8 @@ Mat joints_matrix(const Tensor& j) {
 
 Mat features_matrix(const Tensor& f) {
   if (f.shape.size() != 2 || f.shape[1] != kFeatureDim) throw Error("features must be [T, 263]");
-  if (static_cast<int64_t>(f.data.size()) != f.numel()) throw Error("features tensor: data size does not match its shape");
+  if (static_cast<int64_t>(f.data.size()) != f.numel())
+    throw Error("features tensor: data size does not match its shape");
   Mat m(static_cast<Eigen::Index>(f.shape[0]), kFeatureDim);
   std::copy(f.data.begin(), f.data.end(), m.data());
   return m;

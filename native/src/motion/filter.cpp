@@ -25,11 +25,12 @@ std::vector<double> gaussian_kernel1d(double sigma, double truncate) {
   return w;
 }
 
-void gaussian_filter1d_nearest(const double* in, double* out, size_t n, ptrdiff_t stride, double sigma,
-                               double truncate) {
+void gaussian_filter1d_nearest(const double* in, double* out, size_t n, ptrdiff_t stride,
+                               double sigma, double truncate) {
   if (n == 0) return;
   if (!(sigma > 0.0)) {
-    for (size_t i = 0; i < n; ++i) out[static_cast<ptrdiff_t>(i) * stride] = in[static_cast<ptrdiff_t>(i) * stride];
+    for (size_t i = 0; i < n; ++i)
+      out[static_cast<ptrdiff_t>(i) * stride] = in[static_cast<ptrdiff_t>(i) * stride];
     return;
   }
   const std::vector<double> w = gaussian_kernel1d(sigma, truncate);
@@ -39,7 +40,8 @@ void gaussian_filter1d_nearest(const double* in, double* out, size_t n, ptrdiff_
   for (ptrdiff_t i = 0; i <= last; ++i) {
     // Symmetric kernel: centre tap, then mirrored pairs (the order scipy sums them in).
     double acc = at(i) * w[static_cast<size_t>(r)];
-    for (ptrdiff_t k = 1; k <= r; ++k) acc += (at(i - k) + at(i + k)) * w[static_cast<size_t>(r + k)];
+    for (ptrdiff_t k = 1; k <= r; ++k)
+      acc += (at(i - k) + at(i + k)) * w[static_cast<size_t>(r + k)];
     out[i * stride] = acc;
   }
 }
@@ -50,15 +52,19 @@ Mat smooth_over_time(const Mat& x, double sigma, double truncate) {
   Mat out(x.rows(), x.cols());
   std::vector<double> src(T), dst(T);
   for (size_t c = 0; c < C; ++c) {
-    for (size_t t = 0; t < T; ++t) src[t] = x(static_cast<Eigen::Index>(t), static_cast<Eigen::Index>(c));
+    for (size_t t = 0; t < T; ++t)
+      src[t] = x(static_cast<Eigen::Index>(t), static_cast<Eigen::Index>(c));
     gaussian_filter1d_nearest(src.data(), dst.data(), T, 1, sigma, truncate);
-    for (size_t t = 0; t < T; ++t) out(static_cast<Eigen::Index>(t), static_cast<Eigen::Index>(c)) = static_cast<float>(dst[t]);
+    for (size_t t = 0; t < T; ++t)
+      out(static_cast<Eigen::Index>(t), static_cast<Eigen::Index>(c)) = static_cast<float>(dst[t]);
   }
   return out;
 }
 
 void place_on_floor(Mat& joints) {
-  if (joints.cols() % 3 != 0) throw Error("place_on_floor: joints need 3 columns per joint, got " + std::to_string(joints.cols()));
+  if (joints.cols() % 3 != 0)
+    throw Error("place_on_floor: joints need 3 columns per joint, got " +
+                std::to_string(joints.cols()));
   if (joints.size() == 0) return;
   float lo = std::numeric_limits<float>::infinity();
   for (Eigen::Index t = 0; t < joints.rows(); ++t)

@@ -14,8 +14,8 @@ std::vector<double> gaussian_kernel1d(double sigma, double truncate = 4.0);
 // scipy.ndimage.gaussian_filter1d(x, sigma, mode="nearest", truncate) along one strided
 // track of n samples: samples beyond either end repeat the edge value. in and out must not
 // overlap. sigma <= 0 copies.
-void gaussian_filter1d_nearest(const double* in, double* out, size_t n, ptrdiff_t stride, double sigma,
-                               double truncate = 4.0);
+void gaussian_filter1d_nearest(const double* in, double* out, size_t n, ptrdiff_t stride,
+                               double sigma, double truncate = 4.0);
 
 // Smooths every column of a [T, C] matrix over time (rows), mode "nearest". This is
 // MotionCLR's motion_temporal_filter with sigma 1 on joints [T, 22*3].

@@ -64,7 +64,8 @@ class HeaderParser {
       ws();
       if (peek() == ',') ++i_;
     }
-    if (!have_descr || !have_fortran || !have_shape) fail("header lacks one of 'descr', 'fortran_order', 'shape'");
+    if (!have_descr || !have_fortran || !have_shape)
+      fail("header lacks one of 'descr', 'fortran_order', 'shape'");
   }
 
  private:
@@ -73,7 +74,8 @@ class HeaderParser {
   }
   char peek() const { return i_ < s_.size() ? s_[i_] : '\0'; }
   void ws() {
-    while (i_ < s_.size() && (s_[i_] == ' ' || s_[i_] == '\t' || s_[i_] == '\n' || s_[i_] == '\r')) ++i_;
+    while (i_ < s_.size() && (s_[i_] == ' ' || s_[i_] == '\t' || s_[i_] == '\n' || s_[i_] == '\r'))
+      ++i_;
   }
   void expect(char c) {
     if (peek() != c) fail(std::string("expected '") + c + "'");
@@ -149,7 +151,8 @@ std::string encode(const T* data, const std::vector<int64_t>& shape, const char*
   std::string dims;
   for (size_t i = 0; i < shape.size(); ++i) dims += (i ? ", " : "") + std::to_string(shape[i]);
   if (shape.size() == 1) dims += ",";
-  std::string header = std::string("{'descr': '") + descr + "', 'fortran_order': False, 'shape': (" + dims + "), }";
+  std::string header =
+      std::string("{'descr': '") + descr + "', 'fortran_order': False, 'shape': (" + dims + "), }";
   // Pad with spaces so magic + version + length + header (ending in '\n') is a multiple of
   // 64, which numpy requires for memory-mapping alignment.
   const size_t pre = kMagicLen + 2 + 2;
@@ -191,7 +194,8 @@ Tensor NpyArray::to_tensor() const {
 
 NpyArray parse_npy(const void* bytes, size_t size, const std::string& what) {
   const auto* p = static_cast<const unsigned char*>(bytes);
-  if (size < kMagicLen + 4 || std::memcmp(p, kMagic, kMagicLen) != 0) throw Error(what + ": not a .npy file (bad magic)");
+  if (size < kMagicLen + 4 || std::memcmp(p, kMagic, kMagicLen) != 0)
+    throw Error(what + ": not a .npy file (bad magic)");
   const int major = p[6];
   size_t header_len, pre;
   if (major == 1) {
@@ -202,9 +206,11 @@ NpyArray parse_npy(const void* bytes, size_t size, const std::string& what) {
     header_len = read_le(p + 8, 4);
     pre = 12;
   } else {
-    throw Error(what + ": unsupported .npy format version " + std::to_string(major) + "." + std::to_string(p[7]));
+    throw Error(what + ": unsupported .npy format version " + std::to_string(major) + "." +
+                std::to_string(p[7]));
   }
-  if (header_len > kMaxHeader) throw Error(what + ": .npy header length " + std::to_string(header_len) + " is implausible");
+  if (header_len > kMaxHeader)
+    throw Error(what + ": .npy header length " + std::to_string(header_len) + " is implausible");
   if (size < pre + header_len) throw Error(what + ": truncated .npy header");
   const std::string header(reinterpret_cast<const char*>(p + pre), header_len);
 
@@ -219,18 +225,21 @@ NpyArray parse_npy(const void* bytes, size_t size, const std::string& what) {
     item = 8;
     arr.float64 = true;
   } else {
-    throw Error(what + ": dtype '" + descr + "' is not supported (need little-endian float32 '<f4' or float64 '<f8')");
+    throw Error(what + ": dtype '" + descr +
+                "' is not supported (need little-endian float32 '<f4' or float64 '<f8')");
   }
   if (fortran) throw Error(what + ": Fortran-order arrays are not supported (save with C order)");
 
   const size_t avail = size - pre - header_len;
   uint64_t n = 1;
   for (int64_t d : arr.shape) {
-    if (d != 0 && n > avail / static_cast<uint64_t>(d)) throw Error(what + ": shape larger than the file");
+    if (d != 0 && n > avail / static_cast<uint64_t>(d))
+      throw Error(what + ": shape larger than the file");
     n *= static_cast<uint64_t>(d);
   }
   if (n * item != avail)
-    throw Error(what + ": data section has " + std::to_string(avail) + " bytes, shape needs " + std::to_string(n * item));
+    throw Error(what + ": data section has " + std::to_string(avail) + " bytes, shape needs " +
+                std::to_string(n * item));
   arr.data.resize(static_cast<size_t>(n));
   const unsigned char* d = p + pre + header_len;
   const bool swap = !host_little_endian();
@@ -258,8 +267,12 @@ NpyArray read_npy(const std::string& path) {
   return parse_npy(bytes.data(), bytes.size(), path);
 }
 
-std::string npy_bytes(const float* data, const std::vector<int64_t>& shape) { return encode(data, shape, "<f4"); }
-std::string npy_bytes(const double* data, const std::vector<int64_t>& shape) { return encode(data, shape, "<f8"); }
+std::string npy_bytes(const float* data, const std::vector<int64_t>& shape) {
+  return encode(data, shape, "<f4");
+}
+std::string npy_bytes(const double* data, const std::vector<int64_t>& shape) {
+  return encode(data, shape, "<f8");
+}
 
 void write_npy(const std::string& path, const float* data, const std::vector<int64_t>& shape) {
   write_file(path, npy_bytes(data, shape));
@@ -268,7 +281,8 @@ void write_npy(const std::string& path, const double* data, const std::vector<in
   write_file(path, npy_bytes(data, shape));
 }
 void write_npy(const std::string& path, const Tensor& t) {
-  if (static_cast<int64_t>(t.data.size()) != t.numel()) throw Error("write_npy: tensor data size does not match its shape");
+  if (static_cast<int64_t>(t.data.size()) != t.numel())
+    throw Error("write_npy: tensor data size does not match its shape");
   write_npy(path, t.data.data(), t.shape);
 }
 

@@ -17,8 +17,9 @@ struct Quat {
 };
 
 inline Quat qmul(const Quat& a, const Quat& b) {
-  return {a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z, a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
-          a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x, a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w};
+  return {
+      a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z, a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
+      a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x, a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w};
 }
 
 // HumanML3D's qinv is the conjugate (all its quaternions are unit).
@@ -59,9 +60,9 @@ inline M3 qmatrix(const Quat& q) {
   const double r = q.w, i = q.x, j = q.y, k = q.z;
   const double s = 2.0 / (r * r + i * i + j * j + k * k);
   M3 m;
-  m << 1 - s * (j * j + k * k), s * (i * j - k * r), s * (i * k + j * r),
-      s * (i * j + k * r), 1 - s * (i * i + k * k), s * (j * k - i * r),
-      s * (i * k - j * r), s * (j * k + i * r), 1 - s * (i * i + j * j);
+  m << 1 - s * (j * j + k * k), s * (i * j - k * r), s * (i * k + j * r), s * (i * j + k * r),
+      1 - s * (i * i + k * k), s * (j * k - i * r), s * (i * k - j * r), s * (j * k + i * r),
+      1 - s * (i * i + j * j);
   return m;
 }
 

@@ -9,13 +9,13 @@ constexpr int kFeatureDim = 263;  // 4 + 21*3 + 21*6 + 22*3 + 4
 constexpr double kFps = 20.0;
 
 // Feature slices (spec 4.1), as [begin, end) column ranges of a [T, 263] feature matrix.
-constexpr int kRootYawVel = 0;       // 1 value: half the yaw increment, rad/frame
-constexpr int kRootVelXZ = 1;        // 2 values
-constexpr int kRootHeight = 3;       // 1 value
-constexpr int kRicBegin = 4;         // 63 values: joints 1..21, root-relative, facing +Z
-constexpr int kRotBegin = 67;        // 126 values: joints 1..21, continuous 6-D rotations
-constexpr int kVelBegin = 193;       // 66 values: joints 0..21 velocities in the facing frame
-constexpr int kContactBegin = 259;   // 4 values: L ankle, L foot, R ankle, R foot
+constexpr int kRootYawVel = 0;      // 1 value: half the yaw increment, rad/frame
+constexpr int kRootVelXZ = 1;       // 2 values
+constexpr int kRootHeight = 3;      // 1 value
+constexpr int kRicBegin = 4;        // 63 values: joints 1..21, root-relative, facing +Z
+constexpr int kRotBegin = 67;       // 126 values: joints 1..21, continuous 6-D rotations
+constexpr int kVelBegin = 193;      // 66 values: joints 0..21 velocities in the facing frame
+constexpr int kContactBegin = 259;  // 4 values: L ankle, L foot, R ankle, R foot
 
 // SMPL joint names in HumanML3D order.
 extern const std::array<const char*, kNumJoints> kJointNames;

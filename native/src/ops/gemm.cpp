@@ -36,7 +36,7 @@ constexpr int kNV = 2;
 constexpr int kNR = kLanes * kNV;
 // Depth of one k block: the W^T micro-panel (kc x kNR floats) stays in L1 while the A block
 // (all rows x kc) is streamed from L2.
-constexpr int64_t kMaxKC = 320;
+constexpr int64_t kMaxKC = 256;
 
 // Initialisation of the accumulators for the first k block.
 enum class Init { Zero, Bias, Load, LoadBias };
@@ -49,8 +49,12 @@ inline VReg vbroadcast(const float* p) { return _mm512_set1_ps(*p); }
 inline VReg vfma(VReg a, VReg b, VReg c) { return _mm512_fmadd_ps(a, b, c); }
 inline VReg vadd(VReg a, VReg b) { return _mm512_add_ps(a, b); }
 inline void vstore(float* p, VReg v) { _mm512_storeu_ps(p, v); }
-inline __mmask16 lane_mask(int n) { return static_cast<__mmask16>(n >= 16 ? 0xFFFF : ((1u << n) - 1u)); }
-inline VReg vload_n(const float* p, int n) { return n >= 16 ? vload(p) : _mm512_maskz_loadu_ps(lane_mask(n), p); }
+inline __mmask16 lane_mask(int n) {
+  return static_cast<__mmask16>(n >= 16 ? 0xFFFF : ((1u << n) - 1u));
+}
+inline VReg vload_n(const float* p, int n) {
+  return n >= 16 ? vload(p) : _mm512_maskz_loadu_ps(lane_mask(n), p);
+}
 inline void vstore_n(float* p, VReg v, int n) {
   if (n >= 16)
     vstore(p, v);
@@ -115,16 +119,17 @@ inline void vstore_n(float* p, VReg v, int n) {
 }
 #endif
 
-// One register tile: C[mr x nr] (+)= A_tile[MR x kc] * B_panel[kc x NR].
-// a: packed A tile, row i at a + i*kMaxKC (a fixed stride, so the broadcasts use constant
-// displacements and packing is a plain row copy); b: packed W^T panel (k-major, NR per k).
+// One register tile: C[mr x nr] (+)= A_tile[kc x MR] * B_panel[kc x NR].
+// a: packed A tile, k-major (MR values per k: one sequential stream, which the hardware
+// prefetcher follows better than MR row streams); b: packed W^T panel (k-major, NR per k).
 // Rows >= mr and columns >= nr are computed on zero padding and never stored.
-inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, int64_t ldc, int mr, int nr,
-                         Init init, const float* bias) {
+inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, int64_t ldc, int mr,
+                         int nr, Init init, const float* bias) {
   VReg acc[kMR][kNV];
   if (init == Init::Load || init == Init::LoadBias) {
     for (int i = 0; i < kMR; ++i)
-      for (int v = 0; v < kNV; ++v) acc[i][v] = i < mr ? vload_n(c + i * ldc + v * kLanes, nr - v * kLanes) : vzero();
+      for (int v = 0; v < kNV; ++v)
+        acc[i][v] = i < mr ? vload_n(c + i * ldc + v * kLanes, nr - v * kLanes) : vzero();
     if (init == Init::LoadBias) {
       for (int v = 0; v < kNV; ++v) {
         const VReg bv = vload_n(bias + v * kLanes, nr - v * kLanes);
@@ -144,63 +149,107 @@ inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, i
     VReg bv[kNV];
     for (int v = 0; v < kNV; ++v) bv[v] = vload(b + v * kLanes);
     for (int i = 0; i < kMR; ++i) {
-      const VReg av = vbroadcast(a + i * kMaxKC);
+      const VReg av = vbroadcast(a + i);
       for (int v = 0; v < kNV; ++v) acc[i][v] = vfma(av, bv[v], acc[i][v]);
     }
-    a += 1;
+    a += kMR;
     b += kNR;
   }
   for (int i = 0; i < mr; ++i)
     for (int v = 0; v < kNV; ++v) vstore_n(c + i * ldc + v * kLanes, acc[i][v], nr - v * kLanes);
 }
 
-// Floats of one packed A tile (kMR rows of kMaxKC).
+// Floats of one packed A tile (kMaxKC k values of kMR rows).
 constexpr int64_t kTileFloats = kMR * kMaxKC;
 
-// Packs rows [m0, m0+kMR) x cols [k0, k0+kc) of A into dst (row i at dst + i*kMaxKC); rows past
+// Zeros for rows past the end and for window taps outside the sequence (pack reads <= kMaxKC).
+const float* zero_row() {
+  static const std::vector<float> z(static_cast<size_t>(kMaxKC), 0.0f);
+  return z.data();
+}
+
+// dst[k * kMR + i] = rows[i][k] for k < len: the transpose of kMR source rows into a tile.
+void transpose_rows(const float* const* rows, int64_t len, float* dst) {
+  int64_t k = 0;
+#if defined(MOTIONCLR_GEMM_AVX512)
+  static_assert(kMR <= 16, "one zmm holds the rows of a tile");
+  // 16 x 16 in-register transpose per 16 k values (rows past kMR are zero lanes).
+  const __mmask16 keep = static_cast<__mmask16>((1u << kMR) - 1u);
+  // Zero-masked forms with a full mask are the same instructions; the plain intrinsics pass an
+  // "undefined" source that GCC 12 reports as uninitialised once inlined.
+  const __mmask16 all = 0xFFFF;
+  for (; k + 16 <= len; k += 16) {
+    __m512 r[16];
+    for (int i = 0; i < 16; ++i)
+      r[i] = i < kMR ? _mm512_loadu_ps(rows[i] + k) : _mm512_setzero_ps();
+    __m512 a[16], b[16];
+    for (int i = 0; i < 16; i += 2) {
+      a[i] = _mm512_maskz_unpacklo_ps(all, r[i], r[i + 1]);
+      a[i + 1] = _mm512_maskz_unpackhi_ps(all, r[i], r[i + 1]);
+    }
+    // b[4g + c], 128-bit lane L: column 4L + c of rows 4g..4g+3.
+    for (int g = 0; g < 16; g += 4) {
+      b[g + 0] = _mm512_maskz_shuffle_ps(all, a[g], a[g + 2], 0x44);
+      b[g + 1] = _mm512_maskz_shuffle_ps(all, a[g], a[g + 2], 0xEE);
+      b[g + 2] = _mm512_maskz_shuffle_ps(all, a[g + 1], a[g + 3], 0x44);
+      b[g + 3] = _mm512_maskz_shuffle_ps(all, a[g + 1], a[g + 3], 0xEE);
+    }
+    // For each c, a 4 x 4 transpose of 128-bit lanes across b[c], b[4+c], b[8+c], b[12+c].
+    for (int c = 0; c < 4; ++c) {
+      const __m512 u0 = _mm512_maskz_shuffle_f32x4(all, b[c], b[4 + c], 0x44);
+      const __m512 u1 = _mm512_maskz_shuffle_f32x4(all, b[c], b[4 + c], 0xEE);
+      const __m512 u2 = _mm512_maskz_shuffle_f32x4(all, b[8 + c], b[12 + c], 0x44);
+      const __m512 u3 = _mm512_maskz_shuffle_f32x4(all, b[8 + c], b[12 + c], 0xEE);
+      _mm512_mask_storeu_ps(dst + (k + 0 + c) * kMR, keep,
+                            _mm512_maskz_shuffle_f32x4(all, u0, u2, 0x88));
+      _mm512_mask_storeu_ps(dst + (k + 4 + c) * kMR, keep,
+                            _mm512_maskz_shuffle_f32x4(all, u0, u2, 0xDD));
+      _mm512_mask_storeu_ps(dst + (k + 8 + c) * kMR, keep,
+                            _mm512_maskz_shuffle_f32x4(all, u1, u3, 0x88));
+      _mm512_mask_storeu_ps(dst + (k + 12 + c) * kMR, keep,
+                            _mm512_maskz_shuffle_f32x4(all, u1, u3, 0xDD));
+    }
+  }
+#endif
+  for (; k < len; ++k)
+    for (int i = 0; i < kMR; ++i) dst[k * kMR + i] = rows[i][k];
+}
+
+// Packs rows [m0, m0+kMR) x cols [k0, k0+kc) of A into dst (k-major, kMR per k); rows past
 // a.rows are zero.
 void pack_tile(const GemmA& a, int64_t m0, int64_t k0, int64_t kc, float* dst) {
-  const size_t bytes = sizeof(float) * static_cast<size_t>(kc);
+  const float* rows[kMR];
   if (!a.conv) {
-    for (int i = 0; i < kMR; ++i) {
-      float* d = dst + i * kMaxKC;
-      if (m0 + i < a.rows)
-        std::memcpy(d, a.data + (m0 + i) * a.ld + k0, bytes);
-      else
-        std::memset(d, 0, bytes);
-    }
+    for (int i = 0; i < kMR; ++i)
+      rows[i] = m0 + i < a.rows ? a.data + (m0 + i) * a.ld + k0 : zero_row();
+    transpose_rows(rows, kc, dst);
     return;
   }
-  // Windows: the k range is cut at tap boundaries; inside one tap a row is a contiguous stretch
-  // of one input frame (or zeros when the frame is padding).
+  // Windows: the k range is cut at tap boundaries; inside one tap each row reads a contiguous
+  // stretch of one input frame (or zeros when the frame is padding).
   const ConvWindows& w = *a.conv;
-  for (int i = 0; i < kMR; ++i) {
-    float* d = dst + i * kMaxKC;
-    const int64_t m = m0 + i;
-    if (m >= a.rows) {
-      std::memset(d, 0, bytes);
-      continue;
+  int64_t k = k0;
+  const int64_t kend = k0 + kc;
+  while (k < kend) {
+    const int64_t tap = k / w.channels;
+    const int64_t ch = k - tap * w.channels;
+    const int64_t len = std::min(kend - k, w.channels - ch);
+    for (int i = 0; i < kMR; ++i) {
+      const int64_t m = m0 + i;
+      rows[i] = zero_row();
+      if (m < a.rows) {
+        const int64_t seg = m / w.t_out;
+        const int64_t o = m - seg * w.t_out;
+        const int64_t f = o * w.stride - w.pad + tap;
+        if (f >= 0 && f < w.t_in) rows[i] = a.data + (seg * w.t_in + f) * a.ld + ch;
+      }
     }
-    const int64_t seg = m / w.t_out;
-    const int64_t o = m - seg * w.t_out;
-    int64_t k = k0;
-    const int64_t kend = k0 + kc;
-    while (k < kend) {
-      const int64_t tap = k / w.channels;
-      const int64_t ch = k - tap * w.channels;
-      const int64_t len = std::min(kend - k, w.channels - ch);
-      const int64_t f = o * w.stride - w.pad + tap;
-      const size_t n = sizeof(float) * static_cast<size_t>(len);
-      if (f >= 0 && f < w.t_in)
-        std::memcpy(d + (k - k0), a.data + (seg * w.t_in + f) * a.ld + ch, n);
-      else
-        std::memset(d + (k - k0), 0, n);
-      k += len;
-    }
+    transpose_rows(rows, len, dst + (k - k0) * kMR);
+    k += len;
   }
 }
 
-// Packed-A scratch, one per calling thread (a run drives its pool from one thread).
+// Packed-A scratch of the calling thread (one k block of the row tiles a task owns).
 std::vector<float, Eigen::aligned_allocator<float>>& pack_buffer() {
   thread_local std::vector<float, Eigen::aligned_allocator<float>> buf;
   return buf;
@@ -212,12 +261,19 @@ int64_t PackedWeight::panel_width() { return kNR; }
 
 int64_t packed_size(int64_t n, int64_t k) { return (n + kNR - 1) / kNR * kNR * k; }
 
+int64_t gemm_k_block(int64_t k) {
+  if (k <= 0) return 1;
+  const int64_t kblocks = (k + kMaxKC - 1) / kMaxKC;
+  // Equal k blocks (rounded to 8) keep the last block from being a sliver.
+  return std::min<int64_t>(kMaxKC, ((k + kblocks - 1) / kblocks + 7) / 8 * 8);
+}
+
 PackedWeight PackedWeight::from_rows(const float* w, int64_t n, int64_t k) {
   return from_fn(n, k, [w, k](int64_t r, int64_t c) { return w[r * k + c]; });
 }
 
-void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc, bool accumulate,
-          ThreadPool* pool) {
+void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
+          bool accumulate, ThreadPool* pool) {
   const int64_t m = a.rows;
   const int64_t k = a.cols;
   const int64_t n = w.n;
@@ -225,70 +281,74 @@ void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t
   if (k != w.k) throw std::invalid_argument("gemm: inner dimensions differ");
   if (k == 0) {
     for (int64_t i = 0; i < m; ++i)
-      for (int64_t j = 0; j < n; ++j) c[i * ldc + j] = (accumulate ? c[i * ldc + j] : 0.0f) + (bias ? bias[j] : 0.0f);
+      for (int64_t j = 0; j < n; ++j)
+        c[i * ldc + j] = (accumulate ? c[i * ldc + j] : 0.0f) + (bias ? bias[j] : 0.0f);
     return;
   }
   const int64_t tiles = (m + kMR - 1) / kMR;
-  const int64_t kblocks = (k + kMaxKC - 1) / kMaxKC;
-  // Equal k blocks (rounded to 8) keep the last block from being a sliver.
-  const int64_t kc_nominal = std::min<int64_t>(kMaxKC, ((k + kblocks - 1) / kblocks + 7) / 8 * 8);
+  const int64_t kc_nominal = gemm_k_block(k);
 
   const int64_t nkb = (k + kc_nominal - 1) / kc_nominal;
-  auto& buf = pack_buffer();
-  const size_t packed_floats = static_cast<size_t>(nkb * tiles * kTileFloats);
-  if (buf.size() < packed_floats) buf.resize(packed_floats);
-  float* packed = buf.data();
-  // Tile t of k block kb.
-  auto tile_at = [&](int64_t kb, int64_t t) { return packed + (kb * tiles + t) * kTileFloats; };
-
-  // Pack all of A once (every k block of every row tile).
-  auto pack_range = [&](int64_t t0, int64_t t1, int) {
-    for (int64_t t = t0; t < t1; ++t) {
-      const int64_t tile = t % tiles;
-      const int64_t kb = t / tiles;
-      const int64_t k0 = kb * kc_nominal;
-      const int64_t kc = std::min(kc_nominal, k - k0);
-      pack_tile(a, tile * kMR, k0, kc, tile_at(kb, tile));
-    }
-  };
-  const int64_t pack_tasks = tiles * nkb;
-  parallel_for(m * k >= (1 << 16) ? pool : nullptr, 0, pack_tasks, pack_range);
-
-  // Compute: tasks are (column panels) x (row groups); each output element belongs to one task.
   const int64_t panels = (n + kNR - 1) / kNR;
+
+  // One parallel region per product (each region is a synchronisation of the pool). Tasks own
+  // disjoint output blocks: with many rows they split the rows (each task packs its own row
+  // tiles and streams all of W), with few rows they split the columns (each task packs the few
+  // rows itself and streams its share of W, which is what bounds small-M products).
   const int threads = pool ? pool->size() : 1;
-  int64_t row_groups = 1;
-  if (threads > 1 && panels < 4 * threads) row_groups = std::min<int64_t>(tiles, (4 * threads + panels - 1) / panels);
-  auto compute = [&](int64_t q0, int64_t q1, int) {
-    for (int64_t kb = 0; kb < nkb; ++kb) {
-      const int64_t k0 = kb * kc_nominal;
-      const int64_t kc = std::min(kc_nominal, k - k0);
-      Init init = Init::Load;
-      if (kb == 0) {
-        if (accumulate)
-          init = bias ? Init::LoadBias : Init::Load;
-        else
-          init = bias ? Init::Bias : Init::Zero;
-      }
-      for (int64_t q = q0; q < q1; ++q) {
-        const int64_t p = q / row_groups;
-        const int64_t g = q - p * row_groups;
-        const int64_t tb = ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g));
-        const int64_t te = ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g + 1));
-        const float* bp = w.data + (p * k + k0) * kNR;
-        const int64_t n0 = p * kNR;
-        const int nr = static_cast<int>(std::min<int64_t>(kNR, n - n0));
-        for (int64_t t = tb; t < te; ++t) {
-          const int64_t m0 = t * kMR;
-          const int mr = static_cast<int>(std::min<int64_t>(kMR, m - m0));
-          micro_kernel(kc, tile_at(kb, t), bp, c + m0 * ldc + n0, ldc, mr, nr, init,
-                       bias ? bias + n0 : nullptr);
+  const bool parallel = threads > 1 && m * n * k >= (1 << 18);
+  int64_t row_groups = 1, col_groups = 1;
+  if (parallel) {
+    if (tiles >= 4 * threads)
+      row_groups = threads;
+    else
+      col_groups = std::min<int64_t>(panels, threads);
+  }
+  auto task = [&](int64_t q0, int64_t q1, int) {
+    for (int64_t q = q0; q < q1; ++q) {
+      const int64_t g = q / col_groups;
+      const int64_t h = q - g * col_groups;
+      const int64_t tb =
+          ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g));
+      const int64_t te =
+          ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g + 1));
+      const int64_t pb =
+          ThreadPool::chunk_begin(0, panels, static_cast<int>(col_groups), static_cast<int>(h));
+      const int64_t pe =
+          ThreadPool::chunk_begin(0, panels, static_cast<int>(col_groups), static_cast<int>(h + 1));
+      if (tb >= te || pb >= pe) continue;
+      auto& buf = pack_buffer();  // of the thread running this task
+      const size_t need = static_cast<size_t>((te - tb) * kTileFloats);
+      if (buf.size() < need) buf.resize(need);
+      float* packed = buf.data();
+      for (int64_t kb = 0; kb < nkb; ++kb) {
+        const int64_t k0 = kb * kc_nominal;
+        const int64_t kc = std::min(kc_nominal, k - k0);
+        for (int64_t t = tb; t < te; ++t)
+          pack_tile(a, t * kMR, k0, kc, packed + (t - tb) * kTileFloats);
+        Init init = Init::Load;
+        if (kb == 0) {
+          if (accumulate)
+            init = bias ? Init::LoadBias : Init::Load;
+          else
+            init = bias ? Init::Bias : Init::Zero;
+        }
+        // The W^T micro-panel (kc x kNR) stays in L1 while every row tile passes over it.
+        for (int64_t p = pb; p < pe; ++p) {
+          const float* bp = w.data + (k0 * panels + p * kc) * kNR;
+          const int64_t n0 = p * kNR;
+          const int nr = static_cast<int>(std::min<int64_t>(kNR, n - n0));
+          for (int64_t t = tb; t < te; ++t) {
+            const int64_t m0 = t * kMR;
+            const int mr = static_cast<int>(std::min<int64_t>(kMR, m - m0));
+            micro_kernel(kc, packed + (t - tb) * kTileFloats, bp, c + m0 * ldc + n0, ldc, mr, nr,
+                         init, bias ? bias + n0 : nullptr);
+          }
         }
       }
     }
   };
-  const bool big = m * n * k >= (1 << 18);
-  parallel_for(big ? pool : nullptr, 0, panels * row_groups, compute);
+  parallel_for(parallel ? pool : nullptr, 0, row_groups * col_groups, task);
 }
 
 }  // namespace motionclr

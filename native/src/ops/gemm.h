@@ -26,11 +26,14 @@ struct PackedB {
 
 // Floats needed to pack an [n, k] operand.
 int64_t packed_size(int64_t n, int64_t k);
+// Depth of the k blocks the kernel walks for inner dimension k (all blocks but the last have it).
+int64_t gemm_k_block(int64_t k);
 // Packs W (value(row_n, col_k)) into dst (packed_size(n, k) floats) and returns the view.
 template <class F>
 PackedB pack_b(float* dst, int64_t n, int64_t k, F value);
 
-// B = W^T in micro-panels of kGemmNR columns: data[panel][k][kGemmNR], zero padded past n.
+// B = W^T in micro-panels of panel_width() columns, zero padded past n, stored k block by k
+// block (see pack_b).
 class PackedWeight {
  public:
   PackedWeight() = default;
@@ -85,26 +88,33 @@ struct GemmA {
 };
 
 // C[rows, w.n()] (row stride ldc) = A * W^T + bias (bias may be null), or C += ... when accumulate.
-void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc, bool accumulate,
-          ThreadPool* pool);
-inline void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, int64_t ldc, bool accumulate,
-                 ThreadPool* pool) {
+void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
+          bool accumulate, ThreadPool* pool);
+inline void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, int64_t ldc,
+                 bool accumulate, ThreadPool* pool) {
   gemm(a, w.view(), bias, c, ldc, accumulate, pool);
 }
 
 // ---- implementation of the templates ----
 template <class F>
 PackedB pack_b(float* out, int64_t n, int64_t k, F value) {
+  // Layout: k block by k block; inside a block, panel by panel (kc x nr each). A GEMM walks one
+  // k block over all panels, so it reads W^T as one sequential stream.
   const int64_t nr = PackedWeight::panel_width();
   const int64_t panels = (n + nr - 1) / nr;
-  for (int64_t pi = 0; pi < panels; ++pi) {
-    float* dst = out + pi * k * nr;
-    const int64_t n0 = pi * nr;
-    const int64_t nn = (n - n0 < nr) ? n - n0 : nr;
-    for (int64_t kk = 0; kk < k; ++kk) {
-      float* row = dst + kk * nr;
-      for (int64_t j = 0; j < nn; ++j) row[j] = value(n0 + j, kk);
-      for (int64_t j = nn; j < nr; ++j) row[j] = 0.0f;
+  const int64_t kcb = gemm_k_block(k);
+  float* dst = out;
+  for (int64_t k0 = 0; k0 < k; k0 += kcb) {
+    const int64_t kc = (k - k0 < kcb) ? k - k0 : kcb;
+    for (int64_t pi = 0; pi < panels; ++pi) {
+      const int64_t n0 = pi * nr;
+      const int64_t nn = (n - n0 < nr) ? n - n0 : nr;
+      for (int64_t kk = 0; kk < kc; ++kk) {
+        float* row = dst + kk * nr;
+        for (int64_t j = 0; j < nn; ++j) row[j] = value(n0 + j, k0 + kk);
+        for (int64_t j = nn; j < nr; ++j) row[j] = 0.0f;
+      }
+      dst += kc * nr;
     }
   }
   return PackedB{out, n, k};

@@ -9,6 +9,10 @@
 
 #include "core/threading.h"
 
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 namespace motionclr::ops {
 
 namespace {
@@ -65,7 +69,10 @@ inline float gelu1(float x) {
   q = q * t + 0.254829592f;
   q = q * t;
   const float erfc_z = q * fast_exp(-z * z);
-  const float phi = x >= 0.0f ? 1.0f - 0.5f * erfc_z : 0.5f * erfc_z;
+  float phi = x >= 0.0f ? 1.0f - 0.5f * erfc_z : 0.5f * erfc_z;
+  // Below x = -13 Phi(x) is a denormal float: flush it (the next GEMM would otherwise pay a
+  // microcode assist per product on platforms that do not flush denormals).
+  phi = phi < 1.17549435e-38f ? 0.0f : phi;
   return x * phi;
 }
 
@@ -105,7 +112,9 @@ int64_t row_grain(int64_t c) { return std::max<int64_t>(1, 16384 / std::max<int6
 
 // ---- packing ----
 
-PackedWeight pack_linear(const float* w, int64_t out, int64_t in) { return PackedWeight::from_rows(w, out, in); }
+PackedWeight pack_linear(const float* w, int64_t out, int64_t in) {
+  return PackedWeight::from_rows(w, out, in);
+}
 
 PackedWeight pack_conv1d(const float* w, int64_t out, int64_t in, int k) {
   return PackedWeight::from_fn(out, in * k, [w, in, k](int64_t o, int64_t col) {
@@ -116,17 +125,18 @@ PackedWeight pack_conv1d(const float* w, int64_t out, int64_t in, int k) {
 }
 
 PackedWeight pack_conv_transpose1d(const float* w, int64_t in, int64_t out, int k) {
-  return PackedWeight::from_fn(static_cast<int64_t>(k) * out, in, [w, out, k](int64_t row, int64_t c) {
-    const int64_t tap = row / out;
-    const int64_t o = row - tap * out;
-    return w[(c * out + o) * k + tap];
-  });
+  return PackedWeight::from_fn(static_cast<int64_t>(k) * out, in,
+                               [w, out, k](int64_t row, int64_t c) {
+                                 const int64_t tap = row / out;
+                                 const int64_t o = row - tap * out;
+                                 return w[(c * out + o) * k + tap];
+                               });
 }
 
 // ---- pointer kernels ----
 
-void linear(const float* x, int64_t rows, int64_t ldx, const PackedWeight& w, const float* bias, float* y,
-            int64_t ldy, bool accumulate, ThreadPool* pool) {
+void linear(const float* x, int64_t rows, int64_t ldx, const PackedWeight& w, const float* bias,
+            float* y, int64_t ldy, bool accumulate, ThreadPool* pool) {
   gemm(GemmA::matrix(x, rows, w.k(), ldx), w, bias, y, ldy, accumulate, pool);
 }
 
@@ -134,8 +144,9 @@ int64_t conv1d_out_len(int64_t t_in, int k, int stride, int padding) {
   return (t_in + 2 * padding - k) / stride + 1;
 }
 
-void conv1d(const float* x, int64_t segments, int64_t t_in, int64_t cin, int64_t ldx, const PackedWeight& w, int k,
-            int stride, int padding, const float* bias, float* y, int64_t ldy, bool accumulate, ThreadPool* pool) {
+void conv1d(const float* x, int64_t segments, int64_t t_in, int64_t cin, int64_t ldx,
+            const PackedWeight& w, int k, int stride, int padding, const float* bias, float* y,
+            int64_t ldy, bool accumulate, ThreadPool* pool) {
   ConvWindows win;
   win.segments = segments;
   win.t_in = t_in;
@@ -145,7 +156,8 @@ void conv1d(const float* x, int64_t segments, int64_t t_in, int64_t cin, int64_t
   win.pad = padding;
   win.channels = cin;
   if (win.t_out <= 0) throw std::invalid_argument("conv1d: input shorter than the kernel");
-  if (w.k() != cin * k) throw std::invalid_argument("conv1d: weight does not match the input channels");
+  if (w.k() != cin * k)
+    throw std::invalid_argument("conv1d: weight does not match the input channels");
   gemm(GemmA::windows(x, ldx, win), w, bias, y, ldy, accumulate, pool);
 }
 
@@ -153,75 +165,86 @@ int64_t conv_transpose1d_out_len(int64_t t_in, int k, int stride, int padding) {
   return (t_in - 1) * stride - 2 * padding + k;
 }
 
-void conv_transpose1d(const float* x, int64_t segments, int64_t t_in, int64_t ldx, const PackedWeight& w, int k,
-                      int stride, int padding, const float* bias, float* y, int64_t ldy, float* scratch,
-                      ThreadPool* pool) {
+void conv_transpose1d(const float* x, int64_t segments, int64_t t_in, int64_t ldx,
+                      const PackedWeight& w, int k, int stride, int padding, const float* bias,
+                      float* y, int64_t ldy, float* scratch, ThreadPool* pool) {
   const int64_t out = w.n() / k;
   const int64_t t_out = conv_transpose1d_out_len(t_in, k, stride, padding);
   const int64_t wide = w.n();
   // Every tap of every input frame in one GEMM: scratch[i, j*out + o].
   gemm(GemmA::matrix(x, segments * t_in, w.k(), ldx), w, nullptr, scratch, wide, false, pool);
   // col2im: output frame f sums the taps j with f = i*stride - padding + j, in increasing j.
-  parallel_for(pool, 0, segments * t_out, [&](int64_t r0, int64_t r1, int) {
-    for (int64_t r = r0; r < r1; ++r) {
-      const int64_t s = r / t_out;
-      const int64_t f = r - s * t_out;
-      float* dst = y + r * ldy;
-      if (bias)
-        std::memcpy(dst, bias, sizeof(float) * static_cast<size_t>(out));
-      else
-        std::fill(dst, dst + out, 0.0f);
-      for (int j = 0; j < k; ++j) {
-        const int64_t num = f + padding - j;
-        if (num < 0 || num % stride != 0) continue;
-        const int64_t i = num / stride;
-        if (i >= t_in) continue;
-        const float* src = scratch + (s * t_in + i) * wide + static_cast<int64_t>(j) * out;
-        for (int64_t o = 0; o < out; ++o) dst[o] += src[o];
-      }
-    }
-  }, row_grain(out));
+  parallel_for(
+      pool, 0, segments * t_out,
+      [&](int64_t r0, int64_t r1, int) {
+        for (int64_t r = r0; r < r1; ++r) {
+          const int64_t s = r / t_out;
+          const int64_t f = r - s * t_out;
+          float* dst = y + r * ldy;
+          if (bias)
+            std::memcpy(dst, bias, sizeof(float) * static_cast<size_t>(out));
+          else
+            std::fill(dst, dst + out, 0.0f);
+          for (int j = 0; j < k; ++j) {
+            const int64_t num = f + padding - j;
+            if (num < 0 || num % stride != 0) continue;
+            const int64_t i = num / stride;
+            if (i >= t_in) continue;
+            const float* src = scratch + (s * t_in + i) * wide + static_cast<int64_t>(j) * out;
+            for (int64_t o = 0; o < out; ++o) dst[o] += src[o];
+          }
+        }
+      },
+      row_grain(out));
 }
 
-void layer_norm(const float* x, int64_t rows, int64_t c, int64_t ldx, const float* gamma, const float* beta, float eps,
-                float* y, int64_t ldy, ThreadPool* pool) {
-  parallel_for(pool, 0, rows, [&](int64_t r0, int64_t r1, int) {
-    for (int64_t r = r0; r < r1; ++r) {
-      const float* xr = x + r * ldx;
-      float* yr = y + r * ldy;
-      float mean, rstd;
-      moments(xr, c, eps, mean, rstd);
-      for (int64_t i = 0; i < c; ++i) yr[i] = (xr[i] - mean) * rstd * gamma[i] + beta[i];
-    }
-  }, row_grain(c));
+void layer_norm(const float* x, int64_t rows, int64_t c, int64_t ldx, const float* gamma,
+                const float* beta, float eps, float* y, int64_t ldy, ThreadPool* pool) {
+  parallel_for(
+      pool, 0, rows,
+      [&](int64_t r0, int64_t r1, int) {
+        for (int64_t r = r0; r < r1; ++r) {
+          const float* xr = x + r * ldx;
+          float* yr = y + r * ldy;
+          float mean, rstd;
+          moments(xr, c, eps, mean, rstd);
+          for (int64_t i = 0; i < c; ++i) yr[i] = (xr[i] - mean) * rstd * gamma[i] + beta[i];
+        }
+      },
+      row_grain(c));
 }
 
-void group_norm_frames(float* x, int64_t rows, int64_t c, int64_t ldx, int groups, const float* gamma,
-                       const float* beta, float eps, const Film* film, bool apply_mish, ThreadPool* pool) {
-  if (groups <= 0 || c % groups != 0) throw std::invalid_argument("group_norm: channels not divisible by groups");
+void group_norm_frames(float* x, int64_t rows, int64_t c, int64_t ldx, int groups,
+                       const float* gamma, const float* beta, float eps, const Film* film,
+                       bool apply_mish, ThreadPool* pool) {
+  if (groups <= 0 || c % groups != 0)
+    throw std::invalid_argument("group_norm: channels not divisible by groups");
   const int64_t gs = c / groups;
-  parallel_for(pool, 0, rows, [&](int64_t r0, int64_t r1, int) {
-    for (int64_t r = r0; r < r1; ++r) {
-      float* xr = x + r * ldx;
-      for (int g = 0; g < groups; ++g) {
-        float* xg = xr + g * gs;
-        float mean, rstd;
-        moments(xg, gs, eps, mean, rstd);
-        const float* ga = gamma + g * gs;
-        const float* be = beta + g * gs;
-        for (int64_t i = 0; i < gs; ++i) xg[i] = (xg[i] - mean) * rstd * ga[i] + be[i];
-      }
-      if (film && film->scale) {
-        const int64_t seg = r / film->frames_per_segment;
-        const int64_t fr = film->film_of_segment ? film->film_of_segment[seg] : seg;
-        const float* sc = film->scale + fr * film->ld;
-        const float* sh = film->shift + fr * film->ld;
-        for (int64_t i = 0; i < c; ++i) xr[i] = xr[i] * (1.0f + sc[i]) + sh[i];
-      }
-      if (apply_mish)
-        for (int64_t i = 0; i < c; ++i) xr[i] = mish1(xr[i]);
-    }
-  }, row_grain(c));
+  parallel_for(
+      pool, 0, rows,
+      [&](int64_t r0, int64_t r1, int) {
+        for (int64_t r = r0; r < r1; ++r) {
+          float* xr = x + r * ldx;
+          for (int g = 0; g < groups; ++g) {
+            float* xg = xr + g * gs;
+            float mean, rstd;
+            moments(xg, gs, eps, mean, rstd);
+            const float* ga = gamma + g * gs;
+            const float* be = beta + g * gs;
+            for (int64_t i = 0; i < gs; ++i) xg[i] = (xg[i] - mean) * rstd * ga[i] + be[i];
+          }
+          if (film && film->scale) {
+            const int64_t seg = r / film->frames_per_segment;
+            const int64_t fr = film->film_of_segment ? film->film_of_segment[seg] : seg;
+            const float* sc = film->scale + fr * film->ld;
+            const float* sh = film->shift + fr * film->ld;
+            for (int64_t i = 0; i < c; ++i) xr[i] = xr[i] * (1.0f + sc[i]) + sh[i];
+          }
+          if (apply_mish)
+            for (int64_t i = 0; i < c; ++i) xr[i] = mish1(xr[i]);
+        }
+      },
+      row_grain(c));
 }
 
 void mish_inplace(float* x, int64_t n) {
@@ -232,18 +255,100 @@ void gelu_inplace(float* x, int64_t n) {
   for (int64_t i = 0; i < n; ++i) x[i] = gelu1(x[i]);
 }
 
-void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld) { softmax_scaled(x, rows, cols, ld, 1.0f); }
+void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld) {
+  softmax_scaled(x, rows, cols, ld, 1.0f);
+}
 
+#if defined(__AVX512F__)
+namespace {
+// Intrinsics whose plain forms pass an "undefined" source are used in their zero-masked form with
+// a full mask (same instruction): GCC 12 warns about the undefined value after inlining.
+constexpr __mmask16 kAll = 0xFFFF;
+
+// fast_exp on 16 lanes, same algorithm (the autovectoriser leaves softmax's reductions scalar).
+inline __m512 exp16(__m512 x) {
+  x = _mm512_maskz_min_ps(kAll, _mm512_set1_ps(88.0f),
+                          _mm512_maskz_max_ps(kAll, _mm512_set1_ps(-87.3365447504f), x));
+  const __m512 magic = _mm512_set1_ps(12582912.0f);
+  const __m512 n =
+      _mm512_sub_ps(_mm512_fmadd_ps(x, _mm512_set1_ps(1.44269504088896341f), magic), magic);
+  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693145751953125f), x);
+  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.42860682030941723212e-6f), r);
+  __m512 p = _mm512_set1_ps(1.0f / 5040.0f);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 720.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 120.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 24.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 6.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(0.5f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f));
+  const __m512i e = _mm512_add_epi32(_mm512_maskz_cvttps_epi32(kAll, n), _mm512_set1_epi32(127));
+  const __m512i bits = _mm512_maskz_slli_epi32(kAll, e, 23);
+  return _mm512_mul_ps(p, _mm512_castsi512_ps(bits));
+}
+
+// Horizontal max / sum in a fixed lane order.
+inline float hmax(__m512 v) {
+  alignas(64) float t[16];
+  _mm512_store_ps(t, v);
+  float m = t[0];
+  for (int i = 1; i < 16; ++i) m = t[i] > m ? t[i] : m;
+  return m;
+}
+inline float hsum(__m512 v) {
+  alignas(64) float t[16];
+  _mm512_store_ps(t, v);
+  float s = 0.0f;
+  for (int i = 0; i < 16; ++i) s += t[i];
+  return s;
+}
+}  // namespace
+
+void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
+  const int64_t full = cols / 16 * 16;
+  const __mmask16 tail = static_cast<__mmask16>((1u << (cols - full)) - 1u);
+  const __m512 vscale = _mm512_set1_ps(scale);
+  const __m512 ninf = _mm512_set1_ps(-INFINITY);
+  for (int64_t r = 0; r < rows; ++r) {
+    float* xr = x + r * ld;
+    __m512 vmax = ninf;
+    for (int64_t i = 0; i < full; i += 16)
+      vmax = _mm512_maskz_max_ps(kAll, vmax, _mm512_loadu_ps(xr + i));
+    if (tail) vmax = _mm512_maskz_max_ps(kAll, vmax, _mm512_mask_loadu_ps(ninf, tail, xr + full));
+    const __m512 mx = _mm512_set1_ps(hmax(vmax));
+    __m512 vsum = _mm512_setzero_ps();
+    for (int64_t i = 0; i < full; i += 16) {
+      const __m512 e = exp16(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(xr + i), mx), vscale));
+      _mm512_storeu_ps(xr + i, e);
+      vsum = _mm512_add_ps(vsum, e);
+    }
+    if (tail) {
+      const __m512 v = _mm512_maskz_loadu_ps(tail, xr + full);
+      const __m512 e =
+          _mm512_maskz_mov_ps(tail, exp16(_mm512_mul_ps(_mm512_sub_ps(v, mx), vscale)));
+      _mm512_mask_storeu_ps(xr + full, tail, e);
+      vsum = _mm512_add_ps(vsum, e);
+    }
+    const __m512 inv = _mm512_set1_ps(1.0f / hsum(vsum));
+    for (int64_t i = 0; i < full; i += 16)
+      _mm512_storeu_ps(xr + i, _mm512_mul_ps(_mm512_loadu_ps(xr + i), inv));
+    if (tail)
+      _mm512_mask_storeu_ps(xr + full, tail,
+                            _mm512_mul_ps(_mm512_maskz_loadu_ps(tail, xr + full), inv));
+  }
+}
+#else
 void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
   constexpr int L = 16;
   for (int64_t r = 0; r < rows; ++r) {
     float* xr = x + r * ld;
-    // Lane-wise max (a plain max reduction does not vectorise without fast-math).
+    // Lane-wise partial results keep a fixed summation order and give the compiler
+    // independent chains.
     float lane_max[L];
     for (int l = 0; l < L; ++l) lane_max[l] = -INFINITY;
     int64_t i = 0;
     for (; i + L <= cols; i += L)
-      for (int l = 0; l < L; ++l) lane_max[l] = std::max(lane_max[l], xr[i + l]);
+      for (int l = 0; l < L; ++l) lane_max[l] = xr[i + l] > lane_max[l] ? xr[i + l] : lane_max[l];
     float mx = -INFINITY;
     for (; i < cols; ++i) mx = std::max(mx, xr[i]);
     for (int l = 0; l < L; ++l) mx = std::max(mx, lane_max[l]);
@@ -266,6 +371,7 @@ void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scal
     for (int64_t j = 0; j < cols; ++j) xr[j] *= inv;
   }
 }
+#endif
 
 namespace {
 // Per-thread scratch for packing one head's keys or values (attention runs one head per task).
@@ -276,8 +382,8 @@ float* head_pack_buffer(int64_t n) {
 }
 }  // namespace
 
-void head_probs(const float* q, int64_t ldq, const float* k, int64_t ldk, int tq, int tk, int d, float scale,
-                float* probs) {
+void head_probs(const float* q, int64_t ldq, const float* k, int64_t ldk, int tq, int tk, int d,
+                float scale, float* probs) {
   // logits = q k^T: k's rows are the GEMM's output columns.
   float* pk = head_pack_buffer(packed_size(tk, d));
   const PackedB kb = pack_b(pk, tk, d, [k, ldk](int64_t j, int64_t c) { return k[j * ldk + c]; });
@@ -286,8 +392,47 @@ void head_probs(const float* q, int64_t ldq, const float* k, int64_t ldk, int tq
   softmax_scaled(probs, tq, tk, tk, scale);
 }
 
-void head_apply(const float* probs, const float* v, int64_t ldv, int tq, int tk, int d, float* out, int64_t ldo,
-                bool accumulate) {
+#if defined(__AVX512F__)
+namespace {
+// probs v for heads of at most 16 channels (the small configurations): a GEMM would pad the
+// output to its 32-column panel and pack probs first; here a value row is one masked vector and
+// 8 query rows accumulate side by side, reading probs in place.
+void head_apply_narrow(const float* probs, const float* v, int64_t ldv, int tq, int tk, int d,
+                       float* out, int64_t ldo, bool accumulate) {
+  const __mmask16 m = static_cast<__mmask16>((1u << d) - 1u);
+  constexpr int R = 8;
+  int i0 = 0;
+  for (; i0 + R <= tq; i0 += R) {
+    __m512 acc[R];
+    for (int r = 0; r < R; ++r)
+      acc[r] = accumulate ? _mm512_maskz_loadu_ps(m, out + (i0 + r) * ldo) : _mm512_setzero_ps();
+    const float* p = probs + static_cast<int64_t>(i0) * tk;
+    for (int j = 0; j < tk; ++j) {
+      const __m512 vj = _mm512_maskz_loadu_ps(m, v + j * ldv);
+      for (int r = 0; r < R; ++r)
+        acc[r] = _mm512_fmadd_ps(_mm512_set1_ps(p[r * tk + j]), vj, acc[r]);
+    }
+    for (int r = 0; r < R; ++r) _mm512_mask_storeu_ps(out + (i0 + r) * ldo, m, acc[r]);
+  }
+  for (; i0 < tq; ++i0) {
+    __m512 acc = accumulate ? _mm512_maskz_loadu_ps(m, out + i0 * ldo) : _mm512_setzero_ps();
+    const float* p = probs + static_cast<int64_t>(i0) * tk;
+    for (int j = 0; j < tk; ++j)
+      acc = _mm512_fmadd_ps(_mm512_set1_ps(p[j]), _mm512_maskz_loadu_ps(m, v + j * ldv), acc);
+    _mm512_mask_storeu_ps(out + i0 * ldo, m, acc);
+  }
+}
+}  // namespace
+#endif
+
+void head_apply(const float* probs, const float* v, int64_t ldv, int tq, int tk, int d, float* out,
+                int64_t ldo, bool accumulate) {
+#if defined(__AVX512F__)
+  if (d <= 16) {
+    head_apply_narrow(probs, v, ldv, tq, tk, d, out, ldo, accumulate);
+    return;
+  }
+#endif
   // out = probs v: W = v^T, column c of the output reads v[:, c].
   float* pv = head_pack_buffer(packed_size(d, tk));
   const PackedB vb = pack_b(pv, d, tk, [v, ldv](int64_t c, int64_t j) { return v[j * ldv + c]; });
@@ -298,46 +443,51 @@ void head_apply(const float* probs, const float* v, int64_t ldv, int tq, int tk,
 
 Mat linear(const Mat& x, const Mat& w, const Vec* bias, ThreadPool* pool) {
   if (x.cols() != w.cols())
-    throw std::invalid_argument("linear: input has " + std::to_string(x.cols()) + " features, weight expects " +
-                                std::to_string(w.cols()));
-  if (bias && bias->size() != w.rows()) throw std::invalid_argument("linear: bias size differs from weight rows");
+    throw std::invalid_argument("linear: input has " + std::to_string(x.cols()) +
+                                " features, weight expects " + std::to_string(w.cols()));
+  if (bias && bias->size() != w.rows())
+    throw std::invalid_argument("linear: bias size differs from weight rows");
   const PackedWeight pw = pack_linear(w.data(), w.rows(), w.cols());
   Mat y(x.rows(), w.rows());
-  linear(x.data(), x.rows(), x.cols(), pw, bias ? bias->data() : nullptr, y.data(), y.cols(), false, pool);
+  linear(x.data(), x.rows(), x.cols(), pw, bias ? bias->data() : nullptr, y.data(), y.cols(), false,
+         pool);
   return y;
 }
 
-Mat conv1d(const Mat& x, const float* w, int64_t out, int k, const float* bias, int stride, int padding,
-           ThreadPool* pool) {
+Mat conv1d(const Mat& x, const float* w, int64_t out, int k, const float* bias, int stride,
+           int padding, ThreadPool* pool) {
   const PackedWeight pw = pack_conv1d(w, out, x.cols(), k);
   const int64_t t_out = conv1d_out_len(x.rows(), k, stride, padding);
   if (t_out <= 0) throw std::invalid_argument("conv1d: input shorter than the kernel");
   Mat y(t_out, out);
-  conv1d(x.data(), 1, x.rows(), x.cols(), x.cols(), pw, k, stride, padding, bias, y.data(), out, false, pool);
+  conv1d(x.data(), 1, x.rows(), x.cols(), x.cols(), pw, k, stride, padding, bias, y.data(), out,
+         false, pool);
   return y;
 }
 
-Mat conv_transpose1d(const Mat& x, const float* w, int64_t out, int k, const float* bias, int stride, int padding,
-                     ThreadPool* pool) {
+Mat conv_transpose1d(const Mat& x, const float* w, int64_t out, int k, const float* bias,
+                     int stride, int padding, ThreadPool* pool) {
   const PackedWeight pw = pack_conv_transpose1d(w, x.cols(), out, k);
   const int64_t t_out = conv_transpose1d_out_len(x.rows(), k, stride, padding);
   if (t_out <= 0) throw std::invalid_argument("conv_transpose1d: empty output");
   Mat y(t_out, out);
   std::vector<float> scratch(static_cast<size_t>(x.rows() * pw.n()));
-  conv_transpose1d(x.data(), 1, x.rows(), x.cols(), pw, k, stride, padding, bias, y.data(), out, scratch.data(), pool);
+  conv_transpose1d(x.data(), 1, x.rows(), x.cols(), pw, k, stride, padding, bias, y.data(), out,
+                   scratch.data(), pool);
   return y;
 }
 
 Mat group_norm_frames(const Mat& x, int groups, const Vec& gamma, const Vec& beta, float eps) {
   Mat y = x;
-  group_norm_frames(y.data(), y.rows(), y.cols(), y.cols(), groups, gamma.data(), beta.data(), eps, nullptr, false,
-                    nullptr);
+  group_norm_frames(y.data(), y.rows(), y.cols(), y.cols(), groups, gamma.data(), beta.data(), eps,
+                    nullptr, false, nullptr);
   return y;
 }
 
 Mat layer_norm(const Mat& x, const Vec& gamma, const Vec& beta, float eps) {
   Mat y(x.rows(), x.cols());
-  layer_norm(x.data(), x.rows(), x.cols(), x.cols(), gamma.data(), beta.data(), eps, y.data(), y.cols(), nullptr);
+  layer_norm(x.data(), x.rows(), x.cols(), x.cols(), gamma.data(), beta.data(), eps, y.data(),
+             y.cols(), nullptr);
   return y;
 }
 
@@ -360,7 +510,8 @@ Mat softmax_rows(const Mat& x) {
 }
 
 Mat attention(const Mat& q, const Mat& k, const Mat& v, int heads) {
-  if (heads <= 0 || q.cols() % heads != 0 || k.cols() != q.cols() || v.cols() != q.cols() || k.rows() != v.rows())
+  if (heads <= 0 || q.cols() % heads != 0 || k.cols() != q.cols() || v.cols() != q.cols() ||
+      k.rows() != v.rows())
     throw std::invalid_argument("attention: q/k/v shapes do not match the head count");
   const int d = static_cast<int>(q.cols() / heads);
   const int tq = static_cast<int>(q.rows());
@@ -369,8 +520,10 @@ Mat attention(const Mat& q, const Mat& k, const Mat& v, int heads) {
   std::vector<float> probs(static_cast<size_t>(tq) * tk);
   const float scale = 1.0f / std::sqrt(static_cast<float>(d));
   for (int h = 0; h < heads; ++h) {
-    head_probs(q.data() + h * d, q.cols(), k.data() + h * d, k.cols(), tq, tk, d, scale, probs.data());
-    head_apply(probs.data(), v.data() + h * d, v.cols(), tq, tk, d, out.data() + h * d, out.cols(), false);
+    head_probs(q.data() + h * d, q.cols(), k.data() + h * d, k.cols(), tq, tk, d, scale,
+               probs.data());
+    head_apply(probs.data(), v.data() + h * d, v.cols(), tq, tk, d, out.data() + h * d, out.cols(),
+               false);
   }
   return out;
 }
@@ -379,7 +532,8 @@ Mat timestep_table(int len, int dim) {
   Mat pe = Mat::Zero(len, dim);
   const float coef = static_cast<float>(-std::log(10000.0) / dim);
   for (int i = 0; 2 * i < dim; ++i) {
-    const float w = static_cast<float>(std::exp(static_cast<double>(static_cast<float>(2 * i) * coef)));
+    const float w =
+        static_cast<float>(std::exp(static_cast<double>(static_cast<float>(2 * i) * coef)));
     for (int p = 0; p < len; ++p) {
       const double arg = static_cast<double>(static_cast<float>(p) * w);
       pe(p, 2 * i) = static_cast<float>(std::sin(arg));
