@@ -106,6 +106,12 @@ def main(argv=None) -> int:
     parser.add_argument("--max-minutes", type=float, default=None, help="stop cleanly after this wall time")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--export", type=pathlib.Path, default=None, help="write fp16 safetensors at the end")
+    parser.add_argument(
+        "--init-from",
+        type=pathlib.Path,
+        default=None,
+        help="start from exported weights (e.g. models/motionclr-default.safetensors) when the run has no checkpoint",
+    )
     args = parser.parse_args(argv)
 
     cfg = load_config(args.config)
@@ -160,6 +166,17 @@ def main(argv=None) -> int:
         rng.setstate(ck["py_rng"])
         torch.set_rng_state(ck["torch_rng"])
         print(f"resumed {ckpt_path} at step {step}", flush=True)
+    elif args.init_from:
+        # Sessions lose runs/ but keep the committed model: continue from its (EMA) weights.
+        from training.export import load_exported
+
+        init, _, _, init_meta = load_exported(args.init_from)
+        model.load_state_dict(init.state_dict())
+        ema.load_state_dict(init.state_dict())
+        step = int(init_meta.get("train_steps", 0))
+        for _ in range(step):
+            sched.step()
+        print(f"initialised from {args.init_from} at step {step}", flush=True)
 
     train_model = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
     meta = {

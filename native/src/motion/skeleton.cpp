@@ -18,7 +18,7 @@ const std::array<std::array<double, 3>, kNumJoints> kRawOffsets = {{
     {0, -1, 0}, {0, -1, 0}, {0, -1, 0}, {0, -1, 0}, {0, -1, 0}, {0, -1, 0},
 }};
 
-// Bone lengths measured on /work/shared/data/humanml3d/new_joints/000000.npy, frame 0
+// Bone lengths measured on ../shared/data/humanml3d/new_joints/000000.npy, frame 0
 // (|joint - parent| in float64 from the float32 file), times the kRawOffsets directions.
 const std::array<std::array<double, 3>, kNumJoints> kTargetOffsets = {{
     {0, 0, 0},             // pelvis
