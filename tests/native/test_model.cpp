@@ -8,6 +8,7 @@
 #include <fstream>
 #include <functional>
 #include <nlohmann/json.hpp>
+#include <thread>
 
 #include "core/tensor.h"
 #include "core/threading.h"
@@ -347,6 +348,25 @@ TEST_F(ModelSmall, QkvHookReachesEveryRow) {
   EXPECT_EQ(copy.calls, model_->config().num_blocks());
   const std::vector<Mat> plain = model_->forward_with_cfg(x, t, c, 2.5f);
   EXPECT_GT(nmse(edited, plain), 1e-6);  // the edit changed the result
+}
+
+TEST_F(ModelSmall, ConcurrentRunsShareOneModel) {
+  const std::vector<Mat> x = rows_of(*ref_, "x");
+  const std::vector<int> t = ints(*ref_, "timesteps");
+  const std::vector<Mat> want = model_->forward_with_cfg(x, t, cond(), 2.5f);
+  std::vector<std::vector<Mat>> got(3);
+  std::vector<std::thread> runs;
+  for (size_t i = 0; i < got.size(); ++i)
+    runs.emplace_back([&, i] {
+      ThreadPool pool(static_cast<int>(i) + 1);
+      Workspace ws;
+      ForwardOptions opt;
+      opt.pool = &pool;
+      opt.workspace = &ws;
+      for (int rep = 0; rep < 3; ++rep) got[i] = model_->forward_with_cfg(x, t, cond(), 2.5f, opt);
+    });
+  for (auto& r : runs) r.join();
+  for (const auto& g : got) EXPECT_TRUE(same_bits(g, want));
 }
 
 TEST_F(ModelSmall, Bf16Weights) {

@@ -520,7 +520,8 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
     ctx.kind = AttentionKind::Self;
     ctx.tq = ctx.tk = static_cast<int>(t);
     ctx.rows = &ps.self_rows;
-    for (int r = 0; r < R; ++r) out.push_back(y + r * t * C);
+    for (int r = 0; r < R; ++r)
+      out.push_back(y + r * t * C);  // NOLINT(performance-inefficient-vector-operation)
     attend(ps, ctx, ps.qkv, 3 * C, ps.qkv + C, 3 * C, ps.qkv + 2 * C, 3 * C, out, C);
 
     // Cross-attention on the conditioned rows only (after their self-attention residual).
@@ -608,12 +609,13 @@ int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Mo
 std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const {
   ScopedFlushDenormals flush;
   // Rows are independent except through the attention hooks, and a row's result does not depend
-  // on which rows share its GEMMs. Without a controller, and with at least as many rows as
-  // threads, each thread therefore runs whole rows on its own: one synchronisation per forward
-  // instead of a few per layer, same bits as the batched path.
+  // on which rows share its GEMMs. Without a controller, and when the rows divide evenly among
+  // the threads, each thread therefore runs whole rows on its own: one synchronisation per
+  // forward instead of a few per layer (which matters most on a loaded machine), same bits as the
+  // batched path. Otherwise the rows run together and the GEMMs are split across the pool.
   ThreadPool* pool = opt.pool;
   const int P = pool ? pool->size() : 1;
-  if (P < 2 || opt.controller || batch.rows < P || ThreadPool::in_task())
+  if (P < 2 || opt.controller || batch.rows % P != 0 || ThreadPool::in_task())
     return run_rows(batch, opt);
   Workspace local;
   Workspace::Impl& ws = (opt.workspace ? *opt.workspace : local).impl();
@@ -906,6 +908,7 @@ std::vector<Mat> Model::forward_block(int layer, const std::vector<Mat>& x, cons
   for (int r = 0; r < R; ++r) in.middleRows(r * T, T) = x[static_cast<size_t>(r)];
   clr_block(ps, blk, layer, in.data(), blk.cin, out.data(), T);
   std::vector<Mat> result;
+  result.reserve(static_cast<size_t>(R));
   for (int r = 0; r < R; ++r) result.push_back(out.middleRows(r * T, T));
   return result;
 }
@@ -942,7 +945,7 @@ std::vector<Mat> Model::forward_with_cfg(const std::vector<Mat>& x,
   guided.reserve(static_cast<size_t>(B));
   for (int i = 0; i < B; ++i) {
     const Mat& oc = out[static_cast<size_t>(i)];
-    const Mat& ou = out[static_cast<size_t>(B + i)];
+    const Mat& ou = out[static_cast<size_t>(B) + static_cast<size_t>(i)];
     guided.push_back(ou + scale * (oc - ou));
   }
   return guided;

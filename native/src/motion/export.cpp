@@ -64,7 +64,8 @@ M3 best_fit_rotation(const std::vector<V3>& a, const std::vector<V3>& b) {
   M3 H = M3::Zero();
   for (size_t k = 0; k < a.size(); ++k) H += a[k] * b[k].transpose();
   Eigen::JacobiSVD<M3> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
-  const M3 U = svd.matrixU(), V = svd.matrixV();
+  const M3& U = svd.matrixU();
+  const M3& V = svd.matrixV();
   M3 D = M3::Identity();
   if ((V * U.transpose()).determinant() < 0) D(2, 2) = -1;
   return V * D * U.transpose();

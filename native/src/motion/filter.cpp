@@ -12,13 +12,16 @@ namespace motionclr::motion {
 std::vector<double> gaussian_kernel1d(double sigma, double truncate) {
   if (!(sigma > 0.0) || !(truncate > 0.0) || !std::isfinite(sigma * truncate))
     throw Error("gaussian_kernel1d: sigma and truncate must be positive and finite");
-  const int radius = static_cast<int>(truncate * sigma + 0.5);
+  // Same rounding as scipy.ndimage (int(truncate * sigma + 0.5)), so kernels match exactly.
+  const int radius =
+      static_cast<int>(truncate * sigma + 0.5);  // NOLINT(bugprone-incorrect-roundings)
   std::vector<double> w(static_cast<size_t>(2 * radius + 1));
   const double c = -0.5 / (sigma * sigma);
   double sum = 0.0;
-  for (int x = -radius; x <= radius; ++x) {
-    const double v = std::exp(c * static_cast<double>(x) * static_cast<double>(x));
-    w[static_cast<size_t>(x + radius)] = v;
+  for (size_t i = 0; i < w.size(); ++i) {
+    const double x = static_cast<double>(i) - static_cast<double>(radius);
+    const double v = std::exp(c * x * x);
+    w[i] = v;
     sum += v;
   }
   for (double& v : w) v /= sum;

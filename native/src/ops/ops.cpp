@@ -287,20 +287,25 @@ inline __m512 exp16(__m512 x) {
   return _mm512_mul_ps(p, _mm512_castsi512_ps(bits));
 }
 
-// Horizontal max / sum in a fixed lane order.
+// Horizontal max / sum by a fixed shuffle tree (4 steps instead of a 16-long scalar chain; the
+// order is fixed, so results stay reproducible).
+inline __m512 swap256(__m512 v) { return _mm512_maskz_shuffle_f32x4(kAll, v, v, 0x4E); }
+inline __m512 swap128(__m512 v) { return _mm512_maskz_shuffle_f32x4(kAll, v, v, 0xB1); }
+inline __m512 swap64(__m512 v) { return _mm512_maskz_shuffle_ps(kAll, v, v, 0x4E); }
+inline __m512 swap32(__m512 v) { return _mm512_maskz_shuffle_ps(kAll, v, v, 0xB1); }
 inline float hmax(__m512 v) {
-  alignas(64) float t[16];
-  _mm512_store_ps(t, v);
-  float m = t[0];
-  for (int i = 1; i < 16; ++i) m = t[i] > m ? t[i] : m;
-  return m;
+  v = _mm512_maskz_max_ps(kAll, v, swap256(v));
+  v = _mm512_maskz_max_ps(kAll, v, swap128(v));
+  v = _mm512_maskz_max_ps(kAll, v, swap64(v));
+  v = _mm512_maskz_max_ps(kAll, v, swap32(v));
+  return _mm512_cvtss_f32(v);
 }
 inline float hsum(__m512 v) {
-  alignas(64) float t[16];
-  _mm512_store_ps(t, v);
-  float s = 0.0f;
-  for (int i = 0; i < 16; ++i) s += t[i];
-  return s;
+  v = _mm512_add_ps(v, swap256(v));
+  v = _mm512_add_ps(v, swap128(v));
+  v = _mm512_add_ps(v, swap64(v));
+  v = _mm512_add_ps(v, swap32(v));
+  return _mm512_cvtss_f32(v);
 }
 }  // namespace
 
@@ -311,26 +316,41 @@ void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scal
   const __m512 ninf = _mm512_set1_ps(-INFINITY);
   for (int64_t r = 0; r < rows; ++r) {
     float* xr = x + r * ld;
-    __m512 vmax = ninf;
-    for (int64_t i = 0; i < full; i += 16)
-      vmax = _mm512_maskz_max_ps(kAll, vmax, _mm512_loadu_ps(xr + i));
-    if (tail) vmax = _mm512_maskz_max_ps(kAll, vmax, _mm512_mask_loadu_ps(ninf, tail, xr + full));
-    const __m512 mx = _mm512_set1_ps(hmax(vmax));
-    __m512 vsum = _mm512_setzero_ps();
-    for (int64_t i = 0; i < full; i += 16) {
+    // Two accumulators halve the dependency chains of the max and the sum.
+    __m512 vmax0 = ninf, vmax1 = ninf;
+    int64_t i = 0;
+    for (; i + 32 <= full; i += 32) {
+      vmax0 = _mm512_maskz_max_ps(kAll, vmax0, _mm512_loadu_ps(xr + i));
+      vmax1 = _mm512_maskz_max_ps(kAll, vmax1, _mm512_loadu_ps(xr + i + 16));
+    }
+    if (i < full) vmax0 = _mm512_maskz_max_ps(kAll, vmax0, _mm512_loadu_ps(xr + i));
+    if (tail) vmax1 = _mm512_maskz_max_ps(kAll, vmax1, _mm512_mask_loadu_ps(ninf, tail, xr + full));
+    const __m512 mx = _mm512_set1_ps(hmax(_mm512_maskz_max_ps(kAll, vmax0, vmax1)));
+    __m512 vsum0 = _mm512_setzero_ps(), vsum1 = _mm512_setzero_ps();
+    i = 0;
+    for (; i + 32 <= full; i += 32) {
+      const __m512 e0 = exp16(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(xr + i), mx), vscale));
+      const __m512 e1 =
+          exp16(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(xr + i + 16), mx), vscale));
+      _mm512_storeu_ps(xr + i, e0);
+      _mm512_storeu_ps(xr + i + 16, e1);
+      vsum0 = _mm512_add_ps(vsum0, e0);
+      vsum1 = _mm512_add_ps(vsum1, e1);
+    }
+    if (i < full) {
       const __m512 e = exp16(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(xr + i), mx), vscale));
       _mm512_storeu_ps(xr + i, e);
-      vsum = _mm512_add_ps(vsum, e);
+      vsum0 = _mm512_add_ps(vsum0, e);
     }
     if (tail) {
       const __m512 v = _mm512_maskz_loadu_ps(tail, xr + full);
       const __m512 e =
           _mm512_maskz_mov_ps(tail, exp16(_mm512_mul_ps(_mm512_sub_ps(v, mx), vscale)));
       _mm512_mask_storeu_ps(xr + full, tail, e);
-      vsum = _mm512_add_ps(vsum, e);
+      vsum1 = _mm512_add_ps(vsum1, e);
     }
-    const __m512 inv = _mm512_set1_ps(1.0f / hsum(vsum));
-    for (int64_t i = 0; i < full; i += 16)
+    const __m512 inv = _mm512_set1_ps(1.0f / hsum(_mm512_add_ps(vsum0, vsum1)));
+    for (i = 0; i < full; i += 16)
       _mm512_storeu_ps(xr + i, _mm512_mul_ps(_mm512_loadu_ps(xr + i), inv));
     if (tail)
       _mm512_mask_storeu_ps(xr + full, tail,
