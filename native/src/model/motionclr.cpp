@@ -609,13 +609,18 @@ int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Mo
 std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const {
   ScopedFlushDenormals flush;
   // Rows are independent except through the attention hooks, and a row's result does not depend
-  // on which rows share its GEMMs. Without a controller, and when the rows divide evenly among
-  // the threads, each thread therefore runs whole rows on its own: one synchronisation per
-  // forward instead of a few per layer (which matters most on a loaded machine), same bits as the
-  // batched path. Otherwise the rows run together and the GEMMs are split across the pool.
+  // on which rows share its GEMMs, so the pool can be used two ways with the same bits:
+  // - row-parallel: each thread runs whole rows on its own, one synchronisation per forward
+  //   instead of a few per layer. Best for small models, whose layers are too short to split well.
+  // - batched (run_rows with the pool): all rows go through each GEMM together and the GEMMs are
+  //   split across threads. Best for large models: each weight is streamed from memory once per
+  //   forward instead of once per thread (measured ~10% faster on the release configuration).
+  // Controllers need every row of a layer at once, so they always run batched.
+  constexpr size_t kRowParallelMaxWeights = size_t{64} << 20;
   ThreadPool* pool = opt.pool;
   const int P = pool ? pool->size() : 1;
-  if (P < 2 || opt.controller || batch.rows % P != 0 || ThreadPool::in_task())
+  if (P < 2 || opt.controller || batch.rows % P != 0 || ThreadPool::in_task() ||
+      weight_bytes() > kRowParallelMaxWeights)
     return run_rows(batch, opt);
   Workspace local;
   Workspace::Impl& ws = (opt.workspace ? *opt.workspace : local).impl();

@@ -12,6 +12,10 @@
 //   opt.pool = &pool; opt.workspace = &ws; opt.step = i; opt.controller = &my_controller;
 //   Mat cond = model->encode_text(token_features, &pool);            // [N, text_latent_dim]
 //   std::vector<Mat> x0 = model->forward_with_cfg({x}, {t}, {cond}, 2.5f, opt);
+//
+// Results are bit-identical run to run and for any thread count (and with or without a
+// controller that leaves q/k/v and the probabilities unchanged). Entry points compute with
+// denormals flushed to zero (restored on return, see ScopedFlushDenormals).
 #pragma once
 #include <map>
 #include <memory>

@@ -292,14 +292,15 @@ void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t
   const int64_t panels = (n + kNR - 1) / kNR;
 
   // One parallel region per product (each region is a synchronisation of the pool). Tasks own
-  // disjoint output blocks: with many rows they split the rows (each task packs its own row
-  // tiles and streams all of W), with few rows they split the columns (each task packs the few
-  // rows itself and streams its share of W, which is what bounds small-M products).
+  // disjoint output blocks. They split the columns: each task packs all of A itself (cheap next
+  // to the product) and streams only its share of W, so every weight is read from memory once
+  // (measured ~6% faster on the release model than splitting rows). Only a product too narrow to
+  // give each thread two panels splits its rows instead.
   const int threads = pool ? pool->size() : 1;
   const bool parallel = threads > 1 && m * n * k >= (1 << 18);
   int64_t row_groups = 1, col_groups = 1;
   if (parallel) {
-    if (tiles >= 4 * threads)
+    if (panels < 2 * threads && tiles >= 2 * threads)
       row_groups = threads;
     else
       col_groups = std::min<int64_t>(panels, threads);

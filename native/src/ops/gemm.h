@@ -6,8 +6,9 @@
 // micro-kernel streams, so a forward pays no weight repacking.
 //
 // Reproducibility: every output element is accumulated by one thread, over k in a fixed order
-// (k blocks in increasing order, one FMA chain per element inside a block). Threads split the
-// output columns, so the result does not depend on the thread count or on scheduling.
+// (k blocks in increasing order, one FMA chain per element inside a block). Threads own disjoint
+// output blocks (column panels, or row tiles for narrow products), so the result does not depend
+// on the thread count, on scheduling, or on which other rows share the product.
 #pragma once
 #include <Eigen/Core>
 #include <cstdint>
