@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Builds everything and runs every test: native (GoogleTest against PyTorch fixtures), Python
-# (pytest), lint (clang-format, clang-tidy, ruff) and a short libFuzzer run. Installs missing
-# dependencies first. Exit status is non-zero when anything fails.
+# (pytest), Blender (the add-on inside Debian's Blender 3.4 and PyPI's bpy), lint (clang-format,
+# clang-tidy, ruff) and a short libFuzzer run. Installs missing dependencies first. Exit status
+# is non-zero when anything fails.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"
@@ -23,10 +24,17 @@ ctest --test-dir build --output-on-failure -j 2
 step "python tests"
 PYTHONPATH="build/python:$here" "$PY" -m pytest -q tests/python
 
+step "blender tests: Debian Blender 3.4 (tests/blender, unittest inside Blender)"
+blender -b --factory-startup --python-exit-code 1 -noaudio --python tests/blender/run.py
+
+step "blender tests: PyPI bpy (newest for this Python)"
+"$PY" -c "import bpy" 2>/dev/null || "$PY" -m pip install -q bpy
+"$PY" tests/blender/run.py
+
 step "lint: ruff"
 ruff check .
-ruff format --check --diff training tests native/python >/dev/null 2>&1 || {
-  echo "ruff format would change files (run: ruff format training tests native/python)"; exit 1; }
+ruff format --check --diff training tests native/python native/tools addon >/dev/null 2>&1 || {
+  echo "ruff format would change files (run: ruff format training tests native/python native/tools addon)"; exit 1; }
 
 step "lint: clang-format"
 mapfile -t cpp < <(git ls-files 'native/*.cpp' 'native/*.h' 'tests/native/*.cpp' | grep -v '\.inc$')

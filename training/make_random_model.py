@@ -5,22 +5,33 @@ without) a trained model. Its motions are noise-driven nonsense, and its metadat
 """
 
 import argparse
+import dataclasses
 import pathlib
 
 import numpy as np
 import torch
 
 from training.export import export_model
-from training.motionclr_model import MotionCLR, MotionCLRConfig
+from training.motionclr_model import MotionCLR, MotionCLRConfig, release_config
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=pathlib.Path, required=True)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--size",
+        choices=("small", "release"),
+        default="small",
+        help="small: a fast plumbing model; release: the official U-Net (506.8 M parameters) with the MiniLM "
+        "text path, for benchmarks and memory measurements",
+    )
     a = p.parse_args()
     torch.manual_seed(a.seed)
-    cfg = MotionCLRConfig(base_dim=32, dim_mults=(1, 2), time_dim=64, text_latent_dim=64, text_ff=128, dropout=0.0)
+    if a.size == "release":
+        cfg = dataclasses.replace(release_config(), text_encoder="minilm", text_dim=384, max_tokens=32, dropout=0.0)
+    else:
+        cfg = MotionCLRConfig(base_dim=32, dim_mults=(1, 2), time_dim=64, text_latent_dim=64, text_ff=128, dropout=0.0)
     model = MotionCLR(cfg).eval()
     with torch.no_grad():  # the zero-initialised output layers would make every motion identical
         for p_ in model.parameters():

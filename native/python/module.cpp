@@ -16,6 +16,9 @@
 namespace py = pybind11;
 using namespace motionclr;
 
+void bind_retarget(py::module_& m);  // bind_retarget.cpp
+void bind_clip(py::module_& m);      // bind_clip.cpp
+
 namespace {
 
 // A flag the caller can raise from any thread (e.g. Blender's UI thread) to stop a run.
@@ -101,12 +104,37 @@ RowMat joints_from_numpy(const py::array_t<float, py::array::c_style | py::array
   return Eigen::Map<const RowMat>(a.data(), a.shape(0), 66);
 }
 
+// A real motion for GenerateRequest::reference_motions: HumanML3D features [frames, feats], or
+// joints [frames + 1, 22, 3] (features have one frame less than joints) or [frames, 22, 3] (the
+// last feature frame is repeated). Other lengths are an error: cropping silently would move edits.
+RowMat reference_motion_from_python(
+    const py::array_t<float, py::array::c_style | py::array::forcecast>& a, int frames, int feats,
+    int row) {
+  const std::string what = "reference_motions[" + std::to_string(row) + "]";
+  if (a.ndim() == 2 && a.shape(1) == feats) {
+    return Eigen::Map<const RowMat>(a.data(), a.shape(0), feats);
+  }
+  if (a.ndim() == 3 && a.shape(1) == 22 && a.shape(2) == 3) {
+    if (a.shape(0) != frames && a.shape(0) != frames + 1) {
+      throw Error(what + " has " + std::to_string(a.shape(0)) + " frames of joints; expected " +
+                  std::to_string(frames) + " or " + std::to_string(frames + 1));
+    }
+    Mat f = motion::joints_to_features(Eigen::Map<const RowMat>(a.data(), a.shape(0), 66));
+    RowMat out(frames, f.cols());
+    for (int t = 0; t < frames; ++t) out.row(t) = f.row(std::min<Eigen::Index>(t, f.rows() - 1));
+    return out;
+  }
+  throw Error(what + " must be features [frames, " + std::to_string(feats) +
+              "] or joints [frames(+1), 22, 3]");
+}
+
 py::dict generate(const Engine& engine, const py::object& prompts, int frames, uint64_t seed,
                   int steps, const std::string& sampler, float guidance, int threads, bool smooth,
                   const py::object& progress, CancelToken* cancel, bool capture_attention,
                   std::vector<int> capture_layers, std::vector<int> capture_steps,
                   bool capture_self, bool capture_cross, const py::object& initial_noise,
-                  const py::object& step_noise, const py::object& edits) {
+                  const py::object& step_noise, const py::object& edits,
+                  const py::object& reference_motions) {
   GenerateRequest req;
   req.edits = plan_from_python(edits);
   if (py::isinstance<py::str>(prompts)) {
@@ -138,6 +166,14 @@ py::dict generate(const Engine& engine, const py::object& prompts, int frames, u
     for (py::ssize_t s = 0; s < a.shape(0); ++s) {
       req.step_noise.emplace_back(a.data() + s * static_cast<py::ssize_t>(per),
                                   a.data() + (s + 1) * static_cast<py::ssize_t>(per));
+    }
+  }
+  if (!reference_motions.is_none()) {
+    for (const auto& [key, value] : reference_motions.cast<py::dict>()) {
+      const int row = key.cast<int>();
+      req.reference_motions[row] = reference_motion_from_python(
+          value.cast<py::array_t<float, py::array::c_style | py::array::forcecast>>(), frames,
+          engine.feature_dim(), row);
     }
   }
   if (!progress.is_none()) {
@@ -222,7 +258,8 @@ PYBIND11_MODULE(_motionclr, m) {
            py::arg("capture_layers") = std::vector<int>{},
            py::arg("capture_steps") = std::vector<int>{}, py::arg("capture_self") = true,
            py::arg("capture_cross") = true, py::arg("initial_noise") = py::none(),
-           py::arg("step_noise") = py::none(), py::arg("edits") = py::none())
+           py::arg("step_noise") = py::none(), py::arg("edits") = py::none(),
+           py::arg("reference_motions") = py::none())
       .def(
           "word_positions",
           [](const Engine& e, const std::string& prompt, const py::object& word, int occurrence) {
@@ -347,4 +384,6 @@ PYBIND11_MODULE(_motionclr, m) {
         return motion::joints_to_json(joints_from_numpy(j), fps);
       },
       py::arg("joints"), py::arg("fps") = 20.0);
+  bind_retarget(m);
+  bind_clip(m);
 }

@@ -455,3 +455,61 @@ def test_cli_edit_json_and_emphasize(engine, motionclr_module, small_model_file,
         np.testing.assert_array_equal(np.load(tmp_path / f"m_{r}.npy").reshape(32, 22, 3), want[r])
     bad = subprocess.run(cmd[:-2] + ["--emphasize", "person"], capture_output=True, text=True)
     assert bad.returncode == 2 and "WORD=WEIGHT" in bad.stderr
+
+
+# ---- a real motion as the reference row -----------------------------------------------------
+
+
+def real_motion(engine, frames):
+    """A motion from the engine itself, standing in for an artist's clip (any valid features work)."""
+    out = engine.generate(C, frames=frames, seed=5, steps=3, threads=2)
+    return out["features"][0], out["joints"][0]
+
+
+@pytest.mark.parametrize("sampler", ["ddim", "dpmpp", "dpmpp-sde"])
+def test_reference_motion_row_returns_the_motion_and_leaves_other_rows_alone(engine, sampler):
+    frames = 40
+    feats, _ = real_motion(engine, frames)
+    alone = engine.generate(A, frames=frames, seed=3, steps=4, sampler=sampler, threads=2)["normalized"][0]
+    out = engine.generate([A, "a person moves"], frames=frames, seed=3, steps=4, sampler=sampler, threads=2,
+                          reference_motions={1: feats})  # fmt: skip
+    np.testing.assert_allclose(out["features"][1], feats, rtol=1e-5)
+    # Rows are independent without edits: row 0 is exactly the generation it would be alone (the
+    # stochastic sampler draws its per-step noise over the whole batch, so only for the others).
+    if sampler != "dpmpp-sde":
+        assert np.array_equal(out["normalized"][0], alone)
+    assert np.isfinite(out["normalized"]).all()
+
+
+def test_style_from_a_reference_motion_changes_only_the_edited_row(engine):
+    frames = 40
+    feats, joints = real_motion(engine, frames)
+    plain = engine.generate(["a person moves", A], frames=frames, seed=3, steps=4, threads=2,
+                            reference_motions={0: feats})["normalized"]  # fmt: skip
+    styled = engine.generate(["a person moves", A], frames=frames, seed=3, steps=4, threads=2,
+                             reference_motions={0: feats}, edits={"type": "style", "reference": 0, "row": 1})  # fmt: skip
+    assert np.array_equal(styled["normalized"][0], plain[0])  # the clip row is the clip
+    assert not np.allclose(styled["normalized"][1], plain[1], rtol=1e-3)  # the clip's queries steer row 1
+
+
+def test_reference_motion_given_as_joints_is_converted_by_the_engine(engine, motionclr_module):
+    frames = 40
+    _, joints = real_motion(engine, frames)
+    out = engine.generate(["a person moves"], frames=frames, seed=3, steps=2, threads=2, reference_motions={0: joints})
+    expected = motionclr_module.joints_to_features(joints)  # one frame less; the last one repeats
+    expected = np.concatenate([expected, expected[-1:]], axis=0)
+    np.testing.assert_allclose(out["features"][0], expected, rtol=1e-5, atol=1e-5)
+
+
+def test_bad_reference_motions_are_rejected(engine, motionclr_module):
+    feats, _ = real_motion(engine, 40)
+    with pytest.raises(motionclr_module.Error, match="only 1 prompts"):
+        engine.generate(A, frames=40, reference_motions={3: feats})
+    with pytest.raises(motionclr_module.Error, match=r"shape \[39, 263\]"):
+        engine.generate(A, frames=40, reference_motions={0: feats[:39]})
+    with pytest.raises(motionclr_module.Error, match="frames of joints"):
+        engine.generate(A, frames=40, reference_motions={0: np.zeros((10, 22, 3), np.float32)})
+    bad = feats.copy()
+    bad[3, 5] = np.nan
+    with pytest.raises(motionclr_module.Error, match="NaN"):
+        engine.generate(A, frames=40, reference_motions={0: bad})

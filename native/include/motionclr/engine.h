@@ -69,6 +69,12 @@ struct GenerateRequest {
   // per-step noise for the stochastic sampler (same size per step). Empty: drawn from the seed.
   std::vector<float> initial_noise;
   std::vector<std::vector<float>> step_noise;
+  // Real motions standing in for rows (the artist's own clip as the reference of a style transfer,
+  // of variations or of a replacement): row -> de-normalised HumanML3D features [frames, feats].
+  // At every step the row's sample is that motion forward-noised to the step's level (its noise is
+  // the row's x_T), so the network's attention on it drives the plan's edits; the row's result
+  // is the motion itself. The row still needs a prompt (describe the clip, or any text).
+  std::map<int, RowMat> reference_motions;
 };
 
 struct GeneratedRow {

@@ -19,6 +19,8 @@ from ._motionclr import (  # noqa: F401
     joints_to_features,
     joints_to_json,
     motion_activity,
+    resolve_bone_map,
+    retarget,
     word_attention_curve,
 )
 

@@ -69,6 +69,25 @@ void Sampler::set_noise_seed(uint64_t seed) {
   rng_.reseed(seed);
 }
 
+Sampler::NoiseLevel Sampler::noise_level(int i) const {
+  if (i < 0 || i >= num_steps()) {
+    throw Error("noise_level: step " + std::to_string(i) + " outside [0, " +
+                std::to_string(num_steps()) + ")");
+  }
+  NoiseLevel level;
+  if (kind_ == SamplerKind::Ddim) {
+    const double a =
+        schedule_->alphas_cumprod[static_cast<size_t>(timesteps_[static_cast<size_t>(i)])];
+    level.signal = std::sqrt(a);
+    level.noise = std::sqrt(1.0 - a);
+  } else {
+    const double s = sigmas_[static_cast<size_t>(i)];
+    level.signal = 1.0 / std::sqrt(1.0 + s * s);
+    level.noise = s * level.signal;
+  }
+  return level;
+}
+
 void Sampler::step(int i, const float* x0_pred, const float* x_t, const float* noise, float* out,
                    size_t n) {
   const int N = num_steps();

@@ -58,6 +58,14 @@ class Sampler {
   bool needs_noise() const { return kind_ == SamplerKind::DpmSolverPPSde; }
   // Index the next step() call must use.
   int next_step() const { return next_; }
+  // The sample x_t the network sees at step i is signal * x0 + noise * eps (eps ~ N(0, I)):
+  // DDIM sqrt(alphas_cumprod[t]) and sqrt(1 - alphas_cumprod[t]); DPM-Solver 1/sqrt(1+s^2) and
+  // s/sqrt(1+s^2) for its sigma s (diffusers' _sigma_to_alpha_sigma_t). Used to forward-noise a
+  // real motion to the level of each step, so it can act as a reference row for edits.
+  struct NoiseLevel {
+    double signal = 1.0, noise = 0.0;
+  };
+  NoiseLevel noise_level(int i) const;
 
   // Forgets the multistep history and restarts the internal RNG from its seed, so the same
   // inputs give the same run again.

@@ -2,11 +2,14 @@
 // loop over the U-Net -> de-normalised features -> joints. The only place that knows the order.
 #include "motionclr/engine.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
+#include <map>
 #include <numeric>
 #include <sstream>
+#include <utility>
 
 #include "core/threading.h"
 #include "diffusion/rng.h"
@@ -17,6 +20,7 @@
 #include "motion/filter.h"
 #include "motionclr/safetensors.h"
 #include "text/bert.h"
+#include "text/clip_text.h"
 
 namespace motionclr {
 
@@ -56,8 +60,19 @@ struct Engine::Impl {
   std::string model_path, text_path;
   std::unique_ptr<Model> model;
   std::unique_ptr<text::BertTextEncoder> text;
+  // The released model's CLIP text path (text_encoder "clip"); its weights and vocabulary live
+  // in the model file itself (training/convert_official.py). Exactly one of text/clip is set.
+  std::unique_ptr<text::ClipTextEncoder> clip;
   int64_t parameters = 0;
   std::string config_json;
+
+  text::Encoding tokenize(const std::string& prompt) const {
+    return clip ? clip->tokenize(prompt) : text->tokenize(prompt);
+  }
+  Mat encode(const text::Encoding& enc, ThreadPool* pool) const {
+    return clip ? clip->encode(enc, pool) : text->encode(enc);
+  }
+  int max_tokens() const { return clip ? clip->max_tokens() : text->max_tokens(); }
 };
 
 Engine::Engine() : impl_(std::make_unique<Impl>()) {}
@@ -79,9 +94,20 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
   if (it != file->metadata().end()) e->impl_->config_json = it->second;
 
   const ModelConfig& cfg = e->impl_->model->config();
+  if (cfg.text_encoder == "clip") {
+    e->impl_->clip = std::make_unique<text::ClipTextEncoder>(*file);
+    e->impl_->text_path = model_path;
+    if (e->impl_->clip->dim() != cfg.text_dim || e->impl_->clip->max_tokens() != cfg.max_tokens) {
+      throw Error(model_path + ": CLIP text width " + std::to_string(e->impl_->clip->dim()) +
+                  " / context " + std::to_string(e->impl_->clip->max_tokens()) +
+                  " do not match the model's text_dim " + std::to_string(cfg.text_dim) +
+                  " / max_tokens " + std::to_string(cfg.max_tokens));
+    }
+    return e;
+  }
   if (cfg.text_encoder != "minilm") {
     throw Error(model_path + ": text encoder '" + cfg.text_encoder +
-                "' is not supported by this build (supported: minilm)");
+                "' is not supported by this build (supported: minilm, clip)");
   }
   std::string hint = text_encoder_path;
   if (hint.empty()) {
@@ -121,11 +147,11 @@ Tokens Engine::tokenize(const std::string& prompt) const {
     throw Error("the prompt is too long (" + std::to_string(prompt.size()) +
                 " characters; at most " + std::to_string(kMaxPromptChars) + ")");
   }
-  text::Encoding enc = impl_->text->tokenize(prompt);
+  text::Encoding enc = impl_->tokenize(prompt);
   if (enc.truncated) {
     throw Error("the prompt is too long for the model: it reads at most " +
-                std::to_string(impl_->text->max_tokens() - 2) + " word pieces; shorten \"" +
-                prompt + "\"");
+                std::to_string(impl_->max_tokens() - 2) + " word pieces; shorten \"" + prompt +
+                "\"");
   }
   for (const auto& w : enc.words) {
     for (int t = w.token_begin; t < w.token_end; ++t) {
@@ -193,6 +219,18 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
       if (s.size() != n) throw Error("every step_noise entry needs rows*frames*feats values");
     }
   }
+  for (const auto& [row, motion] : req.reference_motions) {
+    const std::string what = "reference motion for row " + std::to_string(row);
+    if (row < 0 || row >= rows) {
+      throw Error(what + ": there are only " + std::to_string(rows) + " prompts");
+    }
+    if (motion.rows() != frames || motion.cols() != feats) {
+      throw Error(what + " has shape [" + std::to_string(motion.rows()) + ", " +
+                  std::to_string(motion.cols()) + "], expected [frames, " + std::to_string(feats) +
+                  "] = [" + std::to_string(frames) + ", " + std::to_string(feats) + "]");
+    }
+    if (!motion.allFinite()) throw Error(what + " contains NaN or infinite values");
+  }
 
   GenerateResult result;
   result.rows.resize(static_cast<size_t>(rows));
@@ -223,8 +261,8 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   }
   for (int r = 0; r < rows; ++r) {
     auto& row = result.rows[static_cast<size_t>(r)];
-    text::Encoding enc = impl_->text->tokenize(row.prompt);
-    cond[static_cast<size_t>(r)] = model.encode_text(impl_->text->encode(enc), &pool);
+    text::Encoding enc = impl_->tokenize(row.prompt);
+    cond[static_cast<size_t>(r)] = model.encode_text(impl_->encode(enc, &pool), &pool);
   }
 
   // x_T: standard normal, drawn row by row, frame by frame (the same layout the reference uses).
@@ -234,6 +272,21 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   } else {
     diffusion::Rng rng(req.seed);
     rng.fill_normal(x.data(), x.size());
+  }
+  // Reference rows: their clean motion in model space, and their x_T as the fixed noise direction.
+  const size_t per_row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
+  std::map<int, std::pair<std::vector<float>, std::vector<float>>> references;
+  for (const auto& [row, motion] : req.reference_motions) {
+    std::vector<float> clean(per_row);
+    for (int f = 0; f < frames; ++f) {
+      for (int c = 0; c < feats; ++c) {
+        clean[static_cast<size_t>(f) * feats + c] =
+            (motion(f, c) - model.mean()[static_cast<size_t>(c)]) /
+            model.stddev()[static_cast<size_t>(c)];
+      }
+    }
+    const float* eps = x.data() + static_cast<size_t>(row) * per_row;
+    references[row] = {std::move(clean), std::vector<float>(eps, eps + per_row)};
   }
   // The stochastic sampler's own stream is derived from the seed but independent of x_T.
   diffusion::Sampler sampler(kind, req.steps, req.seed ^ 0x9E3779B97F4A7C15ULL);
@@ -254,9 +307,17 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   std::vector<float> x0(n);
   std::vector<int> all_rows(static_cast<size_t>(rows));
   std::iota(all_rows.begin(), all_rows.end(), 0);
-  const size_t per_row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
   for (int i = 0; i < req.steps; ++i) {
     if (req.cancel && req.cancel->load()) throw Cancelled();
+    if (!references.empty()) {
+      const auto level = sampler.noise_level(i);
+      for (const auto& [row, ref] : references) {
+        float* xr = x.data() + static_cast<size_t>(row) * per_row;
+        for (size_t k = 0; k < per_row; ++k) {
+          xr[k] = static_cast<float>(level.signal * ref.first[k] + level.noise * ref.second[k]);
+        }
+      }
+    }
     for (int r = 0; r < rows; ++r) {
       std::copy_n(x.data() + static_cast<size_t>(r) * per_row, per_row,
                   xt[static_cast<size_t>(r)].data());
@@ -278,6 +339,10 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     if (req.progress && !req.progress(i + 1, req.steps)) throw Cancelled();
   }
 
+  for (const auto& [row, ref] : references) {
+    std::copy(ref.first.begin(), ref.first.end(),
+              x.begin() + static_cast<std::ptrdiff_t>(row * per_row));
+  }
   const auto& mean = model.mean();
   const auto& stdv = model.stddev();
   for (int r = 0; r < rows; ++r) {

@@ -1,0 +1,226 @@
+"""The generation pipeline shared by the panel's operators and the headless cli.py.
+
+prepare() checks everything that can be checked before the engine runs (the length, the rig's
+bones, the model, the edit plan's shape), so a bad request fails at once and changes nothing.
+Pending.finish() runs on the main thread after the engine finished and writes the take(s).
+"""
+
+import json
+import time
+
+import bpy
+
+from . import edit_plan, engine_host, native, prefs, reference_motion, takes
+
+# The prompt of a style row whose motion is a real clip (an action): the network still reads a text.
+STYLE_MOTION_PROMPT = "a person moves."
+
+
+class Pending:
+    """A generation in flight: the engine job plus what to do with its rows."""
+
+    def __init__(self, job, target_name, bone_map, preset, out_rows, meta, kind, source_take, settings_snapshot):
+        self.job = job
+        self.target_name = target_name
+        self.bone_map = bone_map
+        self.preset = preset
+        self.out_rows = out_rows
+        self.meta = meta
+        self.kind = kind
+        self.source_take = source_take
+        self.settings_snapshot = settings_snapshot
+        self.timings = {}
+        self.style_action = ""  # name of the action a style edit read its motion from
+
+    def finish(self, context):
+        """Writes the takes; returns them ([] when the run was cancelled). Raises on engine errors."""
+        job = self.job
+        if job.cancelled:
+            return []
+        if job.error is not None:
+            raise RuntimeError(job.error)
+        scene = context.scene
+        settings = scene.motionclr
+        if self.target_name is None:  # the preview rig, built only now so a cancelled run leaves no trace
+            arm = takes.preview_armature(context)
+            self.bone_map, self.preset = takes.bone_map_for(None, arm)
+        else:
+            arm = bpy.data.objects.get(self.target_name)
+            if arm is None or arm.type != "ARMATURE":
+                raise RuntimeError(f"the target armature '{self.target_name}' was deleted during generation")
+        joints = job.result["joints"]
+        frame_start = scene.frame_start
+        meta = dict(self.meta, seconds=job.seconds, preset=self.preset, frame_start=frame_start)
+        made = []
+        self.timings = {"engine": job.seconds, "retarget": 0.0, "keyframe": 0.0, "assign": 0.0}
+        for k, row in enumerate(self.out_rows):
+            suffix = f" v{k + 1}" if self.kind == "VARIATION" else (" edit" if self.kind == "EDIT" else "")
+            name = takes.action_name(meta["prompt"], meta["seed"], suffix)
+            t0 = time.perf_counter()
+            if self.kind == "VARIATION":
+                action, report = takes.retarget_apply.build_action(
+                    arm, joints[row], fps=takes.FPS, bone_map=self.bone_map, frame_start=frame_start,
+                    action_name=name, root_mode=self.settings_snapshot["root_mode"],
+                    foot_lock=self.settings_snapshot["foot_lock"],
+                )  # fmt: skip
+                action[takes.TAKE_TAG] = name
+                takes.push_to_nla(arm, action, frame_start, f"MotionCLR variation {k + 1}")
+            else:
+                action, report = takes.apply_joints(
+                    arm, joints[row], name, self.bone_map, settings, frame_start=frame_start
+                )
+            meta["row"] = row
+            take = takes.add_take(scene, arm, action, joints[row], meta, kind=self.kind, source_take=self.source_take)
+            if self.style_action:
+                take["style_action"] = self.style_action
+            total = time.perf_counter() - t0
+            timing = report.get("timings_s", {}) if isinstance(report, dict) else {}
+            self.timings["retarget"] += timing.get("retarget", 0.0)
+            self.timings["keyframe"] += timing.get("keyframe", 0.0)
+            self.timings["assign"] += max(0.0, total - timing.get("retarget", 0.0) - timing.get("keyframe", 0.0))
+            made.append((take, report))
+        takes.fit_scene_range(scene, frame_start, joints.shape[1])
+        return made
+
+
+def _snapshot(settings):
+    return {"root_mode": settings.root_mode, "foot_lock": settings.foot_lock}
+
+
+def prepare(context, *, prompt, seconds, seed, steps=10, sampler="dpmpp", guidance=2.5, edits=None, arm=None,
+            model="", kind="GENERATE", prompts=None, out_rows=None, source_take="", capture=False,
+            on_progress=None, reference_motions=None):  # fmt: skip
+    """Checks the request and returns a Pending whose job is ready to run (sync or threaded)."""
+    settings = context.scene.motionclr
+    if not prompt.strip():
+        raise ValueError("the prompt is empty: describe the motion, e.g. 'a person jumps forward'")
+    frames = takes.frames_for_seconds(seconds)
+    if arm is None:
+        arm = takes.target_armature(context, create_preview=False)
+    if arm is None:  # no rig selected and no preview yet: finish() builds the preview rig
+        bone_map, preset, target_name = None, "", None
+    else:
+        if arm.type != "ARMATURE":
+            raise ValueError(f"'{arm.name}' is not an armature")
+        if arm.mode == "EDIT":
+            raise ValueError(f"'{arm.name}' is in Edit Mode: switch to Object or Pose Mode to generate onto it")
+        bone_map, preset = takes.bone_map_for(settings if arm.name != takes.PREVIEW_NAME else None, arm)
+        target_name = arm.name
+    model_path = prefs.resolved_model_path(context, model)
+    engine = engine_host.engine_for(model_path)
+    if edits is not None:
+        _edit_plan_check(edits)  # fails here, naming the bad knob, before any work
+    request = engine_host.Request(
+        prompts if prompts is not None else [prompt], frames, seed, steps, sampler, guidance,
+        threads=prefs.get(context).threads, edits=edits, capture_attention=capture,
+        capture_steps=[steps - 1] if capture else None, reference_motions=reference_motions,
+    )  # fmt: skip
+    job = engine_host.GenerationJob(engine, request, on_progress=on_progress)
+    meta = {
+        "prompt": prompt,
+        "seed": seed,
+        "steps": steps,
+        "sampler": sampler,
+        "guidance": guidance,
+        "edit_plan": json.dumps(edits, sort_keys=True) if edits is not None else "",
+        "prompts": list(request.prompts),
+    }
+    return Pending(job, target_name, bone_map, preset, out_rows or [0], meta, kind, source_take, _snapshot(settings))
+
+
+def prepare_from_settings(context, on_progress=None):
+    s = context.scene.motionclr
+    return prepare(context, prompt=s.prompt, seconds=s.seconds, seed=s.seed, steps=s.steps, sampler=s.sampler,
+                   guidance=s.guidance, on_progress=on_progress)  # fmt: skip
+
+
+def active_take(context):
+    s = context.scene.motionclr
+    if 0 <= s.active_take < len(s.takes):
+        return s.takes[s.active_take]
+    return None
+
+
+def word_controls(settings, take):
+    """The panel's word rows as edit_plan.WordControl values, scene frames turned into clip frames."""
+    out = []
+    for w in settings.words:
+        out.append(
+            edit_plan.WordControl(
+                w.index, w.text, emphasis=w.emphasis, erase=w.erase,
+                erase_range=(w.erase_start - take.frame_start, w.erase_end - take.frame_start + 1),
+                replace=w.replace, ground=w.ground,
+                ground_range=(w.ground_start - take.frame_start, w.ground_end - take.frame_start + 1),
+            )
+        )  # fmt: skip
+    return out
+
+
+def prepare_edits(context, on_progress=None, model=""):
+    """Regenerates the active take from its seed with the word controls, shift and style."""
+    s = context.scene.motionclr
+    take = active_take(context)
+    if take is None:
+        raise ValueError("no take yet: generate one first")
+    engine = engine_host.engine_for(prefs.resolved_model_path(context, model))
+    style_prompt = ""
+    style_action = s.style_action
+    if style_action is not None and s.style_take:
+        raise ValueError("style from a take or from an action, not both: clear one of them")
+    if style_action is not None:
+        style_prompt = STYLE_MOTION_PROMPT
+    if s.style_take:
+        _, style = takes.find_take(s, s.style_take)
+        if style is None:
+            raise ValueError(f"style take '{s.style_take}' does not exist")
+        style_prompt = style.prompt
+    shift = int(round(s.shift_seconds * takes.FPS))
+    prompts, plan, row = edit_plan.build(
+        take.prompt, take.frames, word_controls(s, take), engine.tokenize, shift_frames=shift, style_prompt=style_prompt
+    )
+    if not plan["edits"]:
+        raise ValueError("no edits set: change a word's emphasis, erase, replace or ground it, or set a shift or style")
+    references = None
+    if style_action is not None:
+        arm = take.armature if take.armature is not None else takes.target_armature(context)
+        bone_map, _ = takes.bone_map_for(None if arm.name == takes.PREVIEW_NAME else s, arm)
+        style_row = next(e["reference"] for e in plan["edits"] if e["type"] == "style")
+        references = {style_row: reference_motion.sample_joints(arm, style_action, bone_map, take.frames + 1)}
+    pending = prepare(
+        context, prompt=prompts[row], seconds=take.frames / takes.FPS, seed=take.seed, steps=take.steps,
+        sampler=take.sampler, guidance=take.guidance, edits=plan, arm=take.armature, model=model, kind="EDIT",
+        prompts=prompts, out_rows=[row], source_take=take.name, on_progress=on_progress, reference_motions=references,
+    )  # fmt: skip
+    pending.style_action = style_action.name if style_action is not None else ""
+    return pending
+
+
+def prepare_variations(context, on_progress=None, model=""):
+    s = context.scene.motionclr
+    take = active_take(context)
+    if take is None:
+        raise ValueError("no take yet: generate one first")
+    prompts, plan, rows = edit_plan.variations(take.prompt, s.variations, take.steps)
+    return prepare(
+        context, prompt=take.prompt, seconds=take.frames / takes.FPS, seed=take.seed, steps=take.steps,
+        sampler=take.sampler, guidance=take.guidance, edits=plan, arm=take.armature, model=model, kind="VARIATION",
+        prompts=prompts, out_rows=rows, source_take=take.name, on_progress=on_progress,
+    )  # fmt: skip
+
+
+def run_sync(context, pending, label="MotionCLR"):
+    """Background mode: runs the job in this thread, printing progress, then writes the takes."""
+    pending.job.run()
+    if pending.job.cancelled:
+        print(f"{label}: cancelled")
+    return pending.finish(context)
+
+
+def print_progress(done, total):
+    print(f"MotionCLR: denoising step {done}/{total}", flush=True)
+
+
+def _edit_plan_check(edits):
+    mc = native.load()
+    check = getattr(mc, "edit_plan", None) or mc._motionclr.edit_plan
+    check(edits)

@@ -1,0 +1,468 @@
+"""Operators of the MotionCLR panel.
+
+Generation operators run the engine on a worker thread while a modal operator keeps the UI live
+(progress bar, Esc cancels); the takes are written on the main thread when the thread is done.
+Under `blender -b` (no event loop: timers and modal handlers never run) the same operators run
+synchronously and print progress.
+"""
+
+import json
+import os
+
+import bpy
+
+from . import api, attention_view, engine_host, native, paths, retarget_apply, rig_presets, takes
+
+_current = None  # the Pending generation of the running modal operator (one at a time)
+
+
+def _status(context):
+    return context.window_manager.motionclr_status
+
+
+class _GenerationOperator:
+    bl_options = {"REGISTER", "UNDO"}
+
+    def _prepare(self, context, on_progress):
+        raise NotImplementedError
+
+    @classmethod
+    def poll(cls, context):
+        return _current is None and context.scene is not None
+
+    def _try_prepare(self, context, on_progress):
+        try:
+            return self._prepare(context, on_progress)
+        except (ValueError, FileNotFoundError, ImportError, retarget_apply.RigError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return None
+
+    def _finish(self, context, pending):
+        try:
+            made = pending.finish(context)
+        except (RuntimeError, ValueError, retarget_apply.RigError) as exc:
+            self.report({"ERROR"}, f"MotionCLR: {exc}")
+            return {"CANCELLED"}
+        if not made:
+            self.report({"WARNING"}, "MotionCLR: generation cancelled, nothing changed")
+            return {"CANCELLED"}
+        t = pending.timings
+        names = ", ".join(take.name for take, _ in made)
+        self.report(
+            {"INFO"},
+            f"MotionCLR: {names} (engine {t['engine']:.2f} s, retarget {t['retarget']:.2f} s, "
+            f"keys {t['keyframe']:.2f} s)",
+        )
+        return {"FINISHED"}
+
+    def execute(self, context):
+        pending = self._try_prepare(context, api.print_progress)
+        if pending is None:
+            return {"CANCELLED"}
+        pending.job.run()
+        return self._finish(context, pending)
+
+    def invoke(self, context, event):
+        global _current
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        pending = self._try_prepare(context, None)
+        if pending is None:
+            return {"CANCELLED"}
+        _current = pending
+        status = _status(context)
+        status.running = True
+        status.progress = 0.0
+        status.message = "Generating… (Esc cancels)"
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 100)
+        pending.job.start()
+        return {"RUNNING_MODAL"}
+
+    def _end(self, context):
+        global _current
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        status = _status(context)
+        status.running = False
+        status.message = ""
+        _current = None
+        for area in context.screen.areas if context.screen else ():
+            area.tag_redraw()
+
+    def modal(self, context, event):
+        pending = _current
+        if event.type == "ESC" and event.value == "PRESS":
+            pending.job.cancel()
+            _status(context).message = "Cancelling…"
+        if event.type != "TIMER":
+            return {"RUNNING_MODAL"} if event.type == "ESC" else {"PASS_THROUGH"}
+        fraction = pending.job.fraction
+        _status(context).progress = 100.0 * fraction
+        context.window_manager.progress_update(int(100 * fraction))
+        for area in context.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+        if not pending.job.finished:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        return self._finish(context, pending)
+
+
+class MOTIONCLR_OT_generate(_GenerationOperator, bpy.types.Operator):
+    """Generate a new take from the prompt onto the selected armature (or the preview rig)"""
+
+    bl_idname = "motionclr.generate"
+    bl_label = "Generate"
+
+    def _prepare(self, context, on_progress):
+        return api.prepare_from_settings(context, on_progress=on_progress)
+
+
+class MOTIONCLR_OT_apply_edits(_GenerationOperator, bpy.types.Operator):
+    """Regenerate the active take from the same seed with the word controls, shift and style"""
+
+    bl_idname = "motionclr.apply_edits"
+    bl_label = "Apply Edits"
+
+    def _prepare(self, context, on_progress):
+        return api.prepare_edits(context, on_progress=on_progress)
+
+
+class MOTIONCLR_OT_variations(_GenerationOperator, bpy.types.Operator):
+    """Make N variations of the active take as muted NLA strips (one track each)"""
+
+    bl_idname = "motionclr.variations"
+    bl_label = "Make Variations"
+
+    def _prepare(self, context, on_progress):
+        return api.prepare_variations(context, on_progress=on_progress)
+
+
+class MOTIONCLR_OT_cancel(bpy.types.Operator):
+    """Stop the running generation (same as Esc)"""
+
+    bl_idname = "motionclr.cancel"
+    bl_label = "Cancel"
+
+    @classmethod
+    def poll(cls, context):
+        return _current is not None
+
+    def execute(self, context):
+        _current.job.cancel()
+        return {"FINISHED"}
+
+
+def _take_index(context, index):
+    s = context.scene.motionclr
+    i = s.active_take if index < 0 else index
+    if not 0 <= i < len(s.takes):
+        raise ValueError("no such take")
+    return i
+
+
+class MOTIONCLR_OT_take_accept(bpy.types.Operator):
+    """Keep this take"""
+
+    bl_idname = "motionclr.take_accept"
+    bl_label = "Accept Take"
+    bl_options = {"REGISTER", "UNDO"}
+    index: bpy.props.IntProperty(default=-1, options={"SKIP_SAVE"})
+
+    def execute(self, context):
+        try:
+            takes.accept_take(context.scene.motionclr, _take_index(context, self.index))
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_take_reject(bpy.types.Operator):
+    """Discard this take: its action is deleted and the rig gets its previous animation back"""
+
+    bl_idname = "motionclr.take_reject"
+    bl_label = "Reject Take"
+    bl_options = {"REGISTER", "UNDO"}
+    index: bpy.props.IntProperty(default=-1, options={"SKIP_SAVE"})
+
+    def execute(self, context):
+        try:
+            takes.reject_take(context.scene.motionclr, _take_index(context, self.index))
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_take_activate(bpy.types.Operator):
+    """Play this take on its armature (make its action the active one)"""
+
+    bl_idname = "motionclr.take_activate"
+    bl_label = "Use Take"
+    bl_options = {"REGISTER", "UNDO"}
+    index: bpy.props.IntProperty(default=-1, options={"SKIP_SAVE"})
+
+    def execute(self, context):
+        s = context.scene.motionclr
+        try:
+            i = _take_index(context, self.index)
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        take = s.takes[i]
+        if take.armature is None or take.action is None:
+            self.report({"ERROR"}, f"take '{take.name}' lost its armature or action")
+            return {"CANCELLED"}
+        takes.preserve_original(take.armature)
+        takes.compat.assign_action(take.armature, take.action)
+        s.active_take = i
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_apply_take(bpy.types.Operator):
+    """Retarget the active take onto the selected armature as a new take (no regeneration)"""
+
+    bl_idname = "motionclr.apply_take"
+    bl_label = "Apply to Selected Armature"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return api.active_take(context) is not None and takes.selected_armature(context) is not None
+
+    def execute(self, context):
+        s = context.scene.motionclr
+        take = api.active_take(context)
+        arm = takes.selected_armature(context)
+        try:
+            bone_map, preset = takes.bone_map_for(s, arm)
+            joints = takes.load_joints(take)
+            action, report = takes.apply_joints(
+                arm, joints, takes.action_name(take.prompt, take.seed, f" {arm.name}"), bone_map, s,
+                frame_start=context.scene.frame_start,
+            )  # fmt: skip
+        except (ValueError, retarget_apply.RigError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        meta = {k: getattr(take, k) for k in ("prompt", "seed", "steps", "sampler", "guidance", "edit_plan")}
+        meta.update(preset=preset, frame_start=context.scene.frame_start, row=take.row)
+        meta["prompts"] = json.loads(take.prompts_json) if take.prompts_json else [take.prompt]
+        takes.add_take(context.scene, arm, action, joints, meta, kind=take.kind, source_take=take.name)
+        self.report({"INFO"}, f"MotionCLR: applied to '{arm.name}' with preset {preset}")
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_restore_original(bpy.types.Operator):
+    """Give the selected armature back the animation it had before MotionCLR"""
+
+    bl_idname = "motionclr.restore_original"
+    bl_label = "Restore Original Animation"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return takes.selected_armature(context) is not None
+
+    def execute(self, context):
+        arm = takes.selected_armature(context)
+        action = takes.restore_original(arm)
+        self.report({"INFO"}, f"restored '{action.name}'" if action else "the rig had no animation before: cleared")
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_words_from_take(bpy.types.Operator):
+    """Fill the word controls from the active take's prompt"""
+
+    bl_idname = "motionclr.words_from_take"
+    bl_label = "Word Controls from Take"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        s = context.scene.motionclr
+        take = api.active_take(context)
+        if take is None:
+            self.report({"ERROR"}, "no take yet: generate one first")
+            return {"CANCELLED"}
+        try:
+            from . import prefs
+
+            engine = engine_host.engine_for(prefs.resolved_model_path(context))
+        except (FileNotFoundError, ImportError, ValueError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        fill_words(s, take, engine.tokenize(take.prompt)["words"])
+        return {"FINISHED"}
+
+
+def fill_words(settings, take, words):
+    settings.words.clear()
+    end = take.frame_start + take.frames - 1
+    for i, w in enumerate(words):
+        item = settings.words.add()
+        item.index = i
+        item.text = w["text"]
+        item.name = w["text"]
+        item.erase_start = item.ground_start = take.frame_start
+        item.erase_end = item.ground_end = end
+    settings.words_take = take.name
+
+
+class MOTIONCLR_OT_word_range(bpy.types.Operator):
+    """Set a word's erase or ground range from the timeline (preview range, else selected markers, else the scene range)"""
+
+    bl_idname = "motionclr.word_range"
+    bl_label = "Range from Timeline"
+    bl_options = {"REGISTER", "UNDO"}
+    index: bpy.props.IntProperty()
+    target: bpy.props.EnumProperty(items=(("ERASE", "Erase", ""), ("GROUND", "Ground", "")))
+
+    def execute(self, context):
+        scene = context.scene
+        s = scene.motionclr
+        if not 0 <= self.index < len(s.words):
+            self.report({"ERROR"}, "no such word")
+            return {"CANCELLED"}
+        marked = sorted(m.frame for m in scene.timeline_markers if m.select)
+        if scene.use_preview_range:
+            begin, end = scene.frame_preview_start, scene.frame_preview_end
+        elif len(marked) >= 2:
+            begin, end = marked[0], marked[-1]
+        else:
+            begin, end = scene.frame_start, scene.frame_end
+        w = s.words[self.index]
+        if self.target == "ERASE":
+            w.erase, w.erase_start, w.erase_end = True, begin, end
+        else:
+            w.ground, w.ground_start, w.ground_end = True, begin, end
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_attention(bpy.types.Operator):
+    """Regenerate the active take with attention capture and show its maps as images"""
+
+    bl_idname = "motionclr.attention"
+    bl_label = "Show Attention"
+    bl_options = {"REGISTER"}
+
+    def execute(self, context):
+        take = api.active_take(context)
+        if take is None:
+            self.report({"ERROR"}, "no take yet: generate one first")
+            return {"CANCELLED"}
+        try:
+            from . import prefs
+
+            engine = engine_host.engine_for(prefs.resolved_model_path(context))
+            info = attention_view.show(engine, take, threads=prefs.get(context).threads)
+        except (ValueError, RuntimeError, FileNotFoundError, ImportError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        counts = ", ".join(f"{w}: {c}" for w, c in info["counts"].items())
+        self.report({"INFO"}, f"attention images '{info['cross']}' and '{info['self']}'; actions per verb: {counts}")
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_save_user_preset(bpy.types.Operator):
+    """Save the selected rig's bone map (detected preset + overrides) as a user preset"""
+
+    bl_idname = "motionclr.save_user_preset"
+    bl_label = "Save as User Preset"
+
+    @classmethod
+    def poll(cls, context):
+        return takes.selected_armature(context) is not None
+
+    def execute(self, context):
+        s = context.scene.motionclr
+        arm = takes.selected_armature(context)
+        name = s.user_preset_name.strip()
+        if not name or not all(ch.isalnum() or ch in "_-" for ch in name):
+            self.report({"ERROR"}, "preset name must be letters, digits, '_' or '-'")
+            return {"CANCELLED"}
+        try:
+            bone_map, _ = takes.bone_map_for(s, arm)
+            path = os.path.join(paths.user_presets_dir(__package__), name + ".json")
+            rig_presets.save_user_preset(path, name, bone_map)
+        except (retarget_apply.RigError, OSError, ValueError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"saved {path}")
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_override_add(bpy.types.Operator):
+    """Map one engine joint to a bone of your choice"""
+
+    bl_idname = "motionclr.override_add"
+    bl_label = "Add Bone Override"
+    bl_options = {"REGISTER", "UNDO"}
+    joint: bpy.props.EnumProperty(items=lambda self, ctx: [(j, j, "") for j in native.load().JOINT_NAMES])
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        s = context.scene.motionclr
+        item = next((o for o in s.bone_overrides if o.joint == self.joint), None) or s.bone_overrides.add()
+        item.joint = self.joint
+        item.name = self.joint
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_override_remove(bpy.types.Operator):
+    bl_idname = "motionclr.override_remove"
+    bl_label = "Remove Bone Override"
+    bl_options = {"REGISTER", "UNDO"}
+    index: bpy.props.IntProperty()
+
+    def execute(self, context):
+        s = context.scene.motionclr
+        if 0 <= self.index < len(s.bone_overrides):
+            s.bone_overrides.remove(self.index)
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_export_take(bpy.types.Operator):
+    """Write the active take's joints as BVH (the engine's skeleton)"""
+
+    bl_idname = "motionclr.export_take"
+    bl_label = "Export Take BVH"
+    filepath: bpy.props.StringProperty(subtype="FILE_PATH")
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        take = api.active_take(context)
+        if take is None or not self.filepath:
+            self.report({"ERROR"}, "no take or no file")
+            return {"CANCELLED"}
+        with open(bpy.path.abspath(self.filepath), "w") as f:
+            f.write(native.load().joints_to_bvh(takes.load_joints(take), 20.0))
+        return {"FINISHED"}
+
+
+classes = (
+    MOTIONCLR_OT_generate,
+    MOTIONCLR_OT_apply_edits,
+    MOTIONCLR_OT_variations,
+    MOTIONCLR_OT_cancel,
+    MOTIONCLR_OT_take_accept,
+    MOTIONCLR_OT_take_reject,
+    MOTIONCLR_OT_take_activate,
+    MOTIONCLR_OT_apply_take,
+    MOTIONCLR_OT_restore_original,
+    MOTIONCLR_OT_words_from_take,
+    MOTIONCLR_OT_word_range,
+    MOTIONCLR_OT_attention,
+    MOTIONCLR_OT_save_user_preset,
+    MOTIONCLR_OT_override_add,
+    MOTIONCLR_OT_override_remove,
+    MOTIONCLR_OT_export_take,
+)

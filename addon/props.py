@@ -1,0 +1,151 @@
+"""Scene-level settings of the MotionCLR panel, the takes list and the word controls.
+
+Everything hangs off bpy.types.Scene.motionclr so it is saved with the .blend and restored by undo.
+"""
+
+import bpy
+
+FPS = 20.0
+MIN_SECONDS = 1.0
+MAX_SECONDS = 9.8
+
+SAMPLERS = (
+    ("dpmpp", "DPM++ 2M", "DPM-Solver++ 2M with Karras sigmas (default)"),
+    ("ddim", "DDIM", "Deterministic DDIM"),
+    ("dpmpp-sde", "DPM++ SDE", "Stochastic DPM-Solver++; more varied"),
+)
+
+
+class MOTIONCLR_PG_word(bpy.types.PropertyGroup):
+    """Controls of one word of the active take's prompt (its index in engine.tokenize's words)."""
+
+    index: bpy.props.IntProperty(name="Index", default=0, min=0)
+    text: bpy.props.StringProperty(name="Word")
+    emphasis: bpy.props.FloatProperty(
+        name="Emphasis", description="Additive weight on this word's attention (negative: less)",
+        default=0.0, soft_min=-1.0, soft_max=1.0, step=5,
+    )  # fmt: skip
+    erase: bpy.props.BoolProperty(name="Erase", description="Remove this word's action in the frame range")
+    erase_start: bpy.props.IntProperty(name="From", description="First frame (scene frames)", default=1)
+    erase_end: bpy.props.IntProperty(name="To", description="Last frame (scene frames)", default=250)
+    replace: bpy.props.StringProperty(name="Replace with", description="Regenerate with this text instead")
+    ground: bpy.props.BoolProperty(name="Ground", description="Let this word act only in the frame range")
+    ground_start: bpy.props.IntProperty(name="From", default=1)
+    ground_end: bpy.props.IntProperty(name="To", default=250)
+    show: bpy.props.BoolProperty(name="Show controls", default=False)
+
+
+class MOTIONCLR_PG_bone_override(bpy.types.PropertyGroup):
+    joint: bpy.props.StringProperty(name="Joint")
+    bone: bpy.props.StringProperty(name="Bone")
+
+
+class MOTIONCLR_PG_take(bpy.types.PropertyGroup):
+    """One generated take. The engine's joints are kept in the custom property "joints" (a flat
+    float array, [frames, 22, 3] in HumanML3D coordinates) so it can be re-applied or exported."""
+
+    prompt: bpy.props.StringProperty(name="Prompt")
+    seed: bpy.props.IntProperty(name="Seed")
+    frames: bpy.props.IntProperty(name="Frames")
+    steps: bpy.props.IntProperty(name="Steps")
+    sampler: bpy.props.StringProperty(name="Sampler")
+    guidance: bpy.props.FloatProperty(name="Guidance")
+    edit_plan: bpy.props.StringProperty(name="Edit plan", description="JSON edit plan used (empty: none)")
+    prompts_json: bpy.props.StringProperty(description="JSON list of the prompts (rows) of the generation")
+    row: bpy.props.IntProperty(description="Which row of the generation this take is")
+    kind: bpy.props.EnumProperty(
+        items=(("GENERATE", "Generated", ""), ("EDIT", "Edited", ""), ("VARIATION", "Variation", "")),
+        default="GENERATE",
+    )
+    source_take: bpy.props.StringProperty(name="Source take", description="Take this one was edited from")
+    status: bpy.props.EnumProperty(
+        items=(("NEW", "New", ""), ("ACCEPTED", "Accepted", ""), ("REJECTED", "Rejected", "")), default="NEW"
+    )
+    action: bpy.props.PointerProperty(type=bpy.types.Action, name="Action")
+    armature: bpy.props.PointerProperty(type=bpy.types.Object, name="Armature")
+    preset: bpy.props.StringProperty(name="Rig preset")
+    frame_start: bpy.props.IntProperty(name="First frame", default=1)
+    seconds_engine: bpy.props.FloatProperty(name="Engine time (s)")
+
+
+def _preset_items(self, context):
+    from . import takes  # imported late: a broken preset file must not block registration
+
+    items = [("AUTO", "Auto-detect", "Pick the preset that matches the rig's bone names")]
+    try:
+        for name in sorted(takes.all_presets().keys()):
+            items.append((name, name, f"Bone names of the {name} preset"))
+    except Exception as exc:  # noqa: BLE001 - the list must draw even when a preset file is broken
+        print(f"MotionCLR: could not list rig presets: {exc}")
+    _preset_items.cache = items  # Blender needs the strings kept alive
+    return items
+
+
+class MOTIONCLR_PG_settings(bpy.types.PropertyGroup):
+    prompt: bpy.props.StringProperty(
+        name="Prompt", description="What the character does", default="a person walks forward, then waves the right hand."
+    )  # fmt: skip
+    seconds: bpy.props.FloatProperty(
+        name="Length", description="Seconds of motion (20 fps)", default=6.0, min=MIN_SECONDS, max=MAX_SECONDS,
+        unit="TIME_ABSOLUTE", subtype="TIME_ABSOLUTE",
+    )  # fmt: skip
+    seed: bpy.props.IntProperty(name="Seed", default=1, min=0)
+    steps: bpy.props.IntProperty(name="Steps", description="Denoising steps", default=10, min=1, max=1000)
+    sampler: bpy.props.EnumProperty(name="Sampler", items=SAMPLERS, default="dpmpp")
+    guidance: bpy.props.FloatProperty(
+        name="Guidance", description="Classifier-free guidance scale", default=2.5, min=0.0, soft_max=10.0
+    )
+    takes: bpy.props.CollectionProperty(type=MOTIONCLR_PG_take)
+    active_take: bpy.props.IntProperty(name="Active take", default=-1)
+    words: bpy.props.CollectionProperty(type=MOTIONCLR_PG_word)
+    words_take: bpy.props.StringProperty(description="Take whose prompt the word controls belong to")
+    shift_seconds: bpy.props.FloatProperty(
+        name="Shift", description="Move the motion later (negative: earlier) in time", default=0.0,
+        soft_min=-5.0, soft_max=5.0, unit="TIME_ABSOLUTE", subtype="TIME_ABSOLUTE",
+    )  # fmt: skip
+    variations: bpy.props.IntProperty(name="Variations", default=2, min=1, max=8)
+    style_take: bpy.props.StringProperty(name="Style from take", description="Take whose style (prompt) to transfer")
+    style_action: bpy.props.PointerProperty(
+        type=bpy.types.Action, name="Style from action",
+        description="An existing animation of the rig whose way of moving is transferred (played on the take's rig)",
+    )  # fmt: skip
+    preset: bpy.props.EnumProperty(name="Rig preset", items=_preset_items)
+    bone_overrides: bpy.props.CollectionProperty(type=MOTIONCLR_PG_bone_override)
+    user_preset_name: bpy.props.StringProperty(name="Preset name", default="my_rig")
+    root_mode: bpy.props.EnumProperty(
+        name="Root motion",
+        items=(
+            ("full", "Full", "Travel and height"),
+            ("in_place", "In place", "No horizontal travel"),
+            ("vertical", "Vertical only", "Height only"),
+        ),  # fmt: skip
+        default="full",
+    )
+    foot_lock: bpy.props.BoolProperty(name="Foot lock", description="Pin feet while in contact", default=True)
+
+
+class MOTIONCLR_PG_status(bpy.types.PropertyGroup):
+    """Window-manager state of a running generation (not saved in files)."""
+
+    running: bpy.props.BoolProperty(default=False)
+    progress: bpy.props.FloatProperty(name="Progress", subtype="PERCENTAGE", min=0.0, max=100.0, precision=0)
+    message: bpy.props.StringProperty()
+
+
+classes = (
+    MOTIONCLR_PG_word,
+    MOTIONCLR_PG_bone_override,
+    MOTIONCLR_PG_take,
+    MOTIONCLR_PG_settings,
+    MOTIONCLR_PG_status,
+)
+
+
+def register_pointers():
+    bpy.types.Scene.motionclr = bpy.props.PointerProperty(type=MOTIONCLR_PG_settings)
+    bpy.types.WindowManager.motionclr_status = bpy.props.PointerProperty(type=MOTIONCLR_PG_status)
+
+
+def unregister_pointers():
+    del bpy.types.WindowManager.motionclr_status
+    del bpy.types.Scene.motionclr

@@ -1,0 +1,222 @@
+"""Bone-map presets for retargeting and automatic rig detection by bone names.
+
+A preset is a JSON file (shipped ones in rigs/, user ones wherever save_user_preset writes):
+
+    {
+      "schema": 1,                      # this format's version
+      "name": "mixamo",                 # unique key (defaults to the file name)
+      "label": "Mixamo",                # shown in the UI
+      "prefixes": ["mixamorig:", ""],   # optional: tried in order before each bone name; a prefix
+                                        # shared by the rig's bones is also found automatically
+      "bones": {                        # joint (motionclr.JOINT_NAMES) -> candidate bone names,
+        "pelvis": ["Hips"],             # first present one wins; a single string is allowed;
+        "spine2": [],                   # empty/absent: unmapped (spine and collar bones between
+        ...                             # mapped ones are then filled by arc length natively)
+      },
+      "note": "..."                     # optional remark for the user
+    }
+
+Matching is exact first, then ignoring case and the separators "._- " (so "UpperArm.L",
+"upperarm_l" and "UPPERARM-L" are the same name). Required joints: pelvis, both hips, knees,
+ankles, shoulders, elbows, wrists, and the neck or the head. The confidence of a detection is
+the weighted share of the preset's joints found (required joints count 1, optional 0.5).
+
+This module does not import bpy, so it runs (and is tested) outside Blender too.
+"""
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+
+JOINT_NAMES = (
+    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
+    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",
+    "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder",
+    "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+)  # fmt: skip
+REQUIRED_JOINTS = (
+    "pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+)  # fmt: skip
+SCHEMA_VERSION = 1
+
+
+class PresetError(ValueError):
+    """A preset file that cannot be used; the message names the file and the problem."""
+
+
+@dataclass
+class Detection:
+    preset: str
+    confidence: float
+    bone_map: dict = field(default_factory=dict)  # joint -> bone name
+    missing: list = field(default_factory=list)  # required joints without a bone
+    prefix: str = ""
+
+
+def rigs_dirs():
+    """The shipped preset folders: <addon>/rigs (packaged zips) and <repo>/rigs (a checkout)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    out = []
+    for d in (os.path.join(here, "rigs"), os.path.join(os.path.dirname(here), "rigs")):
+        if os.path.isdir(d) and d not in out:
+            out.append(d)
+    return out
+
+
+def _candidates(value, joint, path):
+    if value is None:
+        return []
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        return list(value)
+    raise PresetError(f"{path}: bones.{joint} must be a bone name or a list of names")
+
+
+def validate_preset(data, path="<preset>"):
+    """Checks a parsed preset and returns it normalised (every joint -> list of names)."""
+    if not isinstance(data, dict):
+        raise PresetError(f"{path}: a preset must be a JSON object")
+    if data.get("schema", SCHEMA_VERSION) != SCHEMA_VERSION:
+        raise PresetError(f"{path}: unsupported schema {data.get('schema')!r} (expected {SCHEMA_VERSION})")
+    bones = data.get("bones")
+    if not isinstance(bones, dict):
+        raise PresetError(f'{path}: "bones" must map joint names to bone names')
+    unknown = sorted(set(bones) - set(JOINT_NAMES))
+    if unknown:
+        raise PresetError(f"{path}: unknown joints {', '.join(unknown)} (valid: {', '.join(JOINT_NAMES)})")
+    prefixes = data.get("prefixes", [""])
+    if not isinstance(prefixes, list) or not all(isinstance(p, str) for p in prefixes):
+        raise PresetError(f'{path}: "prefixes" must be a list of strings')
+    name = data.get("name") or os.path.splitext(os.path.basename(path))[0]
+    return {
+        "schema": SCHEMA_VERSION,
+        "name": name,
+        "label": data.get("label", name),
+        "prefixes": prefixes,
+        "bones": {j: _candidates(bones.get(j), j, path) for j in JOINT_NAMES},
+        "note": data.get("note", ""),
+        "path": path,
+    }
+
+
+def load_presets(extra_dirs=()):
+    """name -> preset dict, from the shipped rigs/ folders, then extra_dirs (user presets override)."""
+    presets = {}
+    for d in list(rigs_dirs()) + [d for d in extra_dirs if d and os.path.isdir(d)]:
+        for fn in sorted(os.listdir(d)):
+            if not fn.endswith(".json"):
+                continue
+            path = os.path.join(d, fn)
+            try:
+                with open(path, encoding="utf-8") as f:
+                    data = json.load(f)
+            except (OSError, json.JSONDecodeError) as exc:
+                raise PresetError(f"{path}: {exc}") from exc
+            p = validate_preset(data, path)
+            presets[p["name"]] = p
+    return presets
+
+
+def _norm(name):
+    return re.sub(r"[._\- ]", "", name).lower()
+
+
+def match_preset(preset, bone_names, prefix=""):
+    """joint -> bone for one preset and prefix (each bone used once)."""
+    exact = set(bone_names)
+    loose = {}
+    for b in bone_names:
+        loose.setdefault(_norm(b), b)
+    used = set()
+    out = {}
+    for joint in JOINT_NAMES:
+        for cand in preset["bones"][joint]:
+            name = prefix + cand
+            hit = name if name in exact else loose.get(_norm(name))
+            if hit is not None and hit not in used:
+                out[joint] = hit
+                used.add(hit)
+                break
+    return out
+
+
+def _score(preset, mapping):
+    total = got = 0.0
+    for joint in JOINT_NAMES:
+        if not preset["bones"][joint]:
+            continue
+        w = 1.0 if joint in REQUIRED_JOINTS else 0.5
+        total += w
+        got += w if joint in mapping else 0.0
+    return got / total if total else 0.0
+
+
+def missing_joints(bone_map):
+    """Required joints without a bone (the neck-or-head requirement reported as 'neck')."""
+    miss = [j for j in REQUIRED_JOINTS if not bone_map.get(j)]
+    if not bone_map.get("neck") and not bone_map.get("head"):
+        miss.append("neck")
+    return miss
+
+
+def detect(bone_names, presets=None):
+    """Best preset for these bone names -> Detection (confidence 0..1, missing required joints)."""
+    bone_names = list(bone_names)
+    presets = load_presets() if presets is None else presets
+    best = Detection(preset="", confidence=0.0, bone_map={}, missing=list(REQUIRED_JOINTS))
+    best_key = (-1.0, -1)
+    for name in sorted(presets):
+        preset = presets[name]
+        prefixes = list(preset["prefixes"])
+        # A prefix shared by the rig (e.g. "Armature|mixamorig:") found from the pelvis bone.
+        for cand in preset["bones"]["pelvis"]:
+            for b in bone_names:
+                if b.endswith(cand) and b != cand:
+                    prefixes.append(b[: -len(cand)])
+        for prefix in dict.fromkeys(prefixes + [""]):
+            mapping = match_preset(preset, bone_names, prefix)
+            score = _score(preset, mapping)
+            key = (score, len(mapping))
+            if key > best_key:
+                best_key = key
+                best = Detection(name, score, mapping, missing_joints(mapping), prefix)
+    return best
+
+
+def apply_overrides(bone_map, overrides):
+    """A copy of bone_map with per-joint overrides (a bone name, or None/"" to unmap)."""
+    out = dict(bone_map)
+    for joint, bone in (overrides or {}).items():
+        if joint not in JOINT_NAMES:
+            raise PresetError(f"unknown joint {joint!r} in the overrides")
+        if bone:
+            out[joint] = bone
+        else:
+            out.pop(joint, None)
+    return out
+
+
+def save_user_preset(path, name, bone_map, label=None):
+    """Writes bone_map (joint -> bone) as a preset JSON file at path; returns the path."""
+    unknown = sorted(set(bone_map) - set(JOINT_NAMES))
+    if unknown:
+        raise PresetError(f"unknown joints {', '.join(unknown)} in the bone map")
+    if not name:
+        raise PresetError("a preset needs a name")
+    data = {
+        "schema": SCHEMA_VERSION,
+        "name": name,
+        "label": label or name,
+        "bones": {j: [bone_map[j]] if bone_map.get(j) else [] for j in JOINT_NAMES},
+    }
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,255 @@
+"""Takes: each generation becomes a new Action on the target armature, recorded in the scene.
+
+Rules kept here:
+- the user's own animation is never overwritten: the action a rig had before its first take is
+  kept (fake user) and its name recorded on the object, so it can be restored;
+- a take stores the engine's joints (custom property "joints", flat float32 values, [T, 22, 3]),
+  so it can be re-applied to another rig or exported after the file is reopened;
+- nothing is written until the retarget succeeded (retarget_apply raises RigError first).
+"""
+
+import json
+
+import bpy
+import numpy as np
+
+from . import compat, paths, preview_rig, retarget_apply, rig_presets
+from .props import FPS, MAX_SECONDS, MIN_SECONDS
+
+TAKE_TAG = "motionclr_take"  # custom property on our actions: the prompt they came from
+ORIGINAL_TAG = "motionclr_original_action"  # custom property on a rig: its action before any take
+PREVIEW_NAME = "MotionCLR Preview"
+
+
+def frames_for_seconds(seconds):
+    if not MIN_SECONDS <= seconds <= MAX_SECONDS + 1e-6:
+        raise ValueError(f"length must be {MIN_SECONDS}..{MAX_SECONDS} s, got {seconds:g} s")
+    return int(round(seconds * FPS))
+
+
+def action_name(prompt, seed, suffix=""):
+    words = " ".join(prompt.split())
+    tail = f" [seed {seed}{suffix}]"
+    room = 63 - len(tail)  # Blender ID names hold 63 bytes
+    if len(words) > room:
+        words = words[: room - 1].rstrip() + "…"
+        while len(words.encode()) > room:
+            words = words[:-2] + "…"
+    return words + tail
+
+
+# --- targets and bone maps ---------------------------------------------------------------------
+
+
+def selected_armature(context):
+    obj = context.active_object
+    if obj is not None and obj.type == "ARMATURE" and obj.select_get():
+        return obj
+    for obj in context.selected_objects:
+        if obj.type == "ARMATURE":
+            return obj
+    return None
+
+
+def preview_armature(context, create=True):
+    obj = bpy.data.objects.get(PREVIEW_NAME)
+    if obj is not None and obj.type == "ARMATURE":
+        if context.scene.objects.get(obj.name) is None:
+            context.scene.collection.objects.link(obj)
+        return obj
+    if not create:
+        return None
+    return preview_rig.build_preview_armature(context.scene.collection, name=PREVIEW_NAME)
+
+
+def target_armature(context, create_preview=True):
+    """The selected armature, else the preview armature (built on first use)."""
+    return selected_armature(context) or preview_armature(context, create=create_preview)
+
+
+def all_presets():
+    """The shipped presets (rigs/) and this user's saved ones (they win on equal names)."""
+    return rig_presets.load_presets(extra_dirs=(paths.user_presets_dir(__package__),))
+
+
+def bone_map_for(settings, arm):
+    """The joint -> bone map to use and the preset name: the detected (or chosen) preset with the
+    user's per-bone overrides.
+
+    Raises retarget_apply.RigError naming the joints that have no bone, before anything is
+    generated or written."""
+    bone_names = [b.name for b in arm.data.bones]
+    chosen = getattr(settings, "preset", "AUTO") if settings is not None else "AUTO"
+    presets = all_presets()
+    if chosen and chosen != "AUTO":
+        preset = presets.get(chosen)
+        if preset is None:
+            raise retarget_apply.RigError(f"rig preset '{chosen}' does not exist")
+        presets = {chosen: preset}  # detection restricted to the chosen preset (its prefixes included)
+    detection = rig_presets.detect(bone_names, presets)
+    bone_map = dict(detection.bone_map)
+    if settings is not None:
+        for o in settings.bone_overrides:
+            if o.bone and o.bone not in arm.data.bones:
+                raise retarget_apply.RigError(f"override for '{o.joint}': the rig has no bone '{o.bone}'")
+            if o.bone:
+                bone_map[o.joint] = o.bone
+    missing = rig_presets.missing_joints(bone_map)
+    if missing:
+        raise retarget_apply.RigError(
+            f"rig '{arm.name}' has no bone for the joints: {', '.join(missing)} "
+            f"(best preset: {detection.preset or 'none'}; map them under Rig > Bone overrides)"
+        )
+    return bone_map, detection.preset
+
+
+# --- joints stored on a take ---------------------------------------------------------------------
+
+
+def store_joints(take, joints):
+    joints = np.asarray(joints, dtype=np.float32)
+    if joints.ndim != 3 or joints.shape[1:] != (22, 3):
+        raise ValueError(f"joints must be [T, 22, 3], got {joints.shape}")
+    take["joints"] = joints.ravel().tolist()
+    take.frames = joints.shape[0]
+
+
+def load_joints(take):
+    flat = take.get("joints")
+    if flat is None:
+        raise ValueError(f"take '{take.name}' has no stored joints")
+    return np.array(flat, dtype=np.float32).reshape(-1, 22, 3)
+
+
+# --- the rig's own animation ---------------------------------------------------------------------
+
+
+def _is_take_action(action):
+    return action is not None and action.get(TAKE_TAG) is not None
+
+
+def preserve_original(arm):
+    """Keeps the rig's current, non-take action alive and remembers it (once)."""
+    anim = arm.animation_data
+    current = anim.action if anim is not None else None
+    if current is None or _is_take_action(current):
+        return
+    current.use_fake_user = True
+    if not arm.get(ORIGINAL_TAG):
+        arm[ORIGINAL_TAG] = current.name
+
+
+def original_action(arm):
+    name = arm.get(ORIGINAL_TAG)
+    return bpy.data.actions.get(name) if name else None
+
+
+def restore_original(arm):
+    """Puts the rig's pre-MotionCLR action back (or clears the action when it had none)."""
+    action = original_action(arm)
+    if arm.animation_data is None:
+        if action is None:
+            return None
+        arm.animation_data_create()
+    if action is not None:
+        compat.assign_action(arm, action)
+    else:
+        arm.animation_data.action = None
+    return action
+
+
+# --- creating and judging takes ------------------------------------------------------------------
+
+
+def apply_joints(arm, joints, name, bone_map, settings=None, frame_start=1):
+    """Retargets onto `arm` into a NEW action and assigns it; returns (action, report)."""
+    kwargs = {"fps": FPS, "bone_map": bone_map, "frame_start": frame_start, "action_name": name}
+    if settings is not None:
+        kwargs["root_mode"] = settings.root_mode
+        kwargs["foot_lock"] = settings.foot_lock
+    action, report = retarget_apply.build_action(arm, joints, **kwargs)
+    action[TAKE_TAG] = name
+    preserve_original(arm)
+    compat.assign_action(arm, action)
+    return action, report
+
+
+def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take=""):
+    settings = scene.motionclr
+    take = settings.takes.add()
+    take.name = action.name
+    take.prompt = meta["prompt"]
+    take.seed = meta["seed"]
+    take.steps = meta["steps"]
+    take.sampler = meta["sampler"]
+    take.guidance = meta["guidance"]
+    take.edit_plan = meta.get("edit_plan", "")
+    take.prompts_json = json.dumps(meta.get("prompts", [meta["prompt"]]))
+    take.row = meta.get("row", 0)
+    take.seconds_engine = meta.get("seconds", 0.0)
+    take.kind = kind
+    take.source_take = source_take
+    take.action = action
+    take.armature = arm
+    take.preset = meta.get("preset", "")
+    take.frame_start = meta.get("frame_start", 1)
+    store_joints(take, joints)
+    settings.active_take = len(settings.takes) - 1
+    return take
+
+
+def fit_scene_range(scene, frame_start, frames):
+    end = frame_start + frames - 1
+    if scene.frame_end < end:
+        scene.frame_end = end
+
+
+def push_to_nla(arm, action, frame_start, label):
+    """A variation: a muted NLA strip on its own track, so the active action is untouched."""
+    if arm.animation_data is None:
+        arm.animation_data_create()
+    track = arm.animation_data.nla_tracks.new()
+    track.name = label
+    strip_new = getattr(compat, "nla_strip_new", None)  # slot-aware on Blender 4.4+ when compat offers it
+    if strip_new is not None:
+        strip_new(track, action, int(frame_start))
+    else:
+        track.strips.new(action.name, int(frame_start), action)
+    track.mute = True
+    return track
+
+
+def find_take(settings, name):
+    for i, take in enumerate(settings.takes):
+        if take.name == name:
+            return i, take
+    return -1, None
+
+
+def accept_take(settings, index):
+    settings.takes[index].status = "ACCEPTED"
+
+
+def reject_take(settings, index):
+    """Drops a take: its action is deleted and the rig goes back to its previous animation."""
+    take = settings.takes[index]
+    arm = take.armature
+    action = take.action
+    if arm is not None and arm.animation_data is not None and arm.animation_data.action == action:
+        previous = None
+        for other in reversed(settings.takes[:index]):
+            if other.armature == arm and other.status != "REJECTED" and other.action is not None:
+                previous = other.action
+                break
+        if previous is not None:
+            compat.assign_action(arm, previous)
+        else:
+            restore_original(arm)
+    if arm is not None and arm.animation_data is not None and action is not None:
+        for track in list(arm.animation_data.nla_tracks):
+            if any(s.action == action for s in track.strips):
+                arm.animation_data.nla_tracks.remove(track)
+    if action is not None:
+        bpy.data.actions.remove(action)
+    settings.takes.remove(index)
+    settings.active_take = min(settings.active_take, len(settings.takes) - 1)

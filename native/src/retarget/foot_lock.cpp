@@ -1,0 +1,171 @@
+// Foot locking on the target rig. Every frame the ankle goal is the target's hip plus the
+// source's hip->ankle vector scaled by the leg ratio, raised or lowered so the toe is as high
+// above the floor as the source's toe (so the foot's path and clearance follow the source even
+// where the generated bone lengths drift from the rig's). Contacts come from the
+// source (toe low and slow); during a contact the goal is pinned to its mean over the contact,
+// entry and exit are blended with a smoothstep, and the hip and knee are re-solved with analytic
+// two-bone IK (pole from the original knee), so bone lengths stay exact and the foot keeps its
+// retargeted orientation.
+#include "retarget/foot_lock.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace motionclr::retarget {
+
+using Eigen::Matrix3d;
+using Eigen::Vector3d;
+
+namespace {
+
+double smoothstep(double x) {
+  x = std::clamp(x, 0.0, 1.0);
+  return x * x * (3.0 - 2.0 * x);
+}
+
+struct Leg {
+  int hip, knee, ankle, toe;
+};
+constexpr Leg kLegs[2] = {{kLHip, kLKnee, kLAnkle, kLFoot}, {kRHip, kRKnee, kRAnkle, kRFoot}};
+
+// Rotation taking the bent limb (root->mid, mid->end) onto a new one, preserving the hinge when
+// both are bent; the least rotation of each segment when either is straight.
+void hinge_update(const Vector3d& u0, const Vector3d& l0, const Vector3d& u1, const Vector3d& l1,
+                  Matrix3d& c_upper, Matrix3d& c_lower) {
+  const Vector3d n0 = u0.cross(l0), n1 = u1.cross(l1);
+  const double s0 = n0.norm() / (u0.norm() * l0.norm()), s1 = n1.norm() / (u1.norm() * l1.norm());
+  if (s0 > 1e-4 && s1 > 1e-4) {
+    c_upper = frame_rotation(u0, n0, u1, n1);
+    c_lower = frame_rotation(l0, n0, l1, n1);
+  } else {
+    c_upper = swing(u0, u1);
+    c_lower = swing(c_upper * l0, l1) * c_upper;
+  }
+}
+
+}  // namespace
+
+FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses) {
+  FootLockReport rep;
+  const int T = static_cast<int>(poses.size());
+  const Prepared& p = in.prep;
+  const Eigen::Matrix4d& M = in.object_matrix;
+  const Matrix3d Ml = M.block<3, 3>(0, 0);
+  const Eigen::Matrix4d Minv = M.inverse();
+  const double per_frame = 20.0 / in.opt.fps;  // thresholds are given per frame at 20 fps
+  auto world = [&](int t, const Vector3d& a) -> Vector3d {
+    return Ml * a + M.block<3, 1>(0, 3) + Eigen::Map<const Vector3d>(&in.object_offset[t * 3]);
+  };
+  auto feet_world = [&]() {
+    std::vector<double> f(static_cast<size_t>(T) * 6);
+    for (int t = 0; t < T; ++t) {
+      for (int k = 0; k < 2; ++k) {
+        const Vector3d w = world(t, poses[t].pos[kLegs[k].toe]);
+        std::copy(w.data(), w.data() + 3, &f[(size_t(t) * 2 + k) * 3]);
+      }
+    }
+    return f;
+  };
+  const double s = in.scale;
+  const double skate_h = in.opt.skate_height * s, skate_v = in.opt.skate_speed * s * per_frame;
+
+  std::vector<double> src_feet(static_cast<size_t>(T) * 6);
+  for (int t = 0; t < T; ++t) {
+    for (int k = 0; k < 2; ++k) {
+      for (int c = 0; c < 3; ++c) {
+        src_feet[(size_t(t) * 2 + k) * 3 + c] = in.joints(t, kLegs[k].toe * 3 + c);
+      }
+    }
+  }
+  rep.skate_source = foot_skate_ratio(src_feet, T, 1, in.source_floor, in.opt.skate_height,
+                                      in.opt.skate_speed * per_frame);
+  rep.skate_before = foot_skate_ratio(feet_world(), T, 2, in.target_floor, skate_h, skate_v);
+
+  // Contacts from the source: toe below the height threshold and slow horizontally.
+  rep.contacts.assign(static_cast<size_t>(T) * 2, 0);
+  for (int k = 0; k < 2; ++k) {
+    for (int t = 0; t < T; ++t) {
+      const int a = t > 0 ? t - 1 : std::min(1, T - 1), b = t > 0 ? t : 0;
+      const double* pa = &src_feet[(size_t(a) * 2 + k) * 3];
+      const double* pb = &src_feet[(size_t(b) * 2 + k) * 3];
+      const double v = std::hypot(pb[0] - pa[0], pb[2] - pa[2]);
+      const double h = src_feet[(size_t(t) * 2 + k) * 3 + 1] - in.source_floor;
+      rep.contacts[size_t(t) * 2 + k] =
+          h < in.opt.contact_height && v < in.opt.contact_speed * per_frame;
+    }
+  }
+  const bool run = in.opt.foot_lock && in.opt.root_mode == RootMode::Full;
+  if (!run) {
+    rep.skate_after = rep.skate_before;
+    return rep;
+  }
+  rep.applied = true;
+  const int blend = std::max(0, in.opt.blend_frames);
+  for (int k = 0; k < 2; ++k) {
+    const Leg& leg = kLegs[k];
+    // Contact runs [begin, end] and their pins (mean retargeted ankle, world).
+    std::vector<std::array<int, 2>> runs;
+    for (int t = 0; t < T; ++t) {
+      if (!rep.contacts[size_t(t) * 2 + k]) continue;
+      if (!runs.empty() && runs.back()[1] == t - 1) {
+        runs.back()[1] = t;
+      } else {
+        runs.push_back({t, t});
+      }
+    }
+    // The unpinned goal of every frame (world).
+    std::vector<Vector3d> free_goal(T);
+    for (int t = 0; t < T; ++t) {
+      const Vector3d d(in.joints(t, leg.ankle * 3) - in.joints(t, leg.hip * 3),
+                       in.joints(t, leg.ankle * 3 + 1) - in.joints(t, leg.hip * 3 + 1),
+                       in.joints(t, leg.ankle * 3 + 2) - in.joints(t, leg.hip * 3 + 2));
+      free_goal[t] = world(t, poses[t].pos[leg.hip]) + in.source_to_world * d;
+      // Height: the toe exactly as high above the rig's floor as the source's toe (scaled), so
+      // the foot clears the ground as the source does whatever the rig's foot shape.
+      const double toe_drop = (Ml * (poses[t].pos[leg.toe] - poses[t].pos[leg.ankle])).z();
+      free_goal[t].z() =
+          in.target_floor + s * (in.joints(t, leg.toe * 3 + 1) - in.source_floor) - toe_drop;
+    }
+    std::vector<Vector3d> pins;
+    for (const auto& ru : runs) {
+      Vector3d sum = Vector3d::Zero();
+      for (int t = ru[0]; t <= ru[1]; ++t) sum += free_goal[t];
+      pins.push_back(sum / double(ru[1] - ru[0] + 1));
+    }
+    for (int t = 0; t < T; ++t) {
+      double w = 0;
+      Vector3d pin = free_goal[t];
+      for (size_t q = 0; q < runs.size(); ++q) {
+        const int d = t < runs[q][0] ? runs[q][0] - t : (t > runs[q][1] ? t - runs[q][1] : 0);
+        if (d > blend) continue;
+        const double wq = 1.0 - smoothstep(double(d) / double(blend + 1));
+        if (wq > w) {
+          w = wq;
+          pin = pins[q];
+        }
+      }
+      JointPose& jp = poses[t];
+      const Vector3d goal_w = free_goal[t] + w * (pin - free_goal[t]);
+      const Vector3d goal =
+          Minv.block<3, 3>(0, 0) * (goal_w - Eigen::Map<const Vector3d>(&in.object_offset[t * 3])) +
+          Minv.block<3, 1>(0, 3);
+      const Vector3d H = jp.pos[leg.hip], K = jp.pos[leg.knee], A = jp.pos[leg.ankle];
+      const Vector3d K1 = two_bone_ik(H, K, A, goal);
+      const Vector3d A1 = K1 + (A - K).norm() * (goal - K1).normalized();
+      Matrix3d c_upper, c_lower;
+      hinge_update(K - H, A - K, K1 - H, A1 - K1, c_upper, c_lower);
+      jp.G[leg.hip] = c_upper * jp.G[leg.hip];
+      jp.G[leg.knee] = c_lower * jp.G[leg.knee];
+      // The ankle keeps its orientation; the toe moves rigidly with it.
+      const Vector3d toe_off = jp.pos[leg.toe] - A;
+      jp.pos[leg.knee] = H + jp.G[leg.hip] * (p.rest[leg.knee] - p.rest[leg.hip]);
+      jp.pos[leg.ankle] =
+          jp.pos[leg.knee] + jp.G[leg.knee] * (p.rest[leg.ankle] - p.rest[leg.knee]);
+      jp.pos[leg.toe] = jp.pos[leg.ankle] + toe_off;
+    }
+  }
+  rep.skate_after = foot_skate_ratio(feet_world(), T, 2, in.target_floor, skate_h, skate_v);
+  return rep;
+}
+
+}  // namespace motionclr::retarget

@@ -1,0 +1,38 @@
+// Internal: contact detection on the source, pinning and two-bone IK on the target's legs, and
+// the foot-skate metric before and after.
+#pragma once
+#include <array>
+#include <vector>
+
+#include "retarget/prepared.h"
+
+namespace motionclr::retarget {
+
+// One frame of the solve: armature-space rotation (rest -> pose) and position of every usable
+// joint.
+struct JointPose {
+  std::array<Eigen::Matrix3d, kJoints> G;
+  std::array<Eigen::Vector3d, kJoints> pos;
+};
+
+struct FootLockInput {
+  const RowMat& joints;  // source, HumanML3D
+  const Prepared& prep;
+  const Options& opt;
+  const Eigen::Matrix4d& object_matrix;
+  const std::vector<double>& object_offset;  // [frames, 3] world
+  double source_floor, target_floor, scale;
+  // Source difference vector (HumanML3D) -> world, scaled: scale * yaw * to_blender.
+  Eigen::Matrix3d source_to_world;
+};
+
+struct FootLockReport {
+  bool applied = false;
+  double skate_source = 0, skate_before = 0, skate_after = 0;
+  std::vector<char> contacts;  // [frames, 2]
+};
+
+// Updates the hip and knee rotations (and the knee, ankle and toe positions) of `poses` in place.
+FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses);
+
+}  // namespace motionclr::retarget

@@ -1,0 +1,103 @@
+"""Takes the docs' screenshot of the MotionCLR panel (needs a display: run under Xvfb).
+
+    xvfb-run -a -s "-screen 0 1600x1000x24" blender --factory-startup -noaudio --enable-event-simulate \
+        EMPTY.blend --python native/tools/blender_screenshot.py -- --out docs/images/panel.png --tabs 3
+
+(a .blend on the command line keeps the splash screen away; --enable-event-simulate lets the
+script switch the sidebar to the MotionCLR tab with Ctrl+Wheel, as 3.4 has no API for it; --tabs N
+is how many tabs down the MotionCLR tab is: Item, Tool, View, MotionCLR on factory settings)
+
+Loads the add-on of this checkout, builds the demo character, generates a take (synchronously),
+fills the word controls, opens the sidebar on the MotionCLR tab, and saves a screenshot from a
+timer once the window has drawn, then quits.
+"""
+
+import importlib.util
+import os
+import sys
+
+import bpy
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(os.path.dirname(HERE))
+
+
+def _load(name, path, package_dir=None):
+    spec = importlib.util.spec_from_file_location(
+        name, path, submodule_search_locations=[package_dir] if package_dir else None
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def prepare_scene():
+    addon = _load("motionclr_addon", os.path.join(REPO, "addon", "__init__.py"), os.path.join(REPO, "addon"))
+    addon.register()
+    rig = _load("blender_demo_rig", os.path.join(HERE, "blender_demo_rig.py"))
+    for obj in list(bpy.data.objects):
+        bpy.data.objects.remove(obj)
+    arm = rig.build_character("DemoCharacter")
+    bpy.context.view_layer.objects.active = arm
+    arm.select_set(True)
+    s = bpy.context.scene.motionclr
+    s.prompt, s.seconds, s.seed = "a person walks forward, then waves the right hand.", 6.0, 1
+    bpy.ops.motionclr.generate()
+    bpy.ops.motionclr.words_from_take()
+    for w in s.words:
+        if w.text == "waves":
+            w.emphasis, w.show = 0.3, True
+        if w.text == "walks":
+            w.replace = "runs"
+    bpy.context.scene.frame_set(40)
+    for window in bpy.context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                space = area.spaces.active
+                space.show_region_ui = True
+                space.shading.type = "SOLID"
+                with bpy.context.temp_override(window=window, area=area, region=area.regions[-1]):
+                    bpy.ops.view3d.view_selected()
+
+
+def main():
+    argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
+    out = (
+        os.path.abspath(argv[argv.index("--out") + 1])
+        if "--out" in argv
+        else os.path.join(REPO, "docs/images/panel.png")
+    )
+    prepare_scene()
+    state = {"ticks": 0}
+
+    def sidebar():
+        window = bpy.context.window_manager.windows[0]
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                region = next(r for r in area.regions if r.type == "UI")
+                return window, region
+        raise RuntimeError("no 3D viewport")
+
+    def shoot():
+        state["ticks"] += 1
+        if state["ticks"] < 3:  # let the window draw the sidebar first
+            return 0.5
+        if state["ticks"] == 3 and "--tabs" in argv:
+            window, region = sidebar()
+            x, y = region.x + region.width // 2, region.y + region.height // 2
+            window.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
+            for _ in range(int(argv[argv.index("--tabs") + 1])):
+                window.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y, ctrl=True)
+            return 0.5
+        window = bpy.context.window_manager.windows[0]
+        with bpy.context.temp_override(window=window, screen=window.screen):
+            bpy.ops.screen.screenshot(filepath=out)
+        print(f"screenshot: {out}")
+        bpy.ops.wm.quit_blender()
+        return None
+
+    bpy.app.timers.register(shoot, first_interval=1.0)
+
+
+main()

@@ -1,0 +1,102 @@
+"""Run by test_ui_modal.py in a windowed Blender (Xvfb, --enable-event-simulate): the panel's
+Generate as the user gets it (INVOKE: worker thread + modal timer), then a second run cancelled
+with a simulated Esc. Prints one MODAL_REPORT json line and quits.
+"""
+
+import json
+import os
+import sys
+import threading
+import time
+
+import bpy
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import addon_case  # noqa: E402
+
+report = {}
+try:
+    addon = addon_case.load_addon()
+    addon.register()
+except Exception as exc:  # noqa: BLE001 - a windowed Blender would stay open on a script error
+    print("MODAL_REPORT " + json.dumps({"error": f"{type(exc).__name__}: {exc}"}), flush=True)
+    bpy.ops.wm.quit_blender()
+state = {"phase": "start", "ticks": 0, "threads_seen": set(), "t0": time.monotonic()}
+
+
+def _view3d():
+    window = bpy.context.window_manager.windows[0]
+    area = next(a for a in window.screen.areas if a.type == "VIEW_3D")
+    region = next(r for r in area.regions if r.type == "WINDOW")
+    return window, area, region
+
+
+def _invoke(steps):
+    s = bpy.context.scene.motionclr
+    s.prompt, s.seconds, s.seed, s.steps = "a person jumps forward", 3.0, 2, steps
+    window, area, region = _view3d()
+    with bpy.context.temp_override(window=window, area=area, region=region):
+        return sorted(bpy.ops.motionclr.generate("INVOKE_DEFAULT"))
+
+
+def _running():
+    return bpy.context.window_manager.motionclr_status.running
+
+
+def tick():
+    state["ticks"] += 1
+    state["threads_seen"].update(t.name for t in threading.enumerate())
+    phase = state["phase"]
+    if time.monotonic() - state["t0"] > 240:
+        report["error"] = f"timed out in phase {phase}"
+        return _quit()
+    try:
+        return _step(phase)
+    except Exception as exc:  # noqa: BLE001
+        report["error"] = f"{type(exc).__name__}: {exc}"
+        return _quit()
+
+
+def _step(phase):
+    if phase == "start":
+        report["first_invoke"] = _invoke(4)
+        report["running_after_invoke"] = _running()
+        state["phase"] = "first"
+    elif phase == "first" and not _running():
+        s = bpy.context.scene.motionclr
+        report["takes_after_first"] = len(s.takes)
+        report["actions_after_first"] = sorted(a.name for a in bpy.data.actions)
+        report["second_invoke"] = _invoke(200)
+        state["phase"] = "second"
+    elif phase == "second" and _running():
+        progress = bpy.context.window_manager.motionclr_status.progress
+        if progress > 0 and "esc_at" not in report:
+            window, _, region = _view3d()
+            x, y = region.x + region.width // 2, region.y + region.height // 2
+            window.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
+            window.event_simulate(type="ESC", value="PRESS", x=x, y=y)
+            report["esc_at"] = progress
+    elif phase == "second" and not _running():
+        s = bpy.context.scene.motionclr
+        report["takes_after_cancel"] = len(s.takes)
+        report["actions_after_cancel"] = sorted(a.name for a in bpy.data.actions)
+        report["worker_thread_seen"] = "MotionCLR generate" in state["threads_seen"]
+        # Undo (Ctrl+Z) takes the first generation back: no take, no action left.
+        window, area, region = _view3d()
+        with bpy.context.temp_override(window=window, area=area, region=region):
+            bpy.ops.ed.undo()
+        s = bpy.context.scene.motionclr
+        report["takes_after_undo"] = len(s.takes)
+        report["actions_after_undo"] = sorted(a.name for a in bpy.data.actions)
+        return _quit()
+    return 0.05
+
+
+def _quit():
+    print("MODAL_REPORT " + json.dumps(report), flush=True)
+    bpy.ops.wm.quit_blender()
+    return None
+
+
+bpy.app.timers.register(tick, first_interval=1.0)
