@@ -78,6 +78,14 @@ def release_config() -> MotionCLRConfig:
 # Signature: hook(kind: "self"|"cross", layer: int, probs [rows, H, Tq, Tk], rows: LongTensor) -> probs
 AttentionHook = Callable[[str, int, torch.Tensor, torch.Tensor], torch.Tensor | None]
 
+# A q/k/v hook sees the projected queries, keys and values before the logits and may return
+# replacements (the q/k/v edits: style transfer, example-based shuffles, time shift).
+# Signature: hook(kind, layer, q [rows, Tq, C], k [rows, Tk, C], v [rows, Tk, C], rows) -> (q, k, v) | None
+QKVHook = Callable[
+    [str, int, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None,
+]
+
 
 class TimestepEmbedder(nn.Module):
     """Fixed sinusoidal table indexed by the integer timestep; sin/cos interleaved."""
@@ -159,7 +167,7 @@ class ResidualTemporalBlock(nn.Module):
 
 
 class _Attention(nn.Module):
-    """Multi-head attention without output projection; calls the hook on the probabilities."""
+    """Multi-head attention without output projection; calls the hooks on q/k/v and on the probabilities."""
 
     kind = ""
 
@@ -173,8 +181,13 @@ class _Attention(nn.Module):
         self.dropout = nn.Dropout(dropout)
         self.layer_index = -1  # set by the U-Net: forward order 0..(number of blocks - 1)
         self.hook: AttentionHook | None = None
+        self.qkv_hook: QKVHook | None = None
 
     def attend(self, q, k, v, rows):  # q: [R, Tq, C], k/v: [R, Tk, C]
+        if self.qkv_hook is not None:
+            replaced = self.qkv_hook(self.kind, self.layer_index, q, k, v, rows)
+            if replaced is not None:
+                q, k, v = replaced
         r, tq, c = q.shape
         h = self.heads
         d = c // h
@@ -381,6 +394,11 @@ class MotionCLR(nn.Module):
     def set_attention_hook(self, hook: AttentionHook | None) -> None:
         for layer in self.attention_layers():
             layer.hook = hook
+
+    def set_qkv_hook(self, hook: QKVHook | None) -> None:
+        """Installs hook on every attention layer (self and cross); None removes it."""
+        for layer in self.attention_layers():
+            layer.qkv_hook = hook
 
     # -- forward --------------------------------------------------------------------------------
     def mask_cond_indices(self, batch: int, device, uncond: bool = False) -> torch.Tensor:

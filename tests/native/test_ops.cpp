@@ -204,6 +204,101 @@ TEST(OpsGemm, ShapesAndModes) {
       }
 }
 
+// Float weights exactly representable in `type` (normal samples rounded to it).
+std::vector<float> sixteen_bit_values(size_t count, PackedType type, std::mt19937& rng) {
+  std::normal_distribution<float> nd;
+  std::vector<float> v(count);
+  for (float& x : v) {
+    const float f = nd(rng) * 0.1f;
+    if (type == PackedType::F16) {
+      x = half_to_float(float_to_half(f));
+    } else {
+      uint32_t bits = 0;
+      std::memcpy(&bits, &f, sizeof bits);
+      x = bf16_to_float(static_cast<uint16_t>(bits >> 16));
+    }
+  }
+  return v;
+}
+
+TEST(OpsGemm, SixteenBitPackingGivesTheFloat32Bits) {
+  // Weights kept in 16 bits are widened inside the GEMM; the products must be the very bits of
+  // a float32 packing of the same values, for every shape edge, bias/accumulate mode and thread
+  // count, and for convolution windows.
+  std::mt19937 rng(21);
+  std::normal_distribution<float> nd;
+  ThreadPool pool(3);
+  for (PackedType type : {PackedType::F16, PackedType::BF16}) {
+    for (int64_t m : {1, 14, 15, 100})
+      for (int64_t n : {1, 31, 33, 70})
+        for (int64_t k : {1, 7, 321, 700}) {
+          Mat a(m, k), c0(m, n);
+          for (int64_t i = 0; i < a.size(); ++i) a.data()[i] = nd(rng);
+          for (int64_t i = 0; i < c0.size(); ++i) c0.data()[i] = nd(rng);
+          const std::vector<float> w = sixteen_bit_values(static_cast<size_t>(n * k), type, rng);
+          const std::vector<float> b = sixteen_bit_values(static_cast<size_t>(n), type, rng);
+          const PackedWeight full = PackedWeight::from_rows(w.data(), n, k);
+          const PackedWeight half = full.narrowed(type);
+          ASSERT_EQ(half.type(), type);
+          ASSERT_EQ(half.bytes() * 2, full.bytes());
+          for (ThreadPool* p : {static_cast<ThreadPool*>(nullptr), &pool})
+            for (bool acc : {false, true}) {
+              Mat y32 = acc ? c0 : Mat(m, n), y16 = acc ? c0 : Mat(m, n);
+              gemm(GemmA::matrix(a.data(), m, k, k), full, b.data(), y32.data(), n, acc, p);
+              gemm(GemmA::matrix(a.data(), m, k, k), half, b.data(), y16.data(), n, acc, p);
+              ASSERT_TRUE(same_bits(y16, y32)) << m << "x" << n << "x" << k << " acc " << acc;
+            }
+        }
+    // Convolution: the A side reads windows, the B side is a 16-bit conv packing.
+    const int64_t T = 37, C = 24, O = 40;
+    Mat x(2 * T, C);
+    for (int64_t i = 0; i < x.size(); ++i) x.data()[i] = nd(rng);
+    const std::vector<float> w = sixteen_bit_values(static_cast<size_t>(O * C * 3), type, rng);
+    const PackedWeight full = ops::pack_conv1d(w.data(), O, C, 3);
+    const PackedWeight half = full.narrowed(type);
+    Mat y32(2 * T, O), y16(2 * T, O);
+    ops::conv1d(x.data(), 2, T, C, C, full, 3, 1, 1, nullptr, y32.data(), O, false, &pool);
+    ops::conv1d(x.data(), 2, T, C, C, half, 3, 1, 1, nullptr, y16.data(), O, false, &pool);
+    EXPECT_TRUE(same_bits(y16, y32));
+  }
+}
+
+TEST(OpsGemm, SixteenBitWideningIsExactForEveryFiniteValue) {
+  // Every finite half and bfloat16 pattern as a weight column of a k = 2 product: the vector
+  // conversions (F16C / shifts) and the scalar tail must widen each exactly as the loader does.
+  std::mt19937 rng(4);
+  std::normal_distribution<float> nd;
+  for (PackedType type : {PackedType::F16, PackedType::BF16}) {
+    std::vector<float> col;
+    for (uint32_t h = 0; h < 0x10000u; ++h) {
+      const uint16_t bits = static_cast<uint16_t>(h);
+      const bool finite =
+          type == PackedType::F16 ? (bits & 0x7C00u) != 0x7C00u : (bits & 0x7F80u) != 0x7F80u;
+      if (finite)
+        col.push_back(type == PackedType::F16 ? half_to_float(bits) : bf16_to_float(bits));
+    }
+    const int64_t n = static_cast<int64_t>(col.size()) / 2, k = 2;  // [n, 2] row-major
+    const PackedWeight full = PackedWeight::from_rows(col.data(), n, k);
+    const PackedWeight half = full.narrowed(type);
+    Mat a(3, k);
+    for (int64_t i = 0; i < a.size(); ++i) a.data()[i] = nd(rng);
+    Mat y32(3, n), y16(3, n);
+    gemm(GemmA::matrix(a.data(), 3, k, k), full, nullptr, y32.data(), n, false, nullptr);
+    gemm(GemmA::matrix(a.data(), 3, k, k), half, nullptr, y16.data(), n, false, nullptr);
+    EXPECT_TRUE(same_bits(y16, y32)) << (type == PackedType::F16 ? "f16" : "bf16");
+  }
+}
+
+TEST(OpsGemm, NarrowingRefusesValuesThatWouldRound) {
+  const std::vector<float> w = {0.5f, 0.1f};  // 0.1 is neither a half nor a bfloat16
+  const PackedWeight full = PackedWeight::from_rows(w.data(), 1, 2);
+  EXPECT_THROW(full.narrowed(PackedType::F16), std::invalid_argument);
+  EXPECT_THROW(full.narrowed(PackedType::BF16), std::invalid_argument);
+  const std::vector<float> ok = {0.5f, -0.0f};
+  EXPECT_EQ(PackedWeight::from_rows(ok.data(), 1, 2).narrowed(PackedType::F16).type(),
+            PackedType::F16);
+}
+
 TEST(OpsGemm, BitIdenticalAcrossThreadCounts) {
   std::mt19937 rng(9);
   std::normal_distribution<float> nd;

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <functional>
+#include <stdexcept>
 #include <string>
 #include <utility>
 
@@ -68,35 +69,58 @@ class Reader {
   Norm norm(const std::string& p, int64_t n) const {
     return Norm{get(p + ".weight", {n}), get(p + ".bias", {n})};
   }
+  // Keeps a packed weight in 16 bits when every tensor it came from is stored so (the file's
+  // precision is all the weight has, and it halves the resident size of the model; the GEMM
+  // widens it back exactly). Float32 files, mixed sources and values that somehow do not fit
+  // (e.g. a NaN payload) stay float32, which computes the same numbers.
+  PackedWeight compact(PackedWeight w, const std::vector<std::string>& names) const {
+    const DType d = st_.info(names.front()).dtype;
+    for (const auto& n : names)
+      if (st_.info(n).dtype != d) return w;
+    if (d == DType::F32) return w;
+    try {
+      return w.narrowed(d == DType::F16 ? PackedType::F16 : PackedType::BF16);
+    } catch (const std::invalid_argument&) {
+      return w;
+    }
+  }
+  PackedWeight packed_linear(const std::string& name, int64_t out, int64_t in) const {
+    return compact(ops::pack_linear(get(name, {out, in}).data(), out, in), {name});
+  }
   Linear linear(const std::string& p, int64_t out, int64_t in) const {
     Linear l;
-    l.w = ops::pack_linear(get(p + ".weight", {out, in}).data(), out, in);
+    l.w = packed_linear(p + ".weight", out, in);
     l.b = get(p + ".bias", {out});
     return l;
   }
   Linear conv(const std::string& p, int64_t out, int64_t in, int k) const {
     Linear l;
-    l.w = ops::pack_conv1d(get(p + ".weight", {out, in, k}).data(), out, in, k);
+    l.w = compact(ops::pack_conv1d(get(p + ".weight", {out, in, k}).data(), out, in, k),
+                  {p + ".weight"});
     l.b = get(p + ".bias", {out});
     return l;
   }
   Linear conv_transpose(const std::string& p, int64_t in, int64_t out, int k) const {
     Linear l;
-    l.w = ops::pack_conv_transpose1d(get(p + ".weight", {in, out, k}).data(), in, out, k);
+    l.w = compact(ops::pack_conv_transpose1d(get(p + ".weight", {in, out, k}).data(), in, out, k),
+                  {p + ".weight"});
     l.b = get(p + ".bias", {out});
     return l;
   }
   // Several Linear layers with the same input, stacked along the output (one GEMM for all).
   Linear stacked(const std::vector<std::string>& prefixes, int64_t out, int64_t in) const {
     std::vector<float> w, b;
+    std::vector<std::string> names;
     for (const auto& p : prefixes) {
+      names.push_back(p + ".weight");
       auto wi = get(p + ".weight", {out, in});
       auto bi = get(p + ".bias", {out});
       w.insert(w.end(), wi.begin(), wi.end());
       b.insert(b.end(), bi.begin(), bi.end());
     }
     Linear l;
-    l.w = ops::pack_linear(w.data(), out * static_cast<int64_t>(prefixes.size()), in);
+    l.w =
+        compact(ops::pack_linear(w.data(), out * static_cast<int64_t>(prefixes.size()), in), names);
     l.b = std::move(b);
     return l;
   }
@@ -245,8 +269,7 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
     jobs.push_back([&, i, t = &w->text[static_cast<size_t>(i)]] {
       const std::string p = "textTransEncoder.layers." + std::to_string(i);
       // nn.MultiheadAttention keeps q, k, v stacked in in_proj; that is already our GEMM layout.
-      t->in_proj.w =
-          ops::pack_linear(rd.get(p + ".self_attn.in_proj_weight", {3 * D, D}).data(), 3 * D, D);
+      t->in_proj.w = rd.packed_linear(p + ".self_attn.in_proj_weight", 3 * D, D);
       t->in_proj.b = rd.get(p + ".self_attn.in_proj_bias", {3 * D});
       t->out_proj = rd.linear(p + ".self_attn.out_proj", D, D);
       t->lin1 = rd.linear(p + ".linear1", c.text_ff, D);

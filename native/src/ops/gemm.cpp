@@ -5,6 +5,7 @@
 #include <stdexcept>
 
 #include "core/threading.h"
+#include "motionclr/safetensors.h"  // half_to_float, bf16_to_float, float_to_half
 
 #if defined(__AVX512F__)
 #include <immintrin.h>
@@ -249,6 +250,62 @@ void pack_tile(const GemmA& a, int64_t m0, int64_t k0, int64_t kc, float* dst) {
   }
 }
 
+// ---- 16-bit packed weights ----
+// Widening is exact in both formats (every half and every bfloat16 is a float32), so a panel
+// widened here holds the very floats a float32 packing of the same file would hold.
+
+// dst[i] = the float of half src[i], for i < count.
+void widen_f16(const uint16_t* src, int64_t count, float* dst) {
+  int64_t i = 0;
+#if defined(MOTIONCLR_GEMM_AVX512)
+  // AVX-512F includes the 512-bit form of the F16C conversion.
+  for (; i + 16 <= count; i += 16)
+    _mm512_storeu_ps(
+        dst + i, _mm512_cvtph_ps(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(src + i))));
+#elif defined(MOTIONCLR_GEMM_AVX2) && (defined(__F16C__) || defined(_MSC_VER))
+  // Every AVX2 CPU has F16C; GCC and Clang only say so when -mf16c (or -march) enables it, while
+  // MSVC's /arch:AVX2 always does.
+  for (; i + 8 <= count; i += 8)
+    _mm256_storeu_ps(dst + i,
+                     _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(src + i))));
+#endif
+  for (; i < count; ++i) dst[i] = half_to_float(src[i]);
+}
+
+// dst[i] = the float of bfloat16 src[i] (its bits are the float's upper half), for i < count.
+void widen_bf16(const uint16_t* src, int64_t count, float* dst) {
+  int64_t i = 0;
+#if defined(MOTIONCLR_GEMM_AVX512)
+  for (; i + 16 <= count; i += 16) {
+    const __m512i wide =
+        _mm512_cvtepu16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(src + i)));
+    _mm512_storeu_ps(dst + i, _mm512_castsi512_ps(_mm512_slli_epi32(wide, 16)));
+  }
+#elif defined(MOTIONCLR_GEMM_AVX2)
+  for (; i + 8 <= count; i += 8) {
+    const __m256i wide =
+        _mm256_cvtepu16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(src + i)));
+    _mm256_storeu_ps(dst + i, _mm256_castsi256_ps(_mm256_slli_epi32(wide, 16)));
+  }
+#endif
+  for (; i < count; ++i) dst[i] = bf16_to_float(src[i]);
+}
+
+// Float view of `count` packed values starting at element `offset` of w: the packing itself
+// when it is float32, else the values widened into this thread's panel buffer (one micro-panel,
+// at most kMaxKC x kNR floats, which then stays in L1 while the row tiles pass over it).
+const float* panel_floats(const PackedB& w, int64_t offset, int64_t count) {
+  if (w.type == PackedType::F32) return static_cast<const float*>(w.data) + offset;
+  thread_local std::vector<float, Eigen::aligned_allocator<float>> buf;
+  if (buf.size() < static_cast<size_t>(count)) buf.resize(static_cast<size_t>(count));
+  const uint16_t* src = static_cast<const uint16_t*>(w.data) + offset;
+  if (w.type == PackedType::F16)
+    widen_f16(src, count, buf.data());
+  else
+    widen_bf16(src, count, buf.data());
+  return buf.data();
+}
+
 // Packed-A scratch of the calling thread (one k block of the row tiles a task owns).
 std::vector<float, Eigen::aligned_allocator<float>>& pack_buffer() {
   thread_local std::vector<float, Eigen::aligned_allocator<float>> buf;
@@ -266,6 +323,35 @@ int64_t gemm_k_block(int64_t k) {
   const int64_t kblocks = (k + kMaxKC - 1) / kMaxKC;
   // Equal k blocks (rounded to 8) keep the last block from being a sliver.
   return std::min<int64_t>(kMaxKC, ((k + kblocks - 1) / kblocks + 7) / 8 * 8);
+}
+
+PackedWeight PackedWeight::narrowed(PackedType type) const {
+  if (type == type_) return *this;
+  if (type_ != PackedType::F32)
+    throw std::invalid_argument("PackedWeight::narrowed: the weight is already 16-bit");
+  PackedWeight p;
+  p.n_ = n_;
+  p.k_ = k_;
+  p.type_ = type;
+  p.half_.resize(data_.size());
+  // Bit patterns, not values, are compared: that also tells -0 from +0 and accepts only exact
+  // values.
+  auto bits_of = [](float f) {
+    uint32_t u = 0;
+    std::memcpy(&u, &f, sizeof u);
+    return u;
+  };
+  for (size_t i = 0; i < data_.size(); ++i) {
+    const uint32_t bits = bits_of(data_[i]);
+    const uint16_t h =
+        type == PackedType::F16 ? float_to_half(data_[i]) : static_cast<uint16_t>(bits >> 16);
+    const float back = type == PackedType::F16 ? half_to_float(h) : bf16_to_float(h);
+    if (bits_of(back) != bits)
+      throw std::invalid_argument(
+          "PackedWeight::narrowed: a weight is not exactly representable in 16 bits");
+    p.half_[i] = h;
+  }
+  return p;
 }
 
 PackedWeight PackedWeight::from_rows(const float* w, int64_t n, int64_t k) {
@@ -336,7 +422,7 @@ void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t
         }
         // The W^T micro-panel (kc x kNR) stays in L1 while every row tile passes over it.
         for (int64_t p = pb; p < pe; ++p) {
-          const float* bp = w.data + (k0 * panels + p * kc) * kNR;
+          const float* bp = panel_floats(w, (k0 * panels + p * kc) * kNR, kc * kNR);
           const int64_t n0 = p * kNR;
           const int nr = static_cast<int>(std::min<int64_t>(kNR, n - n0));
           for (int64_t t = tb; t < te; ++t) {

@@ -18,11 +18,18 @@ namespace motionclr {
 
 class ThreadPool;
 
-// Non-owning view of a packed right operand (see PackedWeight for the layout).
+// Element type of packed weights. Weights read from a 16-bit file stay 16-bit once packed (half
+// the memory and memory traffic); the GEMM widens each micro-panel to float32 exactly before the
+// micro-kernel uses it, so a 16-bit packing gives the same bits as packing the widened floats.
+enum class PackedType { F32, F16, BF16 };
+
+// Non-owning view of a packed right operand (see PackedWeight for the layout). data points to
+// floats for F32 and to raw 16-bit patterns (IEEE half or bfloat16) otherwise.
 struct PackedB {
-  const float* data = nullptr;
+  const void* data = nullptr;
   int64_t n = 0;
   int64_t k = 0;
+  PackedType type = PackedType::F32;
 };
 
 // Floats needed to pack an [n, k] operand.
@@ -44,17 +51,27 @@ class PackedWeight {
   // (tap-major, channel-minor) differs from PyTorch's [out, in, k] storage.
   template <class F>
   static PackedWeight from_fn(int64_t n, int64_t k, F value);
+  // The same weight stored as 16-bit values (type F16 or BF16). Every value must be exactly
+  // representable in that type (it is when the floats were widened from such a file); throws
+  // std::invalid_argument otherwise, since a rounded weight would silently change results.
+  PackedWeight narrowed(PackedType type) const;
 
   int64_t n() const { return n_; }
   int64_t k() const { return k_; }
   bool empty() const { return n_ == 0; }
+  PackedType type() const { return type_; }
   static int64_t panel_width();
-  size_t bytes() const { return data_.size() * sizeof(float); }
-  PackedB view() const { return PackedB{data_.data(), n_, k_}; }
+  size_t bytes() const { return data_.size() * sizeof(float) + half_.size() * sizeof(uint16_t); }
+  PackedB view() const {
+    if (type_ == PackedType::F32) return PackedB{data_.data(), n_, k_, type_};
+    return PackedB{half_.data(), n_, k_, type_};
+  }
 
  private:
   int64_t n_ = 0, k_ = 0;
-  std::vector<float, Eigen::aligned_allocator<float>> data_;
+  PackedType type_ = PackedType::F32;
+  std::vector<float, Eigen::aligned_allocator<float>> data_;        // when type_ is F32
+  std::vector<uint16_t, Eigen::aligned_allocator<uint16_t>> half_;  // when 16-bit
 };
 
 // Sliding-window view for convolutions: A row (s, o) of segment s and output frame o is the
