@@ -36,6 +36,24 @@ def test_replacement_changes_the_action_to_the_new_words(effects):
         print(edited, "margins", np.round(r["distance_margin"], 3), "active IoU", np.round(r["active_iou"], 2))
         assert all(r["retrieves_new_words"]), r
         assert min(r["distance_margin"]) > 0.05, r
+        if edited == "a person runs forward":
+            # In place: the running legs are active where the walking legs were (paper: IoU >= 0.6).
+            assert np.mean(r["active_iou"]) >= 0.6, r
+
+
+def test_emphasis_energy_rises_with_the_weight_for_raising_hands(effects):
+    prompt, word, group = edit_effects.EMPHASIS_CASES[1]  # "a person raises both hands"
+    r = effects.emphasis(prompt, word, group)
+    print(prompt, "arm energy x1e4 per weight", np.round(np.array(r["energy"]) * 1e4, 2))
+    assert r["monotonic"] == 1.0, r  # strictly increasing over -0.5, -0.25, 0, 0.25, 0.5 for every seed
+    assert r["ratio_max_min"] > 2.0, r
+
+
+def test_erasing_weakens_the_kick_inside_the_window(effects):
+    prompt, word, group = edit_effects.ERASE_CASES[0]  # "a person kicks", second half erased
+    r = effects.erase(prompt, word, group)
+    print(prompt, "leg energy inside / baseline", np.round(r["energy_ratio_inside"], 2))
+    assert max(r["energy_ratio_inside"]) < 0.75, r
 
 
 def test_variations_differ_from_each_other_yet_stay_close_to_their_example(effects):
