@@ -247,6 +247,8 @@ def convert(
         "source_weights": entry,
         "total_it": str(ckpt.get("total_it", "")),
         "weights_dtype": "f16" if fp16 else "f32",
+        # The authors' default sampler; the engine's "auto" sampler reads it.
+        "default_sampler": "dpmpp-sde",
         "license": LICENSE,
     }
     out = pathlib.Path(out)

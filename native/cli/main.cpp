@@ -25,7 +25,7 @@ const char* kUsage = R"(motionclr: text-to-motion diffusion (MotionCLR) from the
 usage:
   motionclr info --model M.safetensors [--text-encoder E.safetensors]
   motionclr generate --model M --prompt "a person walks forward" [--prompt ...] --out FILE.{bvh,npy,json}
-                     [--frames 120] [--seed 0] [--steps 10] [--sampler ddim|dpmpp|dpmpp-sde]
+                     [--frames 120] [--seed 0] [--steps 10] [--sampler auto|ddim|dpmpp|dpmpp-sde]
                      [--guidance 2.5] [--threads 0] [--no-smooth] [--text-encoder E]
                      [--edit-json PLAN.json] [--emphasize WORD=WEIGHT ...]
   motionclr bench --model M [--frames 196] [--steps 10] [--threads 2] [--sampler dpmpp] [--vs-torch]
@@ -184,7 +184,7 @@ int cmd_generate(const Args& a) {
   req.frames = a.get_int("frames", 120);
   req.seed = static_cast<uint64_t>(a.get_int("seed", 0));
   req.steps = a.get_int("steps", 10);
-  req.sampler = a.get("sampler", "dpmpp");
+  req.sampler = a.get("sampler", "auto");
   req.guidance = static_cast<float>(a.get_double("guidance", 2.5));
   req.threads = a.get_int("threads", 0);
   req.smooth = !a.flag("no-smooth");

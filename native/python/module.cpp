@@ -252,7 +252,7 @@ PYBIND11_MODULE(_motionclr, m) {
           [](const Engine& e, const std::string& p) { return tokens_to_dict(e.tokenize(p)); },
           py::arg("prompt"))
       .def("generate", &generate, py::arg("prompts"), py::arg("frames") = 120, py::arg("seed") = 0,
-           py::arg("steps") = 10, py::arg("sampler") = "dpmpp", py::arg("guidance") = 2.5f,
+           py::arg("steps") = 10, py::arg("sampler") = "auto", py::arg("guidance") = 2.5f,
            py::arg("threads") = 0, py::arg("smooth") = true, py::arg("progress") = py::none(),
            py::arg("cancel") = nullptr, py::arg("capture_attention") = false,
            py::arg("capture_layers") = std::vector<int>{},

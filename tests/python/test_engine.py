@@ -133,3 +133,10 @@ def test_bad_weight_files(motionclr_module, tmp_path, small_model_file):
         assert message.lower() in str(info.value).lower(), (name, str(info.value))
     with pytest.raises(motionclr_module.Error, match="No such file|cannot open|not found|does not exist"):
         motionclr_module.Engine(str(tmp_path / "missing.safetensors"))
+
+
+def test_auto_sampler_is_dpmpp_without_a_model_default(motionclr_module, small_model_file):
+    engine = motionclr_module.Engine(str(small_model_file[0]))
+    kw = dict(frames=24, seed=3, steps=3, threads=2)
+    auto = engine.generate("a person walks", **kw)["normalized"]
+    assert np.array_equal(auto, engine.generate("a person walks", sampler="dpmpp", **kw)["normalized"])

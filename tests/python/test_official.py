@@ -276,3 +276,15 @@ def test_small_fp16_and_fp32(motionclr_module, small):
         err = nmse(out["normalized"], ref)
         print(f"small whole run {label}: NMSE {err:.3e}")
         assert err <= tol
+
+
+def test_official_models_default_to_the_authors_sampler(motionclr_module, small):
+    from safetensors import safe_open
+
+    with safe_open(str(small["f32"]), framework="pt") as f:
+        assert f.metadata()["default_sampler"] == "dpmpp-sde"
+    engine = motionclr_module.Engine(str(small["f32"]))
+    kw = dict(frames=24, seed=3, steps=3, threads=2)
+    auto = engine.generate("a man walks.", **kw)["normalized"]
+    assert np.array_equal(auto, engine.generate("a man walks.", sampler="dpmpp-sde", **kw)["normalized"])
+    assert not np.array_equal(auto, engine.generate("a man walks.", sampler="dpmpp", **kw)["normalized"])

@@ -50,10 +50,11 @@ struct GenerateRequest {
   int frames = 120;                  // 20 fps; [min_frames(), max_frames()]
   uint64_t seed = 0;
   int steps = 10;
-  std::string sampler = "dpmpp";  // ddim | dpmpp | dpmpp-sde
-  float guidance = 2.5f;          // classifier-free guidance scale on x0
-  int threads = 0;                // 0: all hardware threads
-  bool smooth = true;             // Gaussian sigma 1 over time on the joints, as the reference
+  // auto (the model's default_sampler metadata, else dpmpp) | ddim | dpmpp | dpmpp-sde
+  std::string sampler = "auto";
+  float guidance = 2.5f;  // classifier-free guidance scale on x0
+  int threads = 0;        // 0: all hardware threads
+  bool smooth = true;     // Gaussian sigma 1 over time on the joints, as the reference
   // Called after every denoising step with (steps done, total); return false to cancel.
   std::function<bool(int, int)> progress;
   const std::atomic<bool>* cancel = nullptr;  // polled between steps

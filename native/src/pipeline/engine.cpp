@@ -65,6 +65,9 @@ struct Engine::Impl {
   std::unique_ptr<text::ClipTextEncoder> clip;
   int64_t parameters = 0;
   std::string config_json;
+  // The sampler "auto" (the default) resolves to: the model's own `default_sampler` metadata (the
+  // released checkpoint's converter writes dpmpp-sde, the authors' default), else dpmpp.
+  std::string default_sampler = "dpmpp";
 
   text::Encoding tokenize(const std::string& prompt) const {
     return clip ? clip->tokenize(prompt) : text->tokenize(prompt);
@@ -92,6 +95,16 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
   }
   auto it = file->metadata().find("config");
   if (it != file->metadata().end()) e->impl_->config_json = it->second;
+  auto ds = file->metadata().find("default_sampler");
+  if (ds != file->metadata().end()) {
+    try {
+      e->impl_->default_sampler =
+          diffusion::to_string(diffusion::sampler_kind_from_string(ds->second));
+    } catch (const Error&) {
+      throw Error(model_path + ": metadata default_sampler '" + ds->second +
+                  "' is not a sampler (ddim, dpmpp, dpmpp-sde)");
+    }
+  }
 
   const ModelConfig& cfg = e->impl_->model->config();
   if (cfg.text_encoder == "clip") {
@@ -197,11 +210,13 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   if (!(req.guidance >= 0.0f && req.guidance <= 20.0f)) {
     throw Error("guidance must be in [0, 20], got " + std::to_string(req.guidance));
   }
+  const std::string& sampler_name =
+      (req.sampler.empty() || req.sampler == "auto") ? impl_->default_sampler : req.sampler;
   diffusion::SamplerKind kind;
   try {
-    kind = diffusion::sampler_kind_from_string(req.sampler);
+    kind = diffusion::sampler_kind_from_string(sampler_name);
   } catch (const Error&) {
-    throw Error("unknown sampler '" + req.sampler + "': choose ddim, dpmpp or dpmpp-sde");
+    throw Error("unknown sampler '" + req.sampler + "': choose auto, ddim, dpmpp or dpmpp-sde");
   }
   const size_t n =
       static_cast<size_t>(rows) * static_cast<size_t>(frames) * static_cast<size_t>(feats);
