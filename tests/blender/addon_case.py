@@ -1,36 +1,11 @@
 """Shared set-up of the add-on's Blender tests: loading the package and a clean scene per test."""
 
-import importlib.util
-import os
-import sys
 import tempfile
 import unittest
 
 import bpy
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(os.path.dirname(HERE))
-ADDON_DIR = os.path.join(REPO, "addon")
-PACKAGE = "motionclr_addon"
-
-
-def load_addon():
-    """The add-on package of this checkout, imported once as `motionclr_addon`."""
-    module = sys.modules.get(PACKAGE)
-    if module is not None:
-        return module
-    spec = importlib.util.spec_from_file_location(
-        PACKAGE, os.path.join(ADDON_DIR, "__init__.py"), submodule_search_locations=[ADDON_DIR]
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[PACKAGE] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def submodule(name):
-    load_addon()
-    return sys.modules.get(f"{PACKAGE}.{name}") or importlib.import_module(f"{PACKAGE}.{name}")
+from _load_addon import ADDON_DIR, HERE, PACKAGE, REPO, submodule  # noqa: F401 - re-exported to the tests
+from _load_addon import load as load_addon
 
 
 def is_registered():
