@@ -156,12 +156,25 @@ def word_controls(settings, take):
     return out
 
 
-def prepare_edits(context, on_progress=None, model=""):
-    """Regenerates the active take from its seed with the word controls, shift and style."""
-    s = context.scene.motionclr
+def _take_to_regenerate(context):
     take = active_take(context)
     if take is None:
         raise ValueError("no take yet: generate one first")
+    return take
+
+
+def _prepare_from_take(context, take, **kw):
+    """prepare() with the take's own length, seed and sampling settings, onto its armature."""
+    return prepare(
+        context, seconds=take.frames / takes.FPS, seed=take.seed, steps=take.steps, sampler=take.sampler,
+        guidance=take.guidance, arm=take.armature, source_take=take.name, **kw,
+    )  # fmt: skip
+
+
+def prepare_edits(context, on_progress=None, model=""):
+    """Regenerates the active take from its seed with the word controls, shift and style."""
+    s = context.scene.motionclr
+    take = _take_to_regenerate(context)
     engine = engine_host.engine_for(prefs.resolved_model_path(context, model))
     style_prompt = ""
     style_action = s.style_action
@@ -186,10 +199,9 @@ def prepare_edits(context, on_progress=None, model=""):
         bone_map, _ = takes.bone_map_for(None if arm.name == takes.PREVIEW_NAME else s, arm)
         style_row = next(e["reference"] for e in plan["edits"] if e["type"] == "style")
         references = {style_row: reference_motion.sample_joints(arm, style_action, bone_map, take.frames + 1)}
-    pending = prepare(
-        context, prompt=prompts[row], seconds=take.frames / takes.FPS, seed=take.seed, steps=take.steps,
-        sampler=take.sampler, guidance=take.guidance, edits=plan, arm=take.armature, model=model, kind="EDIT",
-        prompts=prompts, out_rows=[row], source_take=take.name, on_progress=on_progress, reference_motions=references,
+    pending = _prepare_from_take(
+        context, take, prompt=prompts[row], edits=plan, model=model, kind="EDIT", prompts=prompts, out_rows=[row],
+        on_progress=on_progress, reference_motions=references,
     )  # fmt: skip
     pending.style_action = style_action.name if style_action is not None else ""
     return pending
@@ -197,14 +209,11 @@ def prepare_edits(context, on_progress=None, model=""):
 
 def prepare_variations(context, on_progress=None, model=""):
     s = context.scene.motionclr
-    take = active_take(context)
-    if take is None:
-        raise ValueError("no take yet: generate one first")
+    take = _take_to_regenerate(context)
     prompts, plan, rows = edit_plan.variations(take.prompt, s.variations, take.steps)
-    return prepare(
-        context, prompt=take.prompt, seconds=take.frames / takes.FPS, seed=take.seed, steps=take.steps,
-        sampler=take.sampler, guidance=take.guidance, edits=plan, arm=take.armature, model=model, kind="VARIATION",
-        prompts=prompts, out_rows=rows, source_take=take.name, on_progress=on_progress,
+    return _prepare_from_take(
+        context, take, prompt=take.prompt, edits=plan, model=model, kind="VARIATION", prompts=prompts, out_rows=rows,
+        on_progress=on_progress,
     )  # fmt: skip
 
 
