@@ -76,6 +76,8 @@ struct Engine::Impl {
     return clip ? clip->encode(enc, pool) : text->encode(enc);
   }
   int max_tokens() const { return clip ? clip->max_tokens() : text->max_tokens(); }
+  // Validates a prompt (empty, too long, unknown words) and returns its encoding.
+  text::Encoding checked_encoding(const std::string& prompt) const;
 };
 
 Engine::Engine() : impl_(std::make_unique<Impl>()) {}
@@ -152,7 +154,7 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
   return e;
 }
 
-Tokens Engine::tokenize(const std::string& prompt) const {
+text::Encoding Engine::Impl::checked_encoding(const std::string& prompt) const {
   if (prompt.find_first_not_of(" \t\r\n") == std::string::npos) {
     throw Error("the prompt is empty: describe a motion, e.g. \"a person walks forward\"");
   }
@@ -160,11 +162,10 @@ Tokens Engine::tokenize(const std::string& prompt) const {
     throw Error("the prompt is too long (" + std::to_string(prompt.size()) +
                 " characters; at most " + std::to_string(kMaxPromptChars) + ")");
   }
-  text::Encoding enc = impl_->tokenize(prompt);
+  text::Encoding enc = tokenize(prompt);
   if (enc.truncated) {
     throw Error("the prompt is too long for the model: it reads at most " +
-                std::to_string(impl_->max_tokens() - 2) + " word pieces; shorten \"" + prompt +
-                "\"");
+                std::to_string(max_tokens() - 2) + " word pieces; shorten \"" + prompt + "\"");
   }
   for (const auto& w : enc.words) {
     for (int t = w.token_begin; t < w.token_end; ++t) {
@@ -174,7 +175,11 @@ Tokens Engine::tokenize(const std::string& prompt) const {
       }
     }
   }
-  return to_tokens(enc);
+  return enc;
+}
+
+Tokens Engine::tokenize(const std::string& prompt) const {
+  return to_tokens(impl_->checked_encoding(prompt));
 }
 
 int Engine::min_frames() const { return kMinFrames; }
@@ -251,10 +256,12 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   result.rows.resize(static_cast<size_t>(rows));
   std::vector<Mat> cond(static_cast<size_t>(rows));
   ThreadPool pool(req.threads);
+  std::vector<text::Encoding> encodings;  // tokenized once: for the edits' words and the encoder
   for (int r = 0; r < rows; ++r) {
     auto& row = result.rows[static_cast<size_t>(r)];
     row.prompt = req.prompts[static_cast<size_t>(r)];
-    row.tokens = tokenize(row.prompt);
+    encodings.push_back(impl_->checked_encoding(row.prompt));
+    row.tokens = to_tokens(encodings.back());
   }
   // Edits are resolved against the prompts' words before the text is encoded.
   std::unique_ptr<edit::BoundPlan> edits;
@@ -275,9 +282,8 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     if (edits->empty()) edits.reset();  // nothing can change: keep the fused, hook-free path
   }
   for (int r = 0; r < rows; ++r) {
-    auto& row = result.rows[static_cast<size_t>(r)];
-    text::Encoding enc = impl_->tokenize(row.prompt);
-    cond[static_cast<size_t>(r)] = model.encode_text(impl_->encode(enc, &pool), &pool);
+    cond[static_cast<size_t>(r)] =
+        model.encode_text(impl_->encode(encodings[static_cast<size_t>(r)], &pool), &pool);
   }
 
   // x_T: standard normal, drawn row by row, frame by frame (the same layout the reference uses).
