@@ -143,7 +143,7 @@ def generated_metrics(args, clips, text, real, evaluator, result, start) -> str:
     return gen.name
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", type=pathlib.Path, help="MotionCLR safetensors (required unless --real-only)")
     parser.add_argument("--data", type=pathlib.Path, default=None, help="folder laid out like the shared archive")
@@ -164,6 +164,11 @@ def main(argv=None) -> int:
     parser.add_argument("--rows-per-call", type=int, default=32)
     parser.add_argument("--real-only", action="store_true", help="only the real-data ceiling (no model needed)")
     parser.add_argument("--out", type=pathlib.Path, default=None, help="also write details as JSON here")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if not args.real_only and args.model is None:
         parser.error("--model is required (or pass --real-only)")

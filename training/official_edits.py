@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 MASK64 = (1 << 64) - 1
@@ -256,21 +257,40 @@ class ReferenceEdits:
         for dst, src, n in self._pairs(e, "example", others):
             q[dst] = chunk_shuffle(q[src].clone(), chunk, e["seed"] + n * e["seed_stride"])
 
-    def shift_permutation(self, e, t: int) -> list:
-        """perm[i]: the reference frame that edited frame i reads, at a layer of t frames."""
+    def initial_noise(self, x: np.ndarray) -> np.ndarray:
+        """x_T [B, frames, feats] after the clean shifts' noise moves: each edited (conditional) row
+        starts from its reference's noise, moved by the shift's permutation at clip resolution."""
+        x = np.array(x, copy=True)
+        for e in self.edits:
+            if e["type"] != "shift" or e.get("noise", "moved") != "moved":
+                continue
+            begin, end = steps_range(e.get("steps"), None)
+            layers = e.get("layers") or [0, None]
+            if begin >= end or (layers[1] is not None and layers[0] >= layers[1]):
+                continue  # an empty range binds nothing
+            perm = self.shift_permutation(e, self.frames, canvas=self.frames)
+            for dst, src, _ in self._pairs(e):
+                if dst < self.b and not (dst == src and perm == list(range(self.frames))):
+                    x[dst] = x[src].copy()[perm]
+        return x
+
+    def shift_permutation(self, e, t: int, canvas: int | None = None) -> list:
+        """perm[i]: the reference frame that edited frame i reads, at a layer of t frames of a
+        canvas (default: the padded canvas; the noise move uses the clip itself)."""
+        canvas = self.padded if canvas is None else canvas
         offset = e["offset"] if "offset" in e else e["ratio"] * self.frames  # clip frames, + = later
-        scale = t / self.padded
+        scale = t / canvas
         k = round_half_away(offset * scale)
         if "frames" not in e and "window" not in e:
             return [(i - k) % t for i in range(t)]
         if "window" in e:
             begin, end = e["window"][0] * self.frames, e["window"][1] * self.frames
         else:
-            begin, end = e["frames"][0], (self.padded if e["frames"][1] is None else e["frames"][1])
+            begin, end = e["frames"][0], (canvas if e["frames"][1] is None else e["frames"][1])
         # The segment moves by the offset and what it lands on slides into its place: a rotation
         # of the span covering both, clamped to the canvas.
-        lo = min(max(min(begin, begin + offset), 0.0), self.padded)
-        hi = min(max(max(end, end + offset), 0.0), self.padded)
+        lo = min(max(min(begin, begin + offset), 0.0), canvas)
+        hi = min(max(max(end, end + offset), 0.0), canvas)
         lo_t = min(max(round_half_away(lo * scale), 0), t)
         hi_t = min(max(round_half_away(hi * scale), 0), t)
         n = hi_t - lo_t

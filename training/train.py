@@ -26,6 +26,7 @@ import torch
 import torch.distributed as dist
 
 from training import diffusion
+from training.geometric_loss import geometric_losses
 from training.motionclr_model import MotionCLR, MotionCLRConfig
 
 
@@ -104,6 +105,12 @@ def main(argv=None) -> int:
     parser.add_argument("--run", type=pathlib.Path, required=True, help="run folder (checkpoints, log)")
     parser.add_argument("--max-steps", type=int, default=None, help="override train.steps")
     parser.add_argument("--max-minutes", type=float, default=None, help="stop cleanly after this wall time")
+    parser.add_argument(
+        "--max-cpu-minutes",
+        type=float,
+        default=None,
+        help="stop cleanly after this much process CPU time (a budget that a busy machine does not skew)",
+    )
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--export", type=pathlib.Path, default=None, help="write fp16 safetensors at the end")
     parser.add_argument(
@@ -145,6 +152,12 @@ def main(argv=None) -> int:
     clip = float(tc.get("grad_clip", 1.0))
     micro = int(tc.get("micro_batches", 4))
     acp = diffusion.alphas_cumprod()
+    # Optional geometric losses on the recovered joints (training/geometric_loss.py): weights 0
+    # leave the plain feature loss of the reference recipe.
+    foot_w = float(tc.get("foot_loss", 0.0))
+    vel_w = float(tc.get("velocity_loss", 0.0))
+    mean_t = torch.tensor(data.mean, device=device)
+    std_t = torch.tensor(data.std, device=device)
 
     def lr_at(step):  # linear warmup then cosine decay to 10%
         if step < warmup:
@@ -205,6 +218,7 @@ def main(argv=None) -> int:
     bar = tqdm(total=steps_total, initial=step, desc="train", unit="it", file=sys.stdout,
                mininterval=10, disable=rank != 0)  # fmt: skip
     start = time.time()
+    cpu_start = time.process_time()
     last_save = time.time()
     log = open(args.run / "loss.log", "a") if rank == 0 else None
     multiple = 2**mcfg.levels
@@ -222,7 +236,12 @@ def main(argv=None) -> int:
             tokens = text.lookup(caps).to(device)
             t = torch.randint(0, diffusion.NUM_TRAIN_TIMESTEPS, (x0.shape[0],), device=device)
             xt = diffusion.add_noise(x0, torch.randn_like(x0), t, acp)
-            loss = masked_mse(train_model(xt, t, tokens), x0, lengths) * (len(chunk) / len(samples))
+            pred = train_model(xt, t, tokens)
+            loss = masked_mse(pred, x0, lengths)
+            if foot_w or vel_w:
+                geo = geometric_losses(pred, x0, lengths, mean_t, std_t)
+                loss = loss + foot_w * geo["foot"] + vel_w * geo["velocity"]
+            loss = loss * (len(chunk) / len(samples))
             loss.backward()
             loss_sum += loss.item()
         loss = torch.tensor(loss_sum)
@@ -245,6 +264,9 @@ def main(argv=None) -> int:
             last_save = time.time()
         if args.max_minutes and time.time() - start > args.max_minutes * 60:
             print(f"\nstopping after {args.max_minutes} minutes at step {step}", flush=True)
+            break
+        if args.max_cpu_minutes and time.process_time() - cpu_start > args.max_cpu_minutes * 60:
+            print(f"\nstopping after {args.max_cpu_minutes} CPU minutes at step {step}", flush=True)
             break
     save()
     bar.close()

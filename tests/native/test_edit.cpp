@@ -96,7 +96,7 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
     {"type": "emphasize", "word": "waves", "weight": 0.3, "rows": [1], "steps": [0, null], "frames": [10, 50]},
     {"type": "erase", "word": "right hand", "occurrence": 0, "window": [0.5, 1.0]},
     {"type": "replace", "reference": 0, "row": 1, "word": "runs", "steps": [0, 3], "cross_steps": [0, 2]},
-    {"type": "shift", "offset": -12, "frames": [20, 60], "unconditional": true},
+    {"type": "shift", "offset": -12, "frames": [20, 60], "unconditional": true, "noise": "own"},
     {"type": "variations", "example": 0, "chunk": 10, "chunk_unit": "clip", "seed": 7, "seed_stride": 3, "steps": 5},
     {"type": "style", "reference": 0, "rows": [1, 2], "layers": [2, 8]},
     {"type": "ground", "word": 2, "curve": [0, 0.5, 1, 1, 0.5, 0], "weight": 0.1}]})";
@@ -113,6 +113,8 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_EQ(p.edits[2].cross_steps.end, 2);
   EXPECT_FALSE(p.edits[3].by_ratio);
   EXPECT_DOUBLE_EQ(p.edits[3].offset, -12.0);
+  EXPECT_FALSE(p.edits[3].move_noise);
+  EXPECT_TRUE(EditPlan::from_json(R"([{"type": "shift"}])").edits[0].move_noise);  // the default
   EXPECT_TRUE(p.edits[4].chunk_in_clip_frames);
   EXPECT_EQ(p.edits[4].steps.begin, 5);
   EXPECT_EQ(p.edits[4].steps.end, 6);
@@ -161,6 +163,8 @@ TEST(EditPlan, ErrorsNameTheKnob) {
   EXPECT_NE(
       message(R"([{"type": "shift", "ratio": 0.5, "offset": 3}])").find("either ratio or offset"),
       std::string::npos);
+  EXPECT_NE(message(R"([{"type": "shift", "noise": "fresh"}])").find("edits[0].noise"),
+            std::string::npos);
   EXPECT_NE(
       message(
           R"({"mode": "official", "edits": [{"type": "ground", "word": "x", "frames": [0, 1]}]})")

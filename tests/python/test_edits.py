@@ -93,6 +93,19 @@ def test_shift_by_zero_is_identity(engine):
     assert not np.array_equal(shifted[1], base[1])
 
 
+def test_shift_moves_the_reference_noise_unless_told_not_to(engine):
+    """ "noise": "moved" is the same run as "own" on noise whose edited row is the reference's, rolled."""
+    x = noise(2, 45)
+    plan = {"type": "shift", "reference": 0, "row": 1, "offset": 7}
+    moved = gen(engine, [A, B], 45, [plan], x=x)
+    rolled = x.copy()
+    rolled[1] = np.roll(x[0], 7, axis=0)
+    assert np.array_equal(moved, gen(engine, [A, B], 45, [{**plan, "noise": "own"}], x=rolled))
+    own = gen(engine, [A, B], 45, [{**plan, "noise": "own"}], x=x)
+    assert not np.array_equal(moved[1], own[1])
+    assert np.array_equal(moved[0], own[0])  # the reference row is untouched either way
+
+
 @pytest.mark.parametrize(
     "plan",
     [

@@ -95,7 +95,7 @@ def reference_run(model, encoder, prompts, frames, steps, x_init, plan, capture_
             feats, _ = encoder.encode(prompts)
             cond = m.encode_text(feats.double())
             sched = make_scheduler("dpmpp", steps)
-            x = torch.from_numpy(x_init.astype(np.float64))
+            x = torch.from_numpy(edits.initial_noise(x_init).astype(np.float64))
             for i, t in enumerate(sched.timesteps):
                 edits.iteration = i
                 tt = torch.full((b,), int(t), dtype=torch.long)

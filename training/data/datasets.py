@@ -33,6 +33,12 @@ class MotionTextDataset:
 
     def sample(self, index: int, rng: random.Random) -> tuple:
         feats, caps = self.motions[index]
+        # Frame 0 of a HumanML3D-format clip is an outlier: its root rotation is forced to the
+        # identity, so its yaw rate holds the whole offset to the smoothed heading of frame 1
+        # (about 20x a typical frame's; in normalised units tens of standard deviations). A model
+        # trained on it learns a random turn on its first frame, which shows as a pop at the
+        # start of every take. Frame 1 onward is self-consistent, so crops start there.
+        feats = feats[1:]
         length = min(len(feats), self.max_frames)
         start = rng.randint(0, len(feats) - length)
         x = (np.asarray(feats[start : start + length], np.float32) - self.mean) / self.std

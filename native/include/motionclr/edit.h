@@ -114,6 +114,11 @@ struct Edit {
   bool by_ratio = false;
   double ratio = 0.0;
   double offset = 0.0;
+  // shift (clean): the edited row starts from the reference's initial noise, moved by the same
+  // permutation ("noise": "moved"), so the result is the reference's take with its content
+  // moved; false ("own") keeps the row's own noise, as the released code does. Without the
+  // moved noise a small model's timing follows its own noise and the shift barely shows.
+  bool move_noise = true;
 
   // variations: chunked shuffling of the example's queries.
   int chunk = 20;  // chunk length in frames of each layer (or of the clip, below)

@@ -429,6 +429,17 @@ std::unique_ptr<AttentionController> official_style(const Ctx& c, const Edit& e,
   return ctl;
 }
 
+// The clean shift's initial-noise move: the same permutation as its q/k/v, at clip resolution
+// (offset and segment in clip frames, rotations clamped to the clip), for each conditional pair.
+void add_shift_noise(BoundPlan& bound, const Shift& shift, const RunInfo& run) {
+  Shift clip = shift;
+  clip.padded = run.frames;
+  const std::vector<int> perm = clip.permutation(run.frames);
+  for (const RowPair& p : shift.rows.pairs) {
+    if (p.dst < run.prompts) bound.add_noise_move({p.dst, p.src, perm});
+  }
+}
+
 // Position of each kind in the composition order (see motionclr/edit.h).
 int stage(EditKind k) {
   switch (k) {
@@ -481,6 +492,7 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
           break;
         case EditKind::Shift:
           ctl = clean_shift(c, e, at);
+          if (ctl && e.move_noise) add_shift_noise(*bound, static_cast<const Shift&>(*ctl), run);
           break;
         case EditKind::Variations:
           ctl = clean_variations(c, e, at);

@@ -1,6 +1,8 @@
 // Gates, row sets and the bound plan shared by every editing controller.
 #include "edit/controllers.h"
 
+#include <algorithm>
+
 namespace motionclr::edit {
 
 bool Gate::open(const AttentionContext& ctx) const {
@@ -37,6 +39,19 @@ std::vector<RowPair> RowSet::resolve(const AttentionContext& ctx) const {
     out.push_back({d, s, p.tag});
   }
   return out;
+}
+
+void BoundPlan::move_noise(float* x, int frames, int feats) const {
+  const size_t row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
+  std::vector<float> src(row);
+  for (const NoiseMove& m : noise_moves_) {
+    std::copy_n(x + static_cast<size_t>(m.src) * row, row, src.data());  // src may equal dst
+    float* dst = x + static_cast<size_t>(m.dst) * row;
+    for (int i = 0; i < frames; ++i) {
+      std::copy_n(src.data() + static_cast<size_t>(m.perm[static_cast<size_t>(i)]) * feats, feats,
+                  dst + static_cast<size_t>(i) * feats);
+    }
+  }
 }
 
 void BoundPlan::add(std::unique_ptr<AttentionController> c) {

@@ -151,11 +151,23 @@ class BoundPlan : public AttentionController {
   void on_probs(const AttentionContext& ctx, const AttentionProbs& probs) override {
     chain_.on_probs(ctx, probs);
   }
-  bool empty() const { return owned_.empty(); }
+  bool empty() const { return owned_.empty() && noise_moves_.empty(); }
   size_t size() const { return owned_.size(); }
   void add(std::unique_ptr<AttentionController> c);
 
+  // Initial-noise edits, applied once to x_T before the first step (clean shift): row dst's
+  // noise becomes row src's with frame i taken from frame perm[i].
+  struct NoiseMove {
+    int dst = 0, src = 0;
+    std::vector<int> perm;  // clip frames
+  };
+  void add_noise_move(NoiseMove m) { noise_moves_.push_back(std::move(m)); }
+  // x holds [rows][frames][feats]; moves run in plan order, each reading the noise as the
+  // previous ones left it.
+  void move_noise(float* x, int frames, int feats) const;
+
  private:
+  std::vector<NoiseMove> noise_moves_;
   std::vector<std::unique_ptr<AttentionController>> owned_;
   ControllerChain chain_;
 };

@@ -253,6 +253,11 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
       has_offset = true;
       e.by_ratio = false;
       e.offset = get_number(v, where);
+    } else if (kind == EditKind::Shift && key == "noise") {
+      const std::string n = v.is_string() ? v.get<std::string>() : "";
+      if (n != "moved" && n != "own")
+        fail(where, "expected \"moved\" (the reference's noise, moved) or \"own\", got " + show(v));
+      e.move_noise = n == "moved";
     } else if (kind == EditKind::Variations && key == "chunk") {
       e.chunk = get_int(v, where);
       if (e.chunk < 1) fail(where, "the chunk length must be >= 1 frame");
@@ -396,6 +401,7 @@ json clean_json(const Edit& e) {
     } else {
       j["offset"] = e.offset;
     }
+    j["noise"] = e.move_noise ? "moved" : "own";
   }
   if (k == EditKind::Variations) {
     j["chunk"] = e.chunk;

@@ -294,6 +294,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     diffusion::Rng rng(req.seed);
     rng.fill_normal(x.data(), x.size());
   }
+  if (edits) edits->move_noise(x.data(), frames, feats);  // a clean shift's moved noise
   // Reference rows: their clean motion in model space, and their x_T as the fixed noise direction.
   const size_t per_row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
   std::map<int, std::pair<std::vector<float>, std::vector<float>>> references;
