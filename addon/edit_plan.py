@@ -76,7 +76,11 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
     replaced = [c for c in controls if c.replace]
     new_prompt, starts = edited_prompt(prompt, words, controls)
     needs_reference = bool(replaced) or shift_frames != 0
-    prompts = [prompt] if needs_reference else []
+    # Erasing part of a plain take keeps the rest of it: the unedited prompt runs as row 0 (the
+    # same noise as the take) and the erased row follows it outside the window (engine "anchor").
+    partial_erase = any(c.erase and _window(c.erase_range, frames) != [0, frames] for c in controls)
+    anchored = partial_erase and not needs_reference and not style_prompt
+    prompts = [prompt] if needs_reference or anchored else []
     style_row = -1
     if style_prompt:
         style_row = len(prompts)
@@ -103,7 +107,10 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
                 {"type": "ground", "word": ref(c), "frames": _window(c.ground_range, frames), "rows": [edited]}
             )
         if c.erase:
-            edits.append({"type": "erase", "word": ref(c), "frames": _window(c.erase_range, frames), "rows": [edited]})
+            erase = {"type": "erase", "word": ref(c), "frames": _window(c.erase_range, frames), "rows": [edited]}
+            if anchored:
+                erase["anchor"] = 0
+            edits.append(erase)
     return prompts, {"mode": "clean", "edits": edits}, edited
 
 

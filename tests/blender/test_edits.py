@@ -41,6 +41,25 @@ class EditsTest(AddonTestCase):
         arm = bpy.data.objects["MotionCLR Preview"]
         self.assertEqual(arm.animation_data.action, edited.action)
 
+    def test_erasing_part_of_a_take_keeps_the_rest(self):
+        w = self.word("waves")
+        w.erase, w.erase_start, w.erase_end = True, 31, 61  # clip frames [30, 60): the second half
+        self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+        s = self.settings
+        edited = s.takes[1]
+        self.assertEqual(json.loads(edited.prompts_json), [s.prompt, s.prompt])  # row 0: the unedited take
+        (erase,) = json.loads(edited.edit_plan)["edits"]
+        self.assertEqual((erase["anchor"], erase["rows"], erase["frames"]), (0, [1], [30, 60]))
+        takes = submodule("takes")
+        before, after = takes.load_joints(s.takes[0]), takes.load_joints(edited)
+        # Outside the window and its 6-frame feather (plus the display smoothing's reach) the
+        # take is the original one, up to the whole take's floor height (the engine puts each
+        # take's lowest point on the floor); inside, the motion changed.
+        d = after[:20] - before[:20]
+        np.testing.assert_allclose(d[..., [0, 2]], 0.0, atol=1e-5)
+        self.assertLess(float(np.ptp(d[..., 1])), 1e-5)
+        self.assertGreater(float(np.abs(after[30:] - before[30:]).max()), 1e-3)
+
     def test_erase_replace_and_ground_make_one_plan(self):
         w = self.word("waves")
         w.erase, w.erase_start, w.erase_end = True, 31, 60  # scene frames of the take (it starts at 1)

@@ -51,9 +51,13 @@ def test_emphasis_energy_rises_with_the_weight_for_raising_hands(effects):
 
 def test_erasing_weakens_the_kick_inside_the_window(effects):
     prompt, word, group = edit_effects.ERASE_CASES[0]  # "a person kicks", second half erased
-    r = effects.erase(prompt, word, group)
-    print(prompt, "leg energy inside / baseline", np.round(r["energy_ratio_inside"], 2))
+    r = effects.erase(prompt, word, group)  # anchored to the unedited take, as the add-on runs it
+    print(prompt, "leg energy inside / baseline", np.round(r["energy_ratio_inside"], 2),
+          "joint change before the window (m)", np.round(r["mean_joint_change_outside_m"], 3))  # fmt: skip
     assert max(r["energy_ratio_inside"]) < 0.75, r
+    # The rest stays the take: under 3 cm per joint on average before the window (its 6-frame
+    # feather included), where an unanchored erase moves it 12-27 cm.
+    assert max(r["mean_joint_change_outside_m"]) < 0.03, r
 
 
 def test_variations_differ_from_each_other_yet_stay_close_to_their_example(effects):

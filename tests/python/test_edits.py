@@ -93,6 +93,28 @@ def test_shift_by_zero_is_identity(engine):
     assert not np.array_equal(shifted[1], base[1])
 
 
+def test_anchored_erase_regenerates_only_its_window(engine, motionclr_module):
+    x = noise(2, 48)
+    base = gen(engine, [A, A], 48, x=x)
+    plan = [{"type": "erase", "word": "walks", "frames": [20, 36], "anchor": 0, "rows": [1], "feather": 4}]
+    out = gen(engine, [A, A], 48, plan, x=x)
+    assert np.array_equal(out[0], base[0])  # the anchor is the unedited take
+    # Outside the window and its 4-frame feather the edited row is the anchor's, bit for bit.
+    assert np.array_equal(out[1][:15], out[0][:15]) and np.array_equal(out[1][41:], out[0][41:])
+    assert not np.array_equal(out[1][20:36], out[0][20:36])
+    # Its own noise is replaced by the anchor's: the result does not depend on it.
+    y = x.copy()
+    y[1] = noise(1, 48, seed=99)[0]
+    assert np.array_equal(gen(engine, [A, A], 48, plan, x=y), out)
+    for bad, words in (
+        ([{"type": "erase", "word": "walks", "anchor": 0}], "needs frames or window"),
+        ([{"type": "erase", "word": "walks", "frames": [2, 9], "anchor": 0, "rows": [0]}], "its own anchor"),
+        ([{"type": "erase", "word": "walks", "frames": [2, 9], "anchor": 5}], "anchor 5"),
+    ):
+        with pytest.raises(motionclr_module.Error, match=words):
+            gen(engine, [A, A], 48, bad, x=x)
+
+
 def test_shift_moves_the_reference_noise_unless_told_not_to(engine):
     """ "noise": "moved" is the same run as "own" on noise whose edited row is the reference's, rolled."""
     x = noise(2, 45)

@@ -111,17 +111,24 @@ class EditEffects:
         return {"prompt": prompt, "word": word, "knob": knob, "weights": list(weights), "energy": e.tolist(),
                 "monotonic": float(np.mean(increasing)), "ratio_max_min": float(np.mean(e[:, -1] / e[:, 0]))}  # fmt: skip
 
-    def erase(self, prompt, word, group, window=(0.5, 1.0)) -> dict:
+    def erase(self, prompt, word, group, window=(0.5, 1.0), anchored=True) -> dict:
+        """Anchored (what the add-on runs for part of a take): [prompt, prompt] with the erase on row 1
+        following row 0 outside the window; otherwise the erase regenerates the whole take."""
         a, b = int(window[0] * self.frames), int(window[1] * self.frames)
         inside, outside_m = [], []
+        edit = {"type": "erase", "word": word, "window": list(window)}
         for seed in self.seeds:
-            base = self.gen(prompt, seed)["joints"][0]
-            erased = self.gen(prompt, seed, [{"type": "erase", "word": word, "window": list(window)}])["joints"][0]
+            if anchored:
+                j = self.gen([prompt, prompt], seed, [{**edit, "anchor": 0, "rows": [1]}])["joints"]
+                base, erased = j[0], j[1]
+            else:
+                base = self.gen(prompt, seed)["joints"][0]
+                erased = self.gen(prompt, seed, [edit])["joints"][0]
             inside.append(energy(erased, group, slice(a, b)) / energy(base, group, slice(a, b)))
             outside = slice(0, a)
             outside_m.append(float(np.linalg.norm(erased[outside] - base[outside], axis=-1).mean()))
-        return {"prompt": prompt, "word": word, "window": list(window), "energy_ratio_inside": inside,
-                "mean_joint_change_outside_m": outside_m}  # fmt: skip
+        return {"prompt": prompt, "word": word, "window": list(window), "anchored": anchored,
+                "energy_ratio_inside": inside, "mean_joint_change_outside_m": outside_m}  # fmt: skip
 
     def replace(self, reference, edited, word, group) -> dict:
         ious, wins, margins = [], [], []
@@ -187,7 +194,7 @@ class EditEffects:
         return {
             "emphasis_weight": [self.emphasis(p, w, g) for p, w, g in EMPHASIS_CASES],
             "emphasis_scale": [self.emphasis(p, w, g, knob="scale") for p, w, g in EMPHASIS_CASES],
-            "erase": [self.erase(*c) for c in ERASE_CASES],
+            "erase": [self.erase(*c) for c in ERASE_CASES] + [self.erase(*c, anchored=False) for c in ERASE_CASES],
             "replace": [self.replace(*c) for c in REPLACE_CASES],
             "shift": [self.shift(*c) for c in SHIFT_CASES] + [self.shift(*c, steps=(0, 10)) for c in SHIFT_CASES],
             "variations": [self.variations(p) for p in VARIATION_CASES],

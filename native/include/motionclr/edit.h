@@ -105,6 +105,13 @@ struct Edit {
   float scale = 1.0f;
   FrameWindow frames;  // shift: the segment to move (unset: the whole sequence)
 
+  // emphasize, erase (clean, with frames/window): outside the window the edited rows follow row
+  // `anchor`'s sample at every step (temporal inpainting) and start from its noise, so only the
+  // window is regenerated; `feather` frames on each side blend from the anchor to the edit.
+  // -1: no anchor (the whole take is regenerated under the edit).
+  int anchor = -1;
+  double feather = 6.0;
+
   std::vector<float> curve;  // ground: per-frame factor over the clip (resampled to its length)
   float inside = 1.0f;       // ground without a curve: the factor inside `frames` ...
   float outside = 0.0f;      // ... and outside it

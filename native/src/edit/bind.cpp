@@ -156,8 +156,10 @@ std::unique_ptr<AttentionController> clean_reweight(const Ctx& c, const Edit& e,
     return nullptr;
   auto ctl = std::make_unique<CrossReweight>();
   ctl->gate = clean_gate(e, e.steps, c.run);
+  if (e.anchor >= 0) check_prompt(e.anchor, c.run, at, "anchor");
   if (e.rows.empty()) {
     for (int p = 0; p < c.run.prompts; ++p) {
+      if (p == e.anchor) continue;  // the anchor is the unedited take the others follow
       try {
         ctl->targets.push_back({p, word_positions(c.tokens[static_cast<size_t>(p)], e.word)});
       } catch (const Error&) {
@@ -169,6 +171,7 @@ std::unique_ptr<AttentionController> clean_reweight(const Ctx& c, const Edit& e,
   } else {
     for (int p : e.rows) {
       check_prompt(p, c.run, at, "row");
+      if (p == e.anchor) fail(at, "row " + std::to_string(p) + " is its own anchor");
       ctl->targets.push_back({p, positions(c.tokens[static_cast<size_t>(p)], e.word, at, p)});
     }
   }
@@ -440,6 +443,24 @@ void add_shift_noise(BoundPlan& bound, const Shift& shift, const RunInfo& run) {
   }
 }
 
+// Anchored emphasis/erasing: keep = 1 outside the window (at clip frames), 0 inside, and a
+// linear ramp over `feather` frames on each side, so the regenerated window blends into the
+// anchor's frames instead of meeting them at a seam.
+void add_anchors(BoundPlan& bound, const CrossReweight& ctl, const Edit& e, const RunInfo& run) {
+  const std::vector<double> ind = window_indicator(e.frames, run);
+  std::vector<float> keep(static_cast<size_t>(run.frames));
+  for (int f = 0; f < run.frames; ++f) {
+    double edit = 0.0;  // how much frame f belongs to the edit
+    for (int g = 0; g < run.frames; ++g) {
+      const double d = std::abs(f - g);
+      const double reach = d == 0.0 ? 1.0 : std::max(0.0, 1.0 - d / (e.feather + 1.0));
+      edit = std::max(edit, ind[static_cast<size_t>(g)] * reach);
+    }
+    keep[static_cast<size_t>(f)] = static_cast<float>(1.0 - edit);
+  }
+  for (const auto& t : ctl.targets) bound.add_anchor({t.row, e.anchor, keep});
+}
+
 // Position of each kind in the composition order (see motionclr/edit.h).
 int stage(EditKind k) {
   switch (k) {
@@ -486,6 +507,8 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
         case EditKind::Erase:
         case EditKind::Ground:
           ctl = clean_reweight(c, e, at);
+          if (ctl && e.anchor >= 0)
+            add_anchors(*bound, static_cast<const CrossReweight&>(*ctl), e, run);
           break;
         case EditKind::Replace:
           ctl = clean_replace(c, e, at);

@@ -44,12 +44,30 @@ std::vector<RowPair> RowSet::resolve(const AttentionContext& ctx) const {
 void BoundPlan::move_noise(float* x, int frames, int feats) const {
   const size_t row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
   std::vector<float> src(row);
+  // An anchored row starts from its anchor's noise, so the regenerated window and the kept
+  // frames come from one sample.
+  for (const Anchor& a : anchors_)
+    std::copy_n(x + static_cast<size_t>(a.src) * row, row, x + static_cast<size_t>(a.dst) * row);
   for (const NoiseMove& m : noise_moves_) {
     std::copy_n(x + static_cast<size_t>(m.src) * row, row, src.data());  // src may equal dst
     float* dst = x + static_cast<size_t>(m.dst) * row;
     for (int i = 0; i < frames; ++i) {
       std::copy_n(src.data() + static_cast<size_t>(m.perm[static_cast<size_t>(i)]) * feats, feats,
                   dst + static_cast<size_t>(i) * feats);
+    }
+  }
+}
+
+void BoundPlan::apply_anchors(float* x, int frames, int feats) const {
+  const size_t row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
+  for (const Anchor& a : anchors_) {
+    const float* src = x + static_cast<size_t>(a.src) * row;
+    float* dst = x + static_cast<size_t>(a.dst) * row;
+    for (int f = 0; f < frames; ++f) {
+      const float k = a.keep[static_cast<size_t>(f)];
+      if (k == 0.0f) continue;
+      const size_t o = static_cast<size_t>(f) * static_cast<size_t>(feats);
+      for (int c = 0; c < feats; ++c) dst[o + c] = k * src[o + c] + (1.0f - k) * dst[o + c];
     }
   }
 }

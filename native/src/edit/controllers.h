@@ -151,7 +151,7 @@ class BoundPlan : public AttentionController {
   void on_probs(const AttentionContext& ctx, const AttentionProbs& probs) override {
     chain_.on_probs(ctx, probs);
   }
-  bool empty() const { return owned_.empty() && noise_moves_.empty(); }
+  bool empty() const { return owned_.empty() && noise_moves_.empty() && anchors_.empty(); }
   size_t size() const { return owned_.size(); }
   void add(std::unique_ptr<AttentionController> c);
 
@@ -162,12 +162,23 @@ class BoundPlan : public AttentionController {
     std::vector<int> perm;  // clip frames
   };
   void add_noise_move(NoiseMove m) { noise_moves_.push_back(std::move(m)); }
+
+  // Temporal inpainting (anchored emphasis/erasing): before every step and on the result, row
+  // dst's frame f becomes keep[f] * row src + (1 - keep[f]) * row dst.
+  struct Anchor {
+    int dst = 0, src = 0;
+    std::vector<float> keep;  // clip frames, 1 = the anchor's, 0 = the edit's own
+  };
+  void add_anchor(Anchor a) { anchors_.push_back(std::move(a)); }
+  bool has_anchors() const { return !anchors_.empty(); }
+  void apply_anchors(float* x, int frames, int feats) const;
   // x holds [rows][frames][feats]; moves run in plan order, each reading the noise as the
   // previous ones left it.
   void move_noise(float* x, int frames, int feats) const;
 
  private:
   std::vector<NoiseMove> noise_moves_;
+  std::vector<Anchor> anchors_;
   std::vector<std::unique_ptr<AttentionController>> owned_;
   ControllerChain chain_;
 };

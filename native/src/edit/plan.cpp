@@ -229,6 +229,12 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
       if (has_frames) fail(where, "give either frames or window, not both");
       has_frames = true;
       e.frames = get_window(v, where, key == "window");
+    } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "anchor") {
+      e.anchor = get_int(v, where);
+      if (e.anchor < 0) fail(where, "the anchor is a prompt index (>= 0)");
+    } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "feather") {
+      e.feather = get_number(v, where);
+      if (!(e.feather >= 0.0)) fail(where, "feather is a number of frames (>= 0)");
     } else if (cross && key == "weight") {
       e.weight = static_cast<float>(get_number(v, where));
     } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "scale") {
@@ -280,6 +286,8 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
     fail(at + ".word", "missing: name the word to edit");
   if (kind == EditKind::Ground && !e.word.set())
     fail(at + ".word", "missing: name the word to ground");
+  if (e.anchor >= 0 && !e.frames.set)
+    fail(at + ".anchor", "needs frames or window: outside them the row follows the anchor");
   if (kind == EditKind::Ground && e.curve.empty() && !e.frames.set)
     fail(at, "grounding needs a per-frame curve or a frames/window range");
   if (kind == EditKind::Ground && !e.curve.empty() && e.frames.set)
@@ -388,7 +396,13 @@ json clean_json(const Edit& e) {
   if ((cross || k == EditKind::Shift) && e.frames.set)
     j[e.frames.fraction ? "window" : "frames"] = window_json(e.frames);
   if (cross) j["weight"] = e.weight;
-  if (k == EditKind::Emphasize || k == EditKind::Erase) j["scale"] = e.scale;
+  if (k == EditKind::Emphasize || k == EditKind::Erase) {
+    j["scale"] = e.scale;
+    if (e.anchor >= 0) {
+      j["anchor"] = e.anchor;
+      j["feather"] = e.feather;
+    }
+  }
   if (k == EditKind::Ground) {
     if (!e.curve.empty()) j["curve"] = e.curve;
     j["inside"] = e.inside;
