@@ -13,6 +13,7 @@
 #include <nlohmann/json.hpp>
 
 #include "motionclr/engine.h"
+#include "ops/gemm.h"  // bf16_dot_instruction
 
 #if defined(_WIN32)
 #include <windows.h>
@@ -129,8 +130,10 @@ double unet_flops(const std::string& config_json, int frames, int rows) {
 }
 
 int cmd_bench(const std::string& model, int frames, int steps, int threads,
-              const std::string& sampler, bool vs_torch, const std::string& python) {
+              const std::string& sampler, bool vs_torch, const std::string& python,
+              const std::string& precision) {
   if (model.empty()) throw Error("missing --model");
+  precision_from_string(precision);  // a bad value fails before the model is loaded
   auto engine = Engine::load(model);
   GenerateRequest req;
   req.prompts = {"a person walks forward, then waves the right hand."};
@@ -138,6 +141,7 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   req.steps = steps;
   req.threads = threads;
   req.sampler = sampler;
+  req.precision = precision;
   req.seed = 1;
   {
     GenerateRequest warm = req;
@@ -162,6 +166,10 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
       "C++              %.3f s  (%.1f GFLOP/s; single-core GEMM peak %.1f GFLOP/s, %.0f%% of %d x "
       "peak)\n",
       best, gflops, peak, 100.0 * gflops / (peak * threads), threads);
+  std::printf("precision        %s%s\n", precision.c_str(),
+              precision == "bf16"
+                  ? (bf16_dot_instruction() ? " (vdpbf16ps dot products)" : " (portable kernel)")
+                  : "");
   std::printf("peak memory      %.0f MB\n", rss);
   nlohmann::json j;
   j["model"] = model;
@@ -172,10 +180,13 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   j["gflops"] = gflops;
   j["gemm_peak_gflops_1core"] = peak;
   j["peak_rss_mb"] = rss;
+  j["precision"] = precision;
+  if (precision == "bf16") j["bf16_dot_instruction"] = bf16_dot_instruction();
   if (vs_torch) {
     std::ostringstream cmd;
     cmd << python << " -m training.bench_torch --model \"" << model << "\" --frames " << frames
-        << " --steps " << steps << " --threads " << threads << " --sampler " << sampler;
+        << " --steps " << steps << " --threads " << threads << " --sampler " << sampler
+        << " --precision " << precision;
     std::string out = run_capture(cmd.str());
     auto last = out.find_last_of('{');
     if (last == std::string::npos)

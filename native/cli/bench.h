@@ -6,8 +6,10 @@
 
 namespace motionclr::cli {
 
+// precision: "fp32" or "bf16" (GenerateRequest::precision), for both sides of --vs-torch.
 int cmd_bench(const std::string& model, int frames, int steps, int threads,
-              const std::string& sampler, bool vs_torch, const std::string& python);
+              const std::string& sampler, bool vs_torch, const std::string& python,
+              const std::string& precision = "fp32");
 
 // Multiply-add count x2 of one U-Net forward over `rows` rows of `frames` frames (padded).
 double unet_flops(const std::string& config_json, int frames, int rows);

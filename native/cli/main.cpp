@@ -27,13 +27,15 @@ usage:
   motionclr generate --model M --prompt "a person walks forward" [--prompt ...] --out FILE.{bvh,npy,json}
                      [--frames 120] [--seed 0] [--steps 10] [--sampler auto|ddim|dpmpp|dpmpp-sde]
                      [--guidance 2.5] [--threads 0] [--no-smooth] [--text-encoder E]
-                     [--edit-json PLAN.json] [--emphasize WORD=WEIGHT ...]
+                     [--precision fp32|bf16] [--edit-json PLAN.json] [--emphasize WORD=WEIGHT ...]
   motionclr bench --model M [--frames 196] [--steps 10] [--threads 2] [--sampler dpmpp] [--vs-torch]
-                  [--python python3]
+                  [--precision fp32|bf16] [--python python3]
 
 Several --prompt flags generate several rows; FILE then gets a _<row> suffix per row.
 --edit-json reads an edit plan (docs/editing.md); --emphasize adds weight to a word's
 cross-attention in every row whose prompt has it (negative de-emphasizes), after the plan's edits.
+--precision bf16 rounds the matrix products' operands to bfloat16 (float32 accumulation; slightly
+less exact, and faster only where bf16 dot products outrun float32 FMAs; fp32 is the default).
 Frames are at 20 fps (120 = 6 s). Weights trained on Bandai-Namco data are CC BY-NC 4.0.
 )";
 
@@ -187,6 +189,7 @@ int cmd_generate(const Args& a) {
   req.sampler = a.get("sampler", "auto");
   req.guidance = static_cast<float>(a.get_double("guidance", 2.5));
   req.threads = a.get_int("threads", 0);
+  req.precision = a.get("precision", "fp32");
   req.smooth = !a.flag("no-smooth");
   req.edits = edit_plan(a);
   req.progress = [](int done, int total) {
@@ -230,7 +233,7 @@ int main(int argc, char** argv) {
     if (a.command == "bench")
       return cli::cmd_bench(a.get("model"), a.get_int("frames", 196), a.get_int("steps", 10),
                             a.get_int("threads", 2), a.get("sampler", "dpmpp"), a.flag("vs-torch"),
-                            a.get("python", "python3"));
+                            a.get("python", "python3"), a.get("precision", "fp32"));
     throw Error("unknown command '" + a.command + "' (info, generate or bench)");
   } catch (const Cancelled& e) {
     std::cerr << "motionclr: " << e.what() << "\n";

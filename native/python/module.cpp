@@ -134,8 +134,9 @@ py::dict generate(const Engine& engine, const py::object& prompts, int frames, u
                   std::vector<int> capture_layers, std::vector<int> capture_steps,
                   bool capture_self, bool capture_cross, const py::object& initial_noise,
                   const py::object& step_noise, const py::object& edits,
-                  const py::object& reference_motions) {
+                  const py::object& reference_motions, const std::string& precision) {
   GenerateRequest req;
+  req.precision = precision;
   req.edits = plan_from_python(edits);
   if (py::isinstance<py::str>(prompts)) {
     req.prompts = {prompts.cast<std::string>()};
@@ -259,7 +260,7 @@ PYBIND11_MODULE(_motionclr, m) {
            py::arg("capture_steps") = std::vector<int>{}, py::arg("capture_self") = true,
            py::arg("capture_cross") = true, py::arg("initial_noise") = py::none(),
            py::arg("step_noise") = py::none(), py::arg("edits") = py::none(),
-           py::arg("reference_motions") = py::none())
+           py::arg("reference_motions") = py::none(), py::arg("precision") = "fp32")
       .def(
           "word_positions",
           [](const Engine& e, const std::string& prompt, const py::object& word, int occurrence) {

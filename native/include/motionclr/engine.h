@@ -53,8 +53,13 @@ struct GenerateRequest {
   // auto (the model's default_sampler metadata, else dpmpp) | ddim | dpmpp | dpmpp-sde
   std::string sampler = "auto";
   float guidance = 2.5f;  // classifier-free guidance scale on x0
-  int threads = 0;        // 0: all hardware threads
-  bool smooth = true;     // Gaussian sigma 1 over time on the joints, as the reference
+  // Arithmetic of the matrix products: "fp32" (exact float32, the default) or "bf16" (operands
+  // rounded to bfloat16, float32 accumulation, about 1e-4 normalised error on a whole run; faster
+  // only where the CPU runs bf16 dot products faster than float32 FMAs, which the development
+  // machine does not: docs/official-model.md, "Choosing the precision").
+  std::string precision = "fp32";
+  int threads = 0;     // 0: all hardware threads
+  bool smooth = true;  // Gaussian sigma 1 over time on the joints, as the reference
   // Called after every denoising step with (steps done, total); return false to cancel.
   std::function<bool(int, int)> progress;
   const std::atomic<bool>* cancel = nullptr;  // polled between steps

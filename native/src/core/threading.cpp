@@ -116,6 +116,8 @@ void ThreadPool::worker_loop(int index) {
     {
       const unsigned own = fp_mode_get();
       if (own != fp_mode_) fp_mode_set(fp_mode_);
+      // The caller's GEMM precision too (core/precision.h), restored when the chunk is done.
+      const ScopedPrecision precision(precision_);
       run_chunk(index);
       if (own != fp_mode_) fp_mode_set(own);
     }
@@ -143,6 +145,7 @@ void ThreadPool::parallel_for(int64_t begin, int64_t end, const RangeFn& fn, int
   end_ = end;
   chunks_ = chunks;
   fp_mode_ = fp_mode_get();
+  precision_ = current_precision();
   error_ = nullptr;
   pending_.store(chunks - 1);  // worker chunks; the caller runs chunk 0 itself
   ++job_;

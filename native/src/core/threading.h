@@ -20,6 +20,8 @@
 #include <thread>
 #include <vector>
 
+#include "core/precision.h"
+
 namespace motionclr {
 
 class ThreadPool {
@@ -69,8 +71,9 @@ class ThreadPool {
   const RangeFn* fn_ = nullptr;
   int64_t begin_ = 0, end_ = 0;
   int chunks_ = 0;
-  unsigned fp_mode_ = 0;         // caller's floating-point control state, applied by workers
-  std::atomic<int> pending_{0};  // worker chunks not finished yet
+  unsigned fp_mode_ = 0;  // caller's floating-point control state, applied by workers
+  Precision precision_ = Precision::F32;  // caller's GEMM precision, applied by workers
+  std::atomic<int> pending_{0};           // worker chunks not finished yet
   std::atomic<int> sleepers_{0};
   std::atomic<bool> caller_sleeping_{false};
   std::atomic<bool> stop_{false};

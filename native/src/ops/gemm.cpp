@@ -10,6 +10,10 @@
 #if defined(__AVX512F__)
 #include <immintrin.h>
 #define MOTIONCLR_GEMM_AVX512 1
+#if defined(__AVX512BF16__)
+// vdpbf16ps: 16 float32 lanes += the sum of two bfloat16 products each (ops/gemm.h, Precision).
+#define MOTIONCLR_GEMM_BF16_DOT 1
+#endif
 #elif defined(__AVX2__) && (defined(__FMA__) || defined(_MSC_VER))
 #include <immintrin.h>
 #define MOTIONCLR_GEMM_AVX2 1
@@ -120,13 +124,9 @@ inline void vstore_n(float* p, VReg v, int n) {
 }
 #endif
 
-// One register tile: C[mr x nr] (+)= A_tile[kc x MR] * B_panel[kc x NR].
-// a: packed A tile, k-major (MR values per k: one sequential stream, which the hardware
-// prefetcher follows better than MR row streams); b: packed W^T panel (k-major, NR per k).
-// Rows >= mr and columns >= nr are computed on zero padding and never stored.
-inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, int64_t ldc, int mr,
-                         int nr, Init init, const float* bias) {
-  VReg acc[kMR][kNV];
+// Accumulators of one register tile before its first product: zero, the bias, C, or C + bias.
+inline void init_tile(VReg (&acc)[kMR][kNV], const float* c, int64_t ldc, int mr, int nr, Init init,
+                      const float* bias) {
   if (init == Init::Load || init == Init::LoadBias) {
     for (int i = 0; i < kMR; ++i)
       for (int v = 0; v < kNV; ++v)
@@ -146,6 +146,21 @@ inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, i
     for (int i = 0; i < kMR; ++i)
       for (int v = 0; v < kNV; ++v) acc[i][v] = vzero();
   }
+}
+
+inline void store_tile(const VReg (&acc)[kMR][kNV], float* c, int64_t ldc, int mr, int nr) {
+  for (int i = 0; i < mr; ++i)
+    for (int v = 0; v < kNV; ++v) vstore_n(c + i * ldc + v * kLanes, acc[i][v], nr - v * kLanes);
+}
+
+// One register tile: C[mr x nr] (+)= A_tile[kc x MR] * B_panel[kc x NR].
+// a: packed A tile, k-major (MR values per k: one sequential stream, which the hardware
+// prefetcher follows better than MR row streams); b: packed W^T panel (k-major, NR per k).
+// Rows >= mr and columns >= nr are computed on zero padding and never stored.
+inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, int64_t ldc, int mr,
+                         int nr, Init init, const float* bias) {
+  VReg acc[kMR][kNV];
+  init_tile(acc, c, ldc, mr, nr, init, bias);
   for (int64_t k = 0; k < kc; ++k) {
     VReg bv[kNV];
     for (int v = 0; v < kNV; ++v) bv[v] = vload(b + v * kLanes);
@@ -156,8 +171,7 @@ inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, i
     a += kMR;
     b += kNR;
   }
-  for (int i = 0; i < mr; ++i)
-    for (int v = 0; v < kNV; ++v) vstore_n(c + i * ldc + v * kLanes, acc[i][v], nr - v * kLanes);
+  store_tile(acc, c, ldc, mr, nr);
 }
 
 // Floats of one packed A tile (kMaxKC k values of kMR rows).
@@ -294,15 +308,20 @@ void widen_bf16(const uint16_t* src, int64_t count, float* dst) {
 // Float view of `count` packed values starting at element `offset` of w: the packing itself
 // when it is float32, else the values widened into this thread's panel buffer (one micro-panel,
 // at most kMaxKC x kNR floats, which then stays in L1 while the row tiles pass over it).
+// Widens `count` 16-bit packed values of w from element `offset` into dst.
+void widen_panel(const PackedB& w, int64_t offset, int64_t count, float* dst) {
+  const uint16_t* src = static_cast<const uint16_t*>(w.data) + offset;
+  if (w.type == PackedType::F16)
+    widen_f16(src, count, dst);
+  else
+    widen_bf16(src, count, dst);
+}
+
 const float* panel_floats(const PackedB& w, int64_t offset, int64_t count) {
   if (w.type == PackedType::F32) return static_cast<const float*>(w.data) + offset;
   thread_local std::vector<float, Eigen::aligned_allocator<float>> buf;
   if (buf.size() < static_cast<size_t>(count)) buf.resize(static_cast<size_t>(count));
-  const uint16_t* src = static_cast<const uint16_t*>(w.data) + offset;
-  if (w.type == PackedType::F16)
-    widen_f16(src, count, buf.data());
-  else
-    widen_bf16(src, count, buf.data());
+  widen_panel(w, offset, count, buf.data());
   return buf.data();
 }
 
@@ -312,6 +331,253 @@ std::vector<float, Eigen::aligned_allocator<float>>& pack_buffer() {
   return buf;
 }
 
+// ---- bfloat16 rounding and the three kernel families ----
+// A kernel family tells the blocked driver (run_blocks) how to pack an A tile, how to present a
+// W^T micro-panel and which register-tile kernel multiplies them. F32 is the exact float path;
+// the two BF16 families give the same rounding (operands rounded to bfloat16 to nearest even,
+// float32 accumulation) and differ only in the instruction that does the multiply-adds.
+
+// Bits of x rounded to bfloat16, left in the upper half of a float32 (the lower half zero).
+inline uint32_t bf16_round_bits(uint32_t u) {
+  if ((u & 0x7FFFFFFFu) > 0x7F800000u) return (u | 0x00400000u) & 0xFFFF0000u;  // quiet NaN
+  // Adding 0x7FFF plus the kept part's lowest bit rounds half to even; a carry out of the
+  // mantissa correctly bumps the exponent (up to inf).
+  return (u + 0x7FFFu + ((u >> 16) & 1u)) & 0xFFFF0000u;
+}
+
+inline uint32_t float_bits(float f) {
+  uint32_t u = 0;
+  std::memcpy(&u, &f, sizeof u);
+  return u;
+}
+
+// In place: x[i] = x[i] rounded to bfloat16 (as a float), for i < count.
+void round_to_bf16(float* x, int64_t count) {
+  for (int64_t i = 0; i < count; ++i) {
+    const uint32_t r = bf16_round_bits(float_bits(x[i]));
+    std::memcpy(x + i, &r, sizeof r);
+  }
+}
+
+// Float view of a W^T micro-panel, as panel_floats, but in a buffer of this thread's own (the
+// caller may round it in place).
+float* panel_copy(const PackedB& w, int64_t offset, int64_t count) {
+  thread_local std::vector<float, Eigen::aligned_allocator<float>> buf;
+  if (buf.size() < static_cast<size_t>(count)) buf.resize(static_cast<size_t>(count));
+  if (w.type == PackedType::F32) {
+    std::memcpy(buf.data(), static_cast<const float*>(w.data) + offset,
+                static_cast<size_t>(count) * sizeof(float));
+  } else {
+    widen_panel(w, offset, count, buf.data());
+  }
+  return buf.data();
+}
+
+struct F32Kernel {
+  using AElem = float;
+  using BElem = float;
+  static std::vector<AElem, Eigen::aligned_allocator<AElem>>& a_buffer() { return pack_buffer(); }
+  static void pack(const GemmA& a, int64_t m0, int64_t k0, int64_t kc, AElem* dst) {
+    pack_tile(a, m0, k0, kc, dst);
+  }
+  static const BElem* panel(const PackedB& w, int64_t offset, int64_t kc) {
+    return panel_floats(w, offset, kc * kNR);
+  }
+  static void kernel(int64_t kc, const AElem* a, const BElem* b, float* c, int64_t ldc, int mr,
+                     int nr, Init init, const float* bias) {
+    micro_kernel(kc, a, b, c, ldc, mr, nr, init, bias);
+  }
+};
+
+// Portable BF16: the float32 micro-kernel on bfloat16-rounded operands. Each product of two
+// bfloat16 values is exact in float32, so an FMA rounds once, at the accumulation, like the
+// instruction does.
+struct RoundedBf16Kernel {
+  using AElem = float;
+  using BElem = float;
+  static std::vector<AElem, Eigen::aligned_allocator<AElem>>& a_buffer() { return pack_buffer(); }
+  static void pack(const GemmA& a, int64_t m0, int64_t k0, int64_t kc, AElem* dst) {
+    pack_tile(a, m0, k0, kc, dst);
+    round_to_bf16(dst, kc * kMR);
+  }
+  static const BElem* panel(const PackedB& w, int64_t offset, int64_t kc) {
+    float* p = panel_copy(w, offset, kc * kNR);
+    if (w.type != PackedType::BF16) round_to_bf16(p, kc * kNR);  // bfloat16 values are exact
+    return p;
+  }
+  static void kernel(int64_t kc, const AElem* a, const BElem* b, float* c, int64_t ldc, int mr,
+                     int nr, Init init, const float* bias) {
+    micro_kernel(kc, a, b, c, ldc, mr, nr, init, bias);
+  }
+};
+
+#if defined(MOTIONCLR_GEMM_BF16_DOT)
+// vdpbf16ps multiplies k-pairs: each 32-bit lane holds two bfloat16 values, k even in the low
+// half and k + 1 in the high half. A tiles become [pairs][kMR] such words (one broadcast per row
+// and pair) and W^T panels [pairs][kNR] (two zmm of 16 columns per pair); an odd last k pairs
+// with zeros.
+
+// 16 rounded floats -> their bfloat16 bits in the upper halves of 32-bit lanes.
+inline __m512i bf16_round_vec(__m512 x) {
+  const __m512i u = _mm512_castps_si512(x);
+  const __m512i lsb = _mm512_and_si512(_mm512_srli_epi32(u, 16), _mm512_set1_epi32(1));
+  __m512i r = _mm512_add_epi32(u, _mm512_add_epi32(lsb, _mm512_set1_epi32(0x7FFF)));
+  const __mmask16 nan = _mm512_cmp_ps_mask(x, x, _CMP_UNORD_Q);
+  r = _mm512_mask_mov_epi32(r, nan, _mm512_or_si512(u, _mm512_set1_epi32(0x00400000)));
+  return _mm512_and_si512(r, _mm512_set1_epi32(static_cast<int>(0xFFFF0000u)));
+}
+
+// src: `rows` k-major rows of `width` floats; dst[p * width + j] = the pair (row 2p, row 2p+1)
+// of column j, rounded to bfloat16 (row 2p+1 past the end counts as zero).
+void pair_rows(const float* src, int64_t rows, int width, uint32_t* dst) {
+  for (int64_t p = 0; 2 * p < rows; ++p) {
+    const float* even = src + 2 * p * width;
+    const float* odd = 2 * p + 1 < rows ? even + width : nullptr;
+    uint32_t* out = dst + p * width;
+    for (int j = 0; j < width; j += 16) {
+      const __mmask16 m = lane_mask(width - j);
+      const __m512i lo = _mm512_srli_epi32(bf16_round_vec(_mm512_maskz_loadu_ps(m, even + j)), 16);
+      const __m512i hi =
+          odd ? bf16_round_vec(_mm512_maskz_loadu_ps(m, odd + j)) : _mm512_setzero_si512();
+      _mm512_mask_storeu_epi32(out + j, m, _mm512_or_si512(lo, hi));
+    }
+  }
+}
+
+// The vector type the intrinsic takes; GCC and Clang reinterpret same-size vectors with a cast.
+inline __m512bh as_bf16x32(__m512i v) { return (__m512bh)v; }  // NOLINT(google-readability-casting)
+
+struct DotBf16Kernel {
+  using AElem = uint32_t;
+  using BElem = uint32_t;
+  static std::vector<AElem, Eigen::aligned_allocator<AElem>>& a_buffer() {
+    thread_local std::vector<AElem, Eigen::aligned_allocator<AElem>> buf;
+    return buf;
+  }
+  static void pack(const GemmA& a, int64_t m0, int64_t k0, int64_t kc, AElem* dst) {
+    thread_local std::vector<float, Eigen::aligned_allocator<float>> tile(
+        static_cast<size_t>(kTileFloats));
+    pack_tile(a, m0, k0, kc, tile.data());
+    pair_rows(tile.data(), kc, kMR, dst);
+  }
+  static const BElem* panel(const PackedB& w, int64_t offset, int64_t kc) {
+    thread_local std::vector<uint32_t, Eigen::aligned_allocator<uint32_t>> buf;
+    const size_t need = static_cast<size_t>((kc + 1) / 2 * kNR);
+    if (buf.size() < need) buf.resize(need);
+    pair_rows(panel_floats(w, offset, kc * kNR), kc, kNR, buf.data());
+    return buf.data();
+  }
+  static void kernel(int64_t kc, const AElem* a, const BElem* b, float* c, int64_t ldc, int mr,
+                     int nr, Init init, const float* bias) {
+    VReg acc[kMR][kNV];
+    init_tile(acc, c, ldc, mr, nr, init, bias);
+    const int64_t pairs = (kc + 1) / 2;
+    for (int64_t p = 0; p < pairs; ++p) {
+      __m512bh bv[kNV];
+      for (int v = 0; v < kNV; ++v) bv[v] = as_bf16x32(_mm512_loadu_si512(b + v * kLanes));
+      for (int i = 0; i < kMR; ++i) {
+        const __m512bh av = as_bf16x32(_mm512_set1_epi32(static_cast<int>(a[i])));
+        for (int v = 0; v < kNV; ++v) acc[i][v] = _mm512_dpbf16_ps(acc[i][v], av, bv[v]);
+      }
+      a += kMR;
+      b += kNR;
+    }
+    store_tile(acc, c, ldc, mr, nr);
+  }
+};
+#endif
+
+// The blocked product of every kernel family: packs A per k block, presents each W^T micro-panel
+// once per k block and runs the register tiles over it (see gemm() for the thread split).
+template <class Kernel>
+void run_blocks(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
+                bool accumulate, ThreadPool* pool) {
+  const int64_t m = a.rows;
+  const int64_t k = a.cols;
+  const int64_t n = w.n;
+  const int64_t tiles = (m + kMR - 1) / kMR;
+  const int64_t kc_nominal = gemm_k_block(k);
+
+  const int64_t nkb = (k + kc_nominal - 1) / kc_nominal;
+  const int64_t panels = (n + kNR - 1) / kNR;
+
+  // One parallel region per product (each region is a synchronisation of the pool). Tasks own
+  // disjoint output blocks. They split the columns: each task packs all of A itself (cheap next
+  // to the product) and streams only its share of W, so every weight is read from memory once
+  // (measured ~6% faster on the release model than splitting rows). Only a product too narrow to
+  // give each thread two panels splits its rows instead.
+  const int threads = pool ? pool->size() : 1;
+  const bool parallel = threads > 1 && m * n * k >= (1 << 18);
+  int64_t row_groups = 1, col_groups = 1;
+  if (parallel) {
+    if (panels < 2 * threads && tiles >= 2 * threads)
+      row_groups = threads;
+    else
+      col_groups = std::min<int64_t>(panels, threads);
+  }
+  auto task = [&](int64_t q0, int64_t q1, int) {
+    for (int64_t q = q0; q < q1; ++q) {
+      const int64_t g = q / col_groups;
+      const int64_t h = q - g * col_groups;
+      const int64_t tb =
+          ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g));
+      const int64_t te =
+          ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g + 1));
+      const int64_t pb =
+          ThreadPool::chunk_begin(0, panels, static_cast<int>(col_groups), static_cast<int>(h));
+      const int64_t pe =
+          ThreadPool::chunk_begin(0, panels, static_cast<int>(col_groups), static_cast<int>(h + 1));
+      if (tb >= te || pb >= pe) continue;
+      auto& buf = Kernel::a_buffer();  // of the thread running this task
+      const size_t need = static_cast<size_t>((te - tb) * kTileFloats);
+      if (buf.size() < need) buf.resize(need);
+      typename Kernel::AElem* packed = buf.data();
+      for (int64_t kb = 0; kb < nkb; ++kb) {
+        const int64_t k0 = kb * kc_nominal;
+        const int64_t kc = std::min(kc_nominal, k - k0);
+        for (int64_t t = tb; t < te; ++t)
+          Kernel::pack(a, t * kMR, k0, kc, packed + (t - tb) * kTileFloats);
+        Init init = Init::Load;
+        if (kb == 0) {
+          if (accumulate)
+            init = bias ? Init::LoadBias : Init::Load;
+          else
+            init = bias ? Init::Bias : Init::Zero;
+        }
+        // The W^T micro-panel (kc x kNR) stays in L1 while every row tile passes over it.
+        for (int64_t p = pb; p < pe; ++p) {
+          const typename Kernel::BElem* bp = Kernel::panel(w, (k0 * panels + p * kc) * kNR, kc);
+          const int64_t n0 = p * kNR;
+          const int nr = static_cast<int>(std::min<int64_t>(kNR, n - n0));
+          for (int64_t t = tb; t < te; ++t) {
+            const int64_t m0 = t * kMR;
+            const int mr = static_cast<int>(std::min<int64_t>(kMR, m - m0));
+            Kernel::kernel(kc, packed + (t - tb) * kTileFloats, bp, c + m0 * ldc + n0, ldc, mr, nr,
+                           init, bias ? bias + n0 : nullptr);
+          }
+        }
+      }
+    }
+  };
+  parallel_for(parallel ? pool : nullptr, 0, row_groups * col_groups, task);
+}
+
+// Shapes checked, and the degenerate products done; false when nothing is left to compute.
+bool prepare(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
+             bool accumulate) {
+  const int64_t m = a.rows;
+  const int64_t k = a.cols;
+  const int64_t n = w.n;
+  if (m <= 0 || n <= 0) return false;
+  if (k != w.k) throw std::invalid_argument("gemm: inner dimensions differ");
+  if (k == 0) {
+    for (int64_t i = 0; i < m; ++i)
+      for (int64_t j = 0; j < n; ++j)
+        c[i * ldc + j] = (accumulate ? c[i * ldc + j] : 0.0f) + (bias ? bias[j] : 0.0f);
+    return false;
+  }
+  return true;
+}
 }  // namespace
 
 int64_t PackedWeight::panel_width() { return kNR; }
@@ -358,84 +624,38 @@ PackedWeight PackedWeight::from_rows(const float* w, int64_t n, int64_t k) {
   return from_fn(n, k, [w, k](int64_t r, int64_t c) { return w[r * k + c]; });
 }
 
+bool bf16_dot_instruction() {
+#if defined(MOTIONCLR_GEMM_BF16_DOT)
+  return true;
+#else
+  return false;
+#endif
+}
+
+uint16_t float_to_bf16(float f) {
+  return static_cast<uint16_t>(bf16_round_bits(float_bits(f)) >> 16);
+}
+
 void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
-          bool accumulate, ThreadPool* pool) {
-  const int64_t m = a.rows;
-  const int64_t k = a.cols;
-  const int64_t n = w.n;
-  if (m <= 0 || n <= 0) return;
-  if (k != w.k) throw std::invalid_argument("gemm: inner dimensions differ");
-  if (k == 0) {
-    for (int64_t i = 0; i < m; ++i)
-      for (int64_t j = 0; j < n; ++j)
-        c[i * ldc + j] = (accumulate ? c[i * ldc + j] : 0.0f) + (bias ? bias[j] : 0.0f);
+          bool accumulate, ThreadPool* pool, Precision precision) {
+  if (!prepare(a, w, bias, c, ldc, accumulate)) return;
+  if (precision == Precision::F32) {
+    run_blocks<F32Kernel>(a, w, bias, c, ldc, accumulate, pool);
     return;
   }
-  const int64_t tiles = (m + kMR - 1) / kMR;
-  const int64_t kc_nominal = gemm_k_block(k);
-
-  const int64_t nkb = (k + kc_nominal - 1) / kc_nominal;
-  const int64_t panels = (n + kNR - 1) / kNR;
-
-  // One parallel region per product (each region is a synchronisation of the pool). Tasks own
-  // disjoint output blocks. They split the columns: each task packs all of A itself (cheap next
-  // to the product) and streams only its share of W, so every weight is read from memory once
-  // (measured ~6% faster on the release model than splitting rows). Only a product too narrow to
-  // give each thread two panels splits its rows instead.
-  const int threads = pool ? pool->size() : 1;
-  const bool parallel = threads > 1 && m * n * k >= (1 << 18);
-  int64_t row_groups = 1, col_groups = 1;
-  if (parallel) {
-    if (panels < 2 * threads && tiles >= 2 * threads)
-      row_groups = threads;
-    else
-      col_groups = std::min<int64_t>(panels, threads);
-  }
-  auto task = [&](int64_t q0, int64_t q1, int) {
-    for (int64_t q = q0; q < q1; ++q) {
-      const int64_t g = q / col_groups;
-      const int64_t h = q - g * col_groups;
-      const int64_t tb =
-          ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g));
-      const int64_t te =
-          ThreadPool::chunk_begin(0, tiles, static_cast<int>(row_groups), static_cast<int>(g + 1));
-      const int64_t pb =
-          ThreadPool::chunk_begin(0, panels, static_cast<int>(col_groups), static_cast<int>(h));
-      const int64_t pe =
-          ThreadPool::chunk_begin(0, panels, static_cast<int>(col_groups), static_cast<int>(h + 1));
-      if (tb >= te || pb >= pe) continue;
-      auto& buf = pack_buffer();  // of the thread running this task
-      const size_t need = static_cast<size_t>((te - tb) * kTileFloats);
-      if (buf.size() < need) buf.resize(need);
-      float* packed = buf.data();
-      for (int64_t kb = 0; kb < nkb; ++kb) {
-        const int64_t k0 = kb * kc_nominal;
-        const int64_t kc = std::min(kc_nominal, k - k0);
-        for (int64_t t = tb; t < te; ++t)
-          pack_tile(a, t * kMR, k0, kc, packed + (t - tb) * kTileFloats);
-        Init init = Init::Load;
-        if (kb == 0) {
-          if (accumulate)
-            init = bias ? Init::LoadBias : Init::Load;
-          else
-            init = bias ? Init::Bias : Init::Zero;
-        }
-        // The W^T micro-panel (kc x kNR) stays in L1 while every row tile passes over it.
-        for (int64_t p = pb; p < pe; ++p) {
-          const float* bp = panel_floats(w, (k0 * panels + p * kc) * kNR, kc * kNR);
-          const int64_t n0 = p * kNR;
-          const int nr = static_cast<int>(std::min<int64_t>(kNR, n - n0));
-          for (int64_t t = tb; t < te; ++t) {
-            const int64_t m0 = t * kMR;
-            const int mr = static_cast<int>(std::min<int64_t>(kMR, m - m0));
-            micro_kernel(kc, packed + (t - tb) * kTileFloats, bp, c + m0 * ldc + n0, ldc, mr, nr,
-                         init, bias ? bias + n0 : nullptr);
-          }
-        }
-      }
-    }
-  };
-  parallel_for(parallel ? pool : nullptr, 0, row_groups * col_groups, task);
+#if defined(MOTIONCLR_GEMM_BF16_DOT)
+  run_blocks<DotBf16Kernel>(a, w, bias, c, ldc, accumulate, pool);
+#else
+  run_blocks<RoundedBf16Kernel>(a, w, bias, c, ldc, accumulate, pool);
+#endif
 }
+
+namespace detail {
+void gemm_bf16_portable(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
+                        bool accumulate, ThreadPool* pool) {
+  if (!prepare(a, w, bias, c, ldc, accumulate)) return;
+  run_blocks<RoundedBf16Kernel>(a, w, bias, c, ldc, accumulate, pool);
+}
+}  // namespace detail
 
 }  // namespace motionclr

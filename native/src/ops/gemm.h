@@ -9,10 +9,21 @@
 // (k blocks in increasing order, one FMA chain per element inside a block). Threads own disjoint
 // output blocks (column panels, or row tiles for narrow products), so the result does not depend
 // on the thread count, on scheduling, or on which other rows share the product.
+//
+// Precision (core/precision.h): in F32 every product is float32 FMAs on the weights' exact
+// values. In BF16 both operands are rounded to bfloat16 (round to nearest even) as they are
+// packed and the products of k-pairs are accumulated in float32: with the AVX512_BF16
+// instruction vdpbf16ps when the build targets a CPU that has it (weights are re-laid as
+// interleaved k-pairs per micro-panel, in the per-thread panel buffer, so no second copy of the
+// weights is kept), else with a portable kernel that rounds the same way and runs the float32
+// micro-kernel on the rounded values. Float16 weights are rounded to bfloat16 on the way (lossy:
+// bfloat16 has 8 significant bits, float16 11). The determinism guarantees above hold in both.
 #pragma once
 #include <Eigen/Core>
 #include <cstdint>
 #include <vector>
+
+#include "core/precision.h"
 
 namespace motionclr {
 
@@ -105,13 +116,37 @@ struct GemmA {
   }
 };
 
-// C[rows, w.n()] (row stride ldc) = A * W^T + bias (bias may be null), or C += ... when accumulate.
+// C[rows, w.n()] (row stride ldc) = A * W^T + bias (bias may be null), or C += ... when accumulate,
+// computed in `precision`.
 void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
-          bool accumulate, ThreadPool* pool);
+          bool accumulate, ThreadPool* pool, Precision precision);
+inline void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, int64_t ldc,
+                 bool accumulate, ThreadPool* pool, Precision precision) {
+  gemm(a, w.view(), bias, c, ldc, accumulate, pool, precision);
+}
+// The same in the calling thread's current_precision() (F32 unless a ScopedPrecision is active).
+inline void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
+                 bool accumulate, ThreadPool* pool) {
+  gemm(a, w, bias, c, ldc, accumulate, pool, current_precision());
+}
 inline void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float* c, int64_t ldc,
                  bool accumulate, ThreadPool* pool) {
-  gemm(a, w.view(), bias, c, ldc, accumulate, pool);
+  gemm(a, w.view(), bias, c, ldc, accumulate, pool, current_precision());
 }
+
+// True when BF16 products use the vdpbf16ps instruction (compiled for a CPU with AVX512_BF16),
+// false when they use the portable kernel. The instruction is used only when the compiler
+// targets it (__AVX512BF16__, e.g. -march=native on such a CPU); a runtime check could not make
+// such a build safe on other CPUs, since every file is compiled with the same target flags.
+bool bf16_dot_instruction();
+// float -> bfloat16 bits, round to nearest even (NaN stays a quiet NaN, overflow gives inf).
+uint16_t float_to_bf16(float f);
+
+namespace detail {
+// The portable BF16 kernel, whatever the build targets (tests compare it with the instruction).
+void gemm_bf16_portable(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
+                        bool accumulate, ThreadPool* pool);
+}  // namespace detail
 
 // ---- implementation of the templates ----
 template <class F>

@@ -407,7 +407,9 @@ void head_probs(const float* q, int64_t ldq, const float* k, int64_t ldk, int tq
   // logits = q k^T: k's rows are the GEMM's output columns.
   float* pk = head_pack_buffer(packed_size(tk, d));
   const PackedB kb = pack_b(pk, tk, d, [k, ldk](int64_t j, int64_t c) { return k[j * ldk + c]; });
-  gemm(GemmA::matrix(q, tq, d, ldq), kb, nullptr, probs, tk, false, nullptr);
+  // Attention products stay float32 whatever the run's precision: softmax amplifies logit
+  // errors, and these products are a small share of the work (core/precision.h).
+  gemm(GemmA::matrix(q, tq, d, ldq), kb, nullptr, probs, tk, false, nullptr, Precision::F32);
   // softmax(l * scale) with scale > 0: the max of the scaled logits is the scaled max.
   softmax_scaled(probs, tq, tk, tk, scale);
 }
@@ -456,7 +458,8 @@ void head_apply(const float* probs, const float* v, int64_t ldv, int tq, int tk,
   // out = probs v: W = v^T, column c of the output reads v[:, c].
   float* pv = head_pack_buffer(packed_size(d, tk));
   const PackedB vb = pack_b(pv, d, tk, [v, ldv](int64_t c, int64_t j) { return v[j * ldv + c]; });
-  gemm(GemmA::matrix(probs, tq, tk, tk), vb, nullptr, out, ldo, accumulate, nullptr);
+  gemm(GemmA::matrix(probs, tq, tk, tk), vb, nullptr, out, ldo, accumulate, nullptr,
+       Precision::F32);  // float32 in every precision, as head_probs
 }
 
 // ---- Mat-level ops ----

@@ -11,6 +11,7 @@
 #include <sstream>
 #include <utility>
 
+#include "core/precision.h"
 #include "core/threading.h"
 #include "diffusion/rng.h"
 #include "diffusion/sampler.h"
@@ -223,6 +224,8 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   } catch (const Error&) {
     throw Error("unknown sampler '" + req.sampler + "': choose auto, ddim, dpmpp or dpmpp-sde");
   }
+  // Matrix-product precision of the whole run (text encoder included); see core/precision.h.
+  const ScopedPrecision precision(precision_from_string(req.precision));
   const size_t n =
       static_cast<size_t>(rows) * static_cast<size_t>(frames) * static_cast<size_t>(feats);
   if (!req.initial_noise.empty() && req.initial_noise.size() != n) {
