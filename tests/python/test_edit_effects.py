@@ -6,6 +6,7 @@ and seeds are asserted here, each with its margin; the others are reported in do
 until the model is strong enough for them (the editing issue stays open for those).
 """
 
+import os
 import pathlib
 
 import numpy as np
@@ -14,7 +15,8 @@ import pytest
 from training.eval import edit_effects
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
-MODEL = REPO / "models" / "motionclr-default.safetensors"
+# MOTIONCLR_EFFECTS_MODEL checks a candidate before it replaces the default model.
+MODEL = pathlib.Path(os.environ.get("MOTIONCLR_EFFECTS_MODEL", REPO / "models" / "motionclr-default.safetensors"))
 EVALUATOR = REPO / "models" / "evaluator.safetensors"
 
 
@@ -69,3 +71,12 @@ def test_variations_differ_from_each_other_yet_stay_close_to_their_example(effec
         assert min(r["pairwise_joint_distance_m"]) > 0.02, r
         # At least 3 of 4 variations are closer to their example than any motion of another prompt.
         assert min(r["share_closer_to_example_than_other_prompts"]) >= 0.75, r
+
+
+def test_shifting_a_kick_moves_it_by_the_requested_frames(effects):
+    # Shift by a quarter of the 120-frame clip over the whole schedule (steps [0, 10)), with the
+    # reference's noise moved along (the clean default). Only the kick does this reliably on the
+    # current model; the other shift cases are reported in docs/editing.md.
+    r = effects.shift("a person kicks", edit_effects.ALL, ratio=0.25, steps=(0, 10))
+    print("a person kicks", "lags", r["lags"], "wanted", r["wanted_lag"])
+    assert max(r["errors_of_length"]) <= 0.10, r  # within 10 % of the length, every seed

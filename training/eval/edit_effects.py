@@ -53,6 +53,9 @@ OTHER_PROMPTS = ["a person walks forward", "a person bows", "a person raises bot
 GROUND_CASES = [("a person kicks", "kicks", LEGS), ("a person raises both hands", "raises", ARMS)]
 
 
+POP_FRAMES = 5
+
+
 def _smooth(x: np.ndarray, sigma: float = 2.0) -> np.ndarray:
     r = int(3 * sigma)
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
@@ -151,7 +154,10 @@ class EditEffects:
             out = self.gen([prompt, prompt], seed, [{"type": "shift", "reference": 0, "row": 1, "ratio": ratio,
                                                      "steps": list(steps)}])  # fmt: skip
             j = out["joints"]
-            lags.append(circular_lag(activity(j[0], group), activity(j[1], group)))
+            # Frames from POP_FRAMES on: the default model's first-frame pop (docs/training.md) stays
+            # at frame 0 whatever the content does and would dominate the correlation.
+            a0, a1 = activity(j[0], group)[POP_FRAMES:], activity(j[1], group)[POP_FRAMES:]
+            lags.append(circular_lag(a0, a1))
             wanted = int(round(ratio * self.frames))
         return {"prompt": prompt, "ratio": ratio, "steps": list(steps), "wanted_lag": wanted, "lags": lags,
                 "errors_of_length": [abs(x - wanted) / self.frames for x in lags]}  # fmt: skip
