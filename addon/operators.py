@@ -165,63 +165,60 @@ def _take_index(context, index):
     return i
 
 
-class MOTIONCLR_OT_take_accept(bpy.types.Operator):
+class _TakeOperator:
+    """An operator on one take (`index`, -1 = the active one): a bad index or a take that cannot be
+    used is reported, and nothing changes."""
+
+    bl_options = {"REGISTER", "UNDO"}
+
+    def _run(self, settings, i):
+        raise NotImplementedError
+
+    def execute(self, context):
+        try:
+            self._run(context.scene.motionclr, _take_index(context, self.index))
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_take_accept(_TakeOperator, bpy.types.Operator):
     """Keep this take"""
 
     bl_idname = "motionclr.take_accept"
     bl_label = "Accept Take"
-    bl_options = {"REGISTER", "UNDO"}
     index: bpy.props.IntProperty(default=-1, options={"SKIP_SAVE"})
 
-    def execute(self, context):
-        try:
-            takes.accept_take(context.scene.motionclr, _take_index(context, self.index))
-        except ValueError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        return {"FINISHED"}
+    def _run(self, settings, i):
+        takes.accept_take(settings, i)
 
 
-class MOTIONCLR_OT_take_reject(bpy.types.Operator):
+class MOTIONCLR_OT_take_reject(_TakeOperator, bpy.types.Operator):
     """Discard this take: its action is deleted and the rig gets its previous animation back"""
 
     bl_idname = "motionclr.take_reject"
     bl_label = "Reject Take"
-    bl_options = {"REGISTER", "UNDO"}
     index: bpy.props.IntProperty(default=-1, options={"SKIP_SAVE"})
 
-    def execute(self, context):
-        try:
-            takes.reject_take(context.scene.motionclr, _take_index(context, self.index))
-        except ValueError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        return {"FINISHED"}
+    def _run(self, settings, i):
+        takes.reject_take(settings, i)
 
 
-class MOTIONCLR_OT_take_activate(bpy.types.Operator):
+class MOTIONCLR_OT_take_activate(_TakeOperator, bpy.types.Operator):
     """Play this take on its armature (make its action the active one)"""
 
     bl_idname = "motionclr.take_activate"
     bl_label = "Use Take"
-    bl_options = {"REGISTER", "UNDO"}
     index: bpy.props.IntProperty(default=-1, options={"SKIP_SAVE"})
 
-    def execute(self, context):
-        s = context.scene.motionclr
-        try:
-            i = _take_index(context, self.index)
-        except ValueError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        take = s.takes[i]
+    def _run(self, settings, i):
+        take = settings.takes[i]
         if take.armature is None or take.action is None:
-            self.report({"ERROR"}, f"take '{take.name}' lost its armature or action")
-            return {"CANCELLED"}
+            raise ValueError(f"take '{take.name}' lost its armature or action")
         takes.preserve_original(take.armature)
         takes.compat.assign_action(take.armature, take.action)
-        s.active_take = i
-        return {"FINISHED"}
+        settings.active_take = i
 
 
 class MOTIONCLR_OT_apply_take(bpy.types.Operator):

@@ -9,7 +9,6 @@ also loads the model; it is reported apart and left out of the medians.
 """
 
 import argparse
-import importlib.util
 import os
 import statistics
 import sys
@@ -18,17 +17,8 @@ import time
 import bpy
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(os.path.dirname(HERE))
-
-
-def _load(name, path, package_dir=None):
-    spec = importlib.util.spec_from_file_location(
-        name, path, submodule_search_locations=[package_dir] if package_dir else None
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+sys.path.insert(0, HERE)
+import blender_loader  # noqa: E402
 
 
 def main(argv):
@@ -37,13 +27,11 @@ def main(argv):
     p.add_argument("--runs", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
-    addon = sys.modules.get("motionclr_addon") or _load(
-        "motionclr_addon", os.path.join(REPO, "addon", "__init__.py"), os.path.join(REPO, "addon")
-    )
+    addon = blender_loader.addon()
     addon.register()
     api = sys.modules["motionclr_addon.api"]
     engine_host = sys.modules["motionclr_addon.engine_host"]
-    rig = _load("blender_demo_rig", os.path.join(HERE, "blender_demo_rig.py"))
+    rig = blender_loader.demo_rig()
     arm = rig.build_armature("DemoCharacter")
     t0 = time.perf_counter()
     engine_host.engine_for(sys.modules["motionclr_addon.prefs"].resolved_model_path())

@@ -10,7 +10,6 @@ shows travel. Tiles are read back with numpy and written as one image.
 """
 
 import argparse
-import importlib.util
 import math
 import os
 import sys
@@ -21,13 +20,8 @@ import numpy as np
 from mathutils import Vector
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-
-
-def _demo_rig():
-    spec = importlib.util.spec_from_file_location("blender_demo_rig", os.path.join(HERE, "blender_demo_rig.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+sys.path.insert(0, HERE)
+import blender_loader  # noqa: E402
 
 
 def _has_mesh(arm):
@@ -50,7 +44,7 @@ def _frames(arm, tiles):
 def render_sheet(arm, out, tiles=8, columns=4, size=320):
     scene = bpy.context.scene
     if not _has_mesh(arm):
-        _demo_rig().add_bone_geometry(arm)
+        blender_loader.demo_rig().add_bone_geometry(arm)
     frames = _frames(arm, tiles)
     root = _root_bone(arm)
     centres, top = [], 0.0

@@ -12,30 +12,20 @@ fills the word controls, opens the sidebar on the MotionCLR tab, and saves a scr
 timer once the window has drawn, then quits.
 """
 
-import importlib.util
 import os
 import sys
 
 import bpy
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(os.path.dirname(HERE))
-
-
-def _load(name, path, package_dir=None):
-    spec = importlib.util.spec_from_file_location(
-        name, path, submodule_search_locations=[package_dir] if package_dir else None
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+sys.path.insert(0, HERE)
+import blender_loader  # noqa: E402
 
 
 def prepare_scene():
-    addon = _load("motionclr_addon", os.path.join(REPO, "addon", "__init__.py"), os.path.join(REPO, "addon"))
+    addon = blender_loader.addon()
     addon.register()
-    rig = _load("blender_demo_rig", os.path.join(HERE, "blender_demo_rig.py"))
+    rig = blender_loader.demo_rig()
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
     arm = rig.build_character("DemoCharacter")
@@ -66,7 +56,7 @@ def main():
     out = (
         os.path.abspath(argv[argv.index("--out") + 1])
         if "--out" in argv
-        else os.path.join(REPO, "docs/images/panel.png")
+        else os.path.join(blender_loader.REPO, "docs/images/panel.png")
     )
     prepare_scene()
     state = {"ticks": 0}
