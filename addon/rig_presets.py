@@ -29,6 +29,8 @@ import os
 import re
 from dataclasses import dataclass, field
 
+# The engine's joint order (motionclr.JOINT_NAMES), copied so that presets load and validate
+# without the native module; a Blender test keeps the two equal.
 JOINT_NAMES = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
     "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",

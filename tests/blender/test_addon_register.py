@@ -40,3 +40,5 @@ class RegisterTest(AddonTestCase):
         mc = submodule("native").load()
         self.assertTrue(hasattr(mc, "Engine"))
         self.assertEqual(len(mc.JOINT_NAMES), 22)
+        # rig_presets keeps its own copy (presets load without the native module): same order.
+        self.assertEqual(tuple(mc.JOINT_NAMES), submodule("rig_presets").JOINT_NAMES)

@@ -170,7 +170,6 @@ class BoundPlan : public AttentionController {
     std::vector<float> keep;  // clip frames, 1 = the anchor's, 0 = the edit's own
   };
   void add_anchor(Anchor a) { anchors_.push_back(std::move(a)); }
-  bool has_anchors() const { return !anchors_.empty(); }
   void apply_anchors(float* x, int frames, int feats) const;
   // x holds [rows][frames][feats]; moves run in plan order, each reading the noise as the
   // previous ones left it.

@@ -344,7 +344,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
       }
     }
     // Anchored edits: outside their window the edited rows take the anchor's x_t (inpainting).
-    if (edits && edits->has_anchors()) edits->apply_anchors(x.data(), frames, feats);
+    if (edits) edits->apply_anchors(x.data(), frames, feats);
     for (int r = 0; r < rows; ++r) {
       std::copy_n(x.data() + static_cast<size_t>(r) * per_row, per_row,
                   xt[static_cast<size_t>(r)].data());
@@ -370,7 +370,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     std::copy(ref.first.begin(), ref.first.end(),
               x.begin() + static_cast<std::ptrdiff_t>(row * per_row));
   }
-  if (edits && edits->has_anchors()) edits->apply_anchors(x.data(), frames, feats);
+  if (edits) edits->apply_anchors(x.data(), frames, feats);
   const auto& mean = model.mean();
   const auto& stdv = model.stddev();
   for (int r = 0; r < rows; ++r) {
