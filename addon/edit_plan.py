@@ -101,7 +101,11 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
         edits.append({"type": "style", "reference": style_row, "rows": [edited]})
     for c in controls:
         if c.emphasis != 0.0:
-            edits.append({"type": "emphasize", "word": ref(c), "weight": c.emphasis, "rows": [edited]})
+            # Multiplicative (p * (1 + 2w)): on the default model it raises the action's energy
+            # monotonically over -0.5..+0.5 for more verbs than the released additive p + w does
+            # (docs/editing.md, "Measured effects").
+            scale = max(0.0, 1.0 + 2.0 * c.emphasis)
+            edits.append({"type": "emphasize", "word": ref(c), "scale": scale, "rows": [edited]})
         if c.ground:
             edits.append(
                 {"type": "ground", "word": ref(c), "frames": _window(c.ground_range, frames), "rows": [edited]}

@@ -22,8 +22,9 @@ class MOTIONCLR_PG_word(bpy.types.PropertyGroup):
     index: bpy.props.IntProperty(name="Index", default=0, min=0)
     text: bpy.props.StringProperty(name="Word")
     emphasis: bpy.props.FloatProperty(
-        name="Emphasis", description="Additive weight on this word's attention (negative: less)",
-        default=0.0, soft_min=-1.0, soft_max=1.0, step=5,
+        name="Emphasis",
+        description="Scales this word's attention by 1 + 2 x value: -0.5 removes the word, +0.5 doubles it",
+        default=0.0, min=-0.5, soft_max=0.5, max=2.0, step=5,
     )  # fmt: skip
     erase: bpy.props.BoolProperty(name="Erase", description="Remove this word's action in the frame range")
     erase_start: bpy.props.IntProperty(name="From", description="First frame (scene frames)", default=1)

@@ -180,7 +180,9 @@ class MiniLMEncoder(TextEncoder):
         )
 
     @torch.no_grad()
-    def encode(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode(self, texts: list[str], hidden: dict | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """hidden: {prompt index: token positions} no other token may attend to (the isolating
+        erase of docs/editing.md); the returned mask still marks them as real tokens."""
         if isinstance(texts, str):
             raise TypeError("encode takes a list of prompts")
         device = self.device
@@ -191,8 +193,11 @@ class MiniLMEncoder(TextEncoder):
             )
         batch = self._batch(texts)
         mask = batch["attention_mask"].to(device)
+        keys = mask.clone()
+        for row, positions in (hidden or {}).items():
+            keys[row, list(positions)] = 0
         out = self.bert(
-            input_ids=batch["input_ids"].to(device), attention_mask=mask, token_type_ids=torch.zeros_like(mask)
+            input_ids=batch["input_ids"].to(device), attention_mask=keys, token_type_ids=torch.zeros_like(mask)
         )
         return out.last_hidden_state.float(), mask.bool()
 

@@ -33,7 +33,7 @@ class EditsTest(AddonTestCase):
         edited = s.takes[1]
         self.assertEqual((edited.kind, edited.seed, edited.source_take), ("EDIT", 4, s.takes[0].name))
         plan = json.loads(edited.edit_plan)
-        self.assertEqual(plan["edits"], [{"type": "emphasize", "word": 5, "weight": 0.5, "rows": [0]}])
+        self.assertEqual(plan["edits"], [{"type": "emphasize", "word": 5, "scale": 2.0, "rows": [0]}])
         takes = submodule("takes")
         expect = self.engine.generate("a person walks forward and waves.", frames=60, seed=4, steps=4, edits=plan)
         np.testing.assert_allclose(takes.load_joints(edited), expect["joints"][0], atol=1e-6)

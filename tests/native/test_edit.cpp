@@ -108,6 +108,10 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_TRUE(p.edits[0].frames.set);
   EXPECT_FALSE(p.edits[0].frames.fraction);
   EXPECT_FLOAT_EQ(p.edits[1].scale, 0.1f);  // erasing's default strength
+  EXPECT_TRUE(p.edits[1].isolate);          // and it hides the word inside the text encoder
+  EXPECT_FALSE(EditPlan::from_json(R"([{"type": "erase", "word": "a", "isolate": false}])")
+                   .edits[0]
+                   .isolate);
   EXPECT_TRUE(p.edits[1].frames.fraction);
   EXPECT_EQ(p.edits[2].rows, std::vector<int>{1});
   EXPECT_EQ(p.edits[2].cross_steps.end, 2);
@@ -119,6 +123,8 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_EQ(p.edits[4].steps.begin, 5);
   EXPECT_EQ(p.edits[4].steps.end, 6);
   EXPECT_EQ(p.edits[6].word.index, 2);
+  EXPECT_FLOAT_EQ(p.edits[6].inside, 2.0f);  // grounding's defaults: 2p + 2 inside the mask
+  EXPECT_FLOAT_EQ(p.edits[6].outside, 0.0f);
   const std::string once = p.to_json();
   EXPECT_EQ(EditPlan::from_json(once).to_json(), once);
 
@@ -393,6 +399,28 @@ TEST(EditReweight, FactorsAverageOverCoarseFrames) {
   ctx.tq = 5;
   off.layer_factors(ctx, m, a);
   EXPECT_EQ(m, (std::vector<float>{1, 1, 0.1f, 0.1f, 0.1f}));
+}
+
+TEST(EditBind, IsolatingEraseHidesItsWordFromTheTextEncoderOfItsRowsOnly) {
+  const Tokens a = tokens_of("a person walks forward");
+  const Tokens b = tokens_of("a person runs forward");
+  const auto walks = a.words[2];
+  auto plan = edit::bind(
+      EditPlan::from_json(R"([{"type": "erase", "word": "walks", "window": [0.5, 1.0]}])"), {a, b},
+      run_info(2, 40));
+  std::vector<int> want;
+  for (int t = walks.token_begin; t < walks.token_end; ++t) want.push_back(t);
+  EXPECT_EQ(plan->hidden_tokens(0), want);
+  EXPECT_TRUE(plan->hidden_tokens(1).empty());  // "walks" is not in row 1's prompt
+  auto plain = edit::bind(EditPlan::from_json(R"([{"type": "erase", "word": "walks",
+      "window": [0.5, 1.0], "isolate": false}])"),
+                          {a, b}, run_info(2, 40));
+  EXPECT_TRUE(plain->hidden_tokens(0).empty());
+  // An emphasis never hides its word.
+  auto emph =
+      edit::bind(EditPlan::from_json(R"([{"type": "emphasize", "word": "walks", "weight": 1}])"),
+                 {a, b}, run_info(2, 40));
+  EXPECT_TRUE(emph->hidden_tokens(0).empty());
 }
 
 TEST(EditBind, RejectsWhatTheRunCannotDo) {

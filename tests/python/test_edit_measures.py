@@ -27,6 +27,60 @@ def test_activity_sees_only_motion_relative_to_the_pelvis():
     assert mask[45:55].all() and not mask[:30].any() and not mask[70:].any()
 
 
+def _standing(frames=120):
+    joints = np.zeros((frames, 22, 3))
+    joints[:, 1] = [0.1, 0, 0]  # left hip
+    joints[:, 2] = [-0.1, 0, 0]  # right hip
+    joints[:, 20] = [0.2, -0.3, 0]  # left wrist, hanging
+    joints[:, 21] = [-0.2, -0.3, 0]
+    return joints
+
+
+def test_posture_marks_the_frames_a_pose_is_held_whatever_the_heading():
+    joints = _standing()
+    joints[50:90, 21, 1] = 0.6  # the right hand is held up for 40 frames
+    yaw = np.linspace(0, 3.0, 120)  # while the body turns on the spot
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    turned = joints.copy()
+    turned[..., 0] = c * joints[..., 0] - s * joints[..., 2]
+    turned[..., 2] = s * joints[..., 0] + c * joints[..., 2]
+    held = edit_effects.active(edit_effects.curve(turned, edit_effects.RIGHT_ARM, "posture"))
+    truth = np.zeros(120, bool)
+    truth[50:90] = True
+    assert edit_effects.iou(held, truth) > 0.9
+    # Speed only sees the two moments the hand goes up and down.
+    moving = edit_effects.active(edit_effects.curve(turned, edit_effects.RIGHT_ARM, "speed"))
+    assert edit_effects.iou(moving, truth) < 0.4
+
+
+def test_pose_amount_is_zero_for_the_neutral_pose_and_grows_with_the_pose():
+    neutral = _standing()
+    raised = _standing()
+    raised[:, 21, 1] = 0.6
+    assert edit_effects.pose_amount(neutral, neutral, edit_effects.RIGHT_ARM) < 1e-9
+    assert edit_effects.pose_amount(raised, neutral) > 0
+
+
+def test_markdown_renders_every_edit_of_a_report():
+    r = {
+        "emphasis_scale": [{"prompt": "p", "word": "w", "energy": [[1.0, 2.0], [1.0, 3.0]], "monotonic": 1.0}],
+        "emphasis_weight": [],
+        "erase": [{"prompt": "p", "word": "w", "measure": "posture", "anchored": True, "left_inside": [0.5],
+                   "mean_joint_change_outside_m": [0.001]}],
+        "replace": [{"reference": "a", "edited": "b", "retrieves_new_words": [True], "distance_margin": [0.3],
+                     "active_iou": [0.7]}],
+        "shift": [{"prompt": "p", "measure": "speed", "ratio": 0.25, "steps": [0, 10], "lags": [30], "wanted_lag": 30}],
+        "variations": [{"prompt": "p", "count": 4, "pairwise_joint_distance_m": [0.05],
+                        "share_closer_to_example_than_other_prompts": [1.0]}],
+        "ground": [{"prompt": "p", "word": "w", "measure": "posture", "mask": [60, 100], "iou_grounded": [0.9],
+                    "iou_baseline": [0.1]}],
+    }  # fmt: skip
+    table = edit_effects.markdown(r).splitlines()
+    assert len(table) == 2 + 6
+    assert "2/2 seeds" in table[2] and "2.00, 3.00" in table[2]
+    assert "pose (distance from standing) left inside / unedited 0.50" in table[3]
+
+
 def test_iou():
     a = np.zeros(10, bool)
     b = np.zeros(10, bool)

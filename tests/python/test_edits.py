@@ -217,6 +217,12 @@ def test_edit_plan_normalises_and_round_trips(native):
     assert [e["type"] for e in plan["edits"]] == ["shift", "emphasize"]
     assert plan["edits"][0]["steps"] == [0, 4] and plan["edits"][0]["offset"] == 5
     assert native.edit_plan(plan) == plan
+    # Clean defaults that differ from the released code's, chosen on the default model (docs/editing.md).
+    erase = native.edit_plan([{"type": "erase", "word": "x"}])["edits"][0]
+    assert erase["isolate"] is True and erase["scale"] == pytest.approx(0.1)
+    assert native.edit_plan([{"type": "erase", "word": "x", "isolate": False}])["edits"][0]["isolate"] is False
+    ground = native.edit_plan([{"type": "ground", "word": "x", "frames": [1, 2]}])["edits"][0]
+    assert (ground["inside"], ground["outside"], ground["weight"]) == (2.0, 0.0, 1.0)
     off = native.edit_plan({"mode": "official", "edits": [{"type": "example_based"}]})
     assert off["edits"][0] == {
         "type": "variations",
@@ -275,6 +281,7 @@ class Hook:
         self.cross = []  # (row, columns, mul[canvas], add[canvas], steps)
         self.self_copy = []  # (dst, src, steps)
         self.cross_copy = []  # (dst, src, token map, steps)
+        self.hidden = {}  # text encoder: {row: token positions the other tokens may not read}
 
     def __call__(self, kind, layer, probs, rows):
         p = probs.clone()
@@ -305,7 +312,7 @@ def reference_run(model, prompts, frames, steps, x_init, hook):
     try:
         m.set_attention_hook(hook)
         with torch.no_grad():
-            feats, _ = enc.encode(prompts)
+            feats, _ = enc.encode(prompts, hidden=hook.hidden)
             cond = m.encode_text(feats.double())
             sched = make_scheduler("dpmpp", steps)
             x = torch.from_numpy(x_init.astype(np.float64))
@@ -344,12 +351,33 @@ def test_emphasis_matches_the_reference(engine, small_model_file):
     hook.cross.append((1, engine.word_positions(B, "quickly runs"), [1.0] * padded, [-0.1] * padded, lambda i: True))
     mul, add = window(padded, 0.5 * frames, 1.0 * frames, 0.1, 0.0)  # a fraction window ends at the clip
     hook.cross.append((0, engine.word_positions(A, "walks"), mul, add, lambda i: True))
+    hook.hidden = {0: engine.word_positions(A, "walks")}  # the erase isolates its word by default
     assert ta["words"] and tb["words"]
     ref = reference_run(model, [A, B], frames, steps, x, hook)
     err = nmse(out, ref)
     print(f"emphasis vs reference: nmse {err:.3e}")
     assert err <= 1e-8
     assert nmse(gen(engine, [A, B], frames, x=x, steps=steps), ref) > 1e-6  # the edit did something
+
+
+def test_isolating_erase_changes_only_the_text_of_its_row(engine, small_model_file):
+    # isolate (the default) also masks the word's keys in the text encoder; isolate false is the
+    # column reweight alone. Both match the reference, and the other row is untouched.
+    _, model, _, _ = small_model_file
+    frames, steps, padded = 32, 4, 32
+    x = noise(2, frames, seed=8)
+    results = {}
+    for isolate in (True, False):
+        plan = [{"type": "erase", "word": "walks", "frames": [8, 24], "rows": [0], "isolate": isolate}]
+        out = gen(engine, [A, B], frames, plan, x=x, steps=steps)
+        hook = Hook(padded, 2)
+        mul, add = window(padded, 8, 24, 0.1, 0.0)
+        hook.cross.append((0, engine.word_positions(A, "walks"), mul, add, lambda i: True))
+        hook.hidden = {0: engine.word_positions(A, "walks")} if isolate else {}
+        assert nmse(out, reference_run(model, [A, B], frames, steps, x, hook)) <= 1e-8, isolate
+        results[isolate] = out
+    assert np.array_equal(results[True][1], results[False][1])
+    assert not np.array_equal(results[True][0], results[False][0])
 
 
 @pytest.mark.parametrize("unconditional", [False, True])

@@ -35,22 +35,51 @@ ARMS = RIGHT_ARM + LEFT_ARM
 LEGS = (4, 5, 7, 8, 10, 11)  # knees, ankles, feet
 ALL = tuple(range(1, 22))
 
+# The cases use actions the default model was trained on (the Bandai-Namco contents: raising and
+# waving hands, walking, running, bowing, ...). Kicks and punches have two takes each there, so
+# effects on them say little about the edits. Each case names how its active frames are read:
+# "speed" for actions that are movement (walking, running, kicking), "posture" for actions that
+# are a held pose (raising hands, bowing), whose speed only marks getting in and out of the pose.
 EMPHASIS_CASES = [
-    ("a person waves the right hand", "waves", RIGHT_ARM),
     ("a person raises both hands", "raises", ARMS),
-    ("a person kicks", "kicks", LEGS),
-    ("a person punches", "punches", ARMS),
+    ("a person raises the right hand", "raises", RIGHT_ARM),
+    ("a person runs forward", "runs", LEGS),
+    ("a person raises the left hand", "raises", LEFT_ARM),
+    ("a person walks forward", "walks", LEGS),
+    ("a person waves the right hand", "waves", RIGHT_ARM),
 ]
-ERASE_CASES = [("a person kicks", "kicks", LEGS), ("a person raises both hands", "raises", ARMS)]
+# Erasing names the whole phrase of the action: on this data "both hands" alone already means
+# raising or waving them, so erasing only the verb leaves the hands up.
+ERASE_CASES = [
+    ("a person raises both hands", "raises both hands", ARMS, "posture"),
+    ("a person waves the right hand", "waves the right hand", RIGHT_ARM, "posture"),
+    ("a person raises the right hand", "raises the right hand", RIGHT_ARM, "posture"),
+    ("a person runs forward", "runs", LEGS, "speed"),
+    ("a person kicks", "kicks", LEGS, "speed"),
+]
+NEUTRAL_PROMPT = "a person stands still"  # the pose an erased posture is measured against
 REPLACE_CASES = [
-    ("a person walks forward", "a person runs forward", "runs", LEGS),
-    ("a person raises the right hand", "a person waves the right hand", "waves", RIGHT_ARM),
-    ("a person kicks", "a person punches", "punches", ALL),
+    ("a person walks forward", "a person runs forward", "runs", LEGS, "speed"),
+    ("a person raises the right hand", "a person waves the right hand", "waves", RIGHT_ARM, "posture"),
+    ("a person raises the left hand", "a person raises both hands", "both", ARMS, "posture"),
 ]
-SHIFT_CASES = [("a person kicks", ALL), ("a person raises both hands", ALL), ("a person bows", ALL)]
-VARIATION_CASES = ["a person kicks", "a person waves the right hand", "a person dances"]
-OTHER_PROMPTS = ["a person walks forward", "a person bows", "a person raises both hands", "a person punches"]
-GROUND_CASES = [("a person kicks", "kicks", LEGS), ("a person raises both hands", "raises", ARMS)]
+SHIFT_CASES = [
+    ("a person raises both hands", ARMS, "posture"),
+    ("a person raises the right hand", RIGHT_ARM, "posture"),
+    ("a person bows", ALL, "posture"),
+    ("a person kicks", LEGS, "speed"),
+]
+VARIATION_CASES = ["a person raises both hands", "a person bows", "a person waves the right hand"]
+OTHER_PROMPTS = ["a person walks forward", "a person bows", "a person raises both hands", "a person runs forward"]
+GROUND_CASES = [
+    ("a person raises both hands", "raises", ARMS, "posture"),
+    ("a person raises the left hand", "raises", LEFT_ARM, "posture"),
+    ("a person bows", "bows", ALL, "posture"),
+    ("a person kicks", "kicks", LEGS, "speed"),
+    ("a person walks forward", "walks", LEGS, "speed"),
+    ("a person waves the right hand", "waves", RIGHT_ARM, "posture"),
+]
+GROUND_MASKS = [(60, 100), (20, 60)]
 
 
 POP_FRAMES = 5
@@ -66,6 +95,43 @@ def activity(joints: np.ndarray, group=ALL) -> np.ndarray:
     """Per-frame speed (m/frame) of the group's joints relative to the pelvis, summed, smoothed."""
     local = joints[:, list(group)] - joints[:, :1]
     return _smooth(np.linalg.norm(np.gradient(local, axis=0), axis=-1).sum(-1))
+
+
+def _body_frame(joints: np.ndarray) -> np.ndarray:
+    """Joints relative to the pelvis, turned about the vertical so the hips face +Z on every frame:
+    a pose that only turns or travels reads as the same pose."""
+    local = joints - joints[:, :1]
+    across = joints[:, 2] - joints[:, 1]  # left hip -> right hip
+    yaw = np.arctan2(across[:, 2], across[:, 0])  # its heading; rotating by it lays it along +X
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    out = local.copy()
+    out[..., 0] = c * local[..., 0] + s * local[..., 2]
+    out[..., 2] = -s * local[..., 0] + c * local[..., 2]
+    return out
+
+
+def posture(joints: np.ndarray, group=ALL) -> np.ndarray:
+    """Per-frame distance (m, summed over the group) of the group's joints from their median pose
+    in the body frame, smoothed. For actions that are a held pose (raising hands, bowing) speed only
+    marks the moments of getting in and out of it; this marks the frames the pose is held."""
+    body = _body_frame(joints)[:, list(group)]
+    return _smooth(np.linalg.norm(body - np.median(body, axis=0), axis=-1).sum(-1))
+
+
+def curve(joints: np.ndarray, group=ALL, measure: str = "speed") -> np.ndarray:
+    """The per-frame activity an action's active frames are read from (see the cases above)."""
+    if measure == "speed":
+        return activity(joints, group)
+    if measure == "posture":
+        return posture(joints, group)
+    raise ValueError(f"unknown measure {measure!r}: speed or posture")
+
+
+def pose_amount(joints: np.ndarray, neutral: np.ndarray, group=ALL, frames: slice = slice(None)) -> float:
+    """Mean distance (m per joint) of the group's joints from the neutral take's mean pose, in the
+    body frame, over `frames`: how much of a held pose (hands up, bent over) is there."""
+    rest = _body_frame(neutral)[:, list(group)].mean(0)
+    return float(np.linalg.norm(_body_frame(joints)[frames][:, list(group)] - rest, axis=-1).mean())
 
 
 def energy(joints: np.ndarray, group=ALL, frames: slice = slice(None)) -> float:
@@ -114,9 +180,11 @@ class EditEffects:
         return {"prompt": prompt, "word": word, "knob": knob, "weights": list(weights), "energy": e.tolist(),
                 "monotonic": float(np.mean(increasing)), "ratio_max_min": float(np.mean(e[:, -1] / e[:, 0]))}  # fmt: skip
 
-    def erase(self, prompt, word, group, window=(0.5, 1.0), anchored=True) -> dict:
+    def erase(self, prompt, word, group, measure="speed", window=(0.5, 1.0), anchored=True) -> dict:
         """Anchored (what the add-on runs for part of a take): [prompt, prompt] with the erase on row 1
-        following row 0 outside the window; otherwise the erase regenerates the whole take."""
+        following row 0 outside the window; otherwise the erase regenerates the whole take. What is
+        left of the action inside the window, erased / unedited: the energy for movements, the
+        distance from a standing pose for held poses."""
         a, b = int(window[0] * self.frames), int(window[1] * self.frames)
         inside, outside_m = [], []
         edit = {"type": "erase", "word": word, "window": list(window)}
@@ -127,19 +195,24 @@ class EditEffects:
             else:
                 base = self.gen(prompt, seed)["joints"][0]
                 erased = self.gen(prompt, seed, [edit])["joints"][0]
-            inside.append(energy(erased, group, slice(a, b)) / energy(base, group, slice(a, b)))
+            if measure == "posture":
+                neutral = self.gen(NEUTRAL_PROMPT, seed)["joints"][0]
+                left = pose_amount(erased, neutral, group, slice(a, b)) / pose_amount(base, neutral, group, slice(a, b))
+            else:
+                left = energy(erased, group, slice(a, b)) / energy(base, group, slice(a, b))
+            inside.append(left)
             outside = slice(0, a)
             outside_m.append(float(np.linalg.norm(erased[outside] - base[outside], axis=-1).mean()))
-        return {"prompt": prompt, "word": word, "window": list(window), "anchored": anchored,
-                "energy_ratio_inside": inside, "mean_joint_change_outside_m": outside_m}  # fmt: skip
+        return {"prompt": prompt, "word": word, "measure": measure, "window": list(window), "anchored": anchored,
+                "left_inside": inside, "mean_joint_change_outside_m": outside_m}  # fmt: skip
 
-    def replace(self, reference, edited, word, group) -> dict:
+    def replace(self, reference, edited, word, group, measure="speed") -> dict:
         ious, wins, margins = [], [], []
         text = self.evaluator.embed_texts([reference, edited]) if self.evaluator else None
         for seed in self.seeds:
             out = self.gen([reference, edited], seed, [{"type": "replace", "reference": 0, "row": 1, "word": word}])
             j = out["joints"]
-            ious.append(iou(active(activity(j[0], group)), active(activity(j[1], group))))
+            ious.append(iou(active(curve(j[0], group, measure)), active(curve(j[1], group, measure))))
             if text is not None:
                 m = self.evaluator.embed_motions([out["features"][1]])[0]
                 d_ref, d_new = np.linalg.norm(text[0] - m), np.linalg.norm(text[1] - m)
@@ -148,19 +221,19 @@ class EditEffects:
         return {"reference": reference, "edited": edited, "word": word, "active_iou": ious,
                 "retrieves_new_words": wins, "distance_margin": margins}  # fmt: skip
 
-    def shift(self, prompt, group, ratio=0.25, steps=(0, 4)) -> dict:
+    def shift(self, prompt, group, measure="speed", ratio=0.25, steps=(0, 4)) -> dict:
         lags, wanted = [], None
         for seed in self.seeds:
             out = self.gen([prompt, prompt], seed, [{"type": "shift", "reference": 0, "row": 1, "ratio": ratio,
                                                      "steps": list(steps)}])  # fmt: skip
             j = out["joints"]
-            # Frames from POP_FRAMES on: the default model's first-frame pop (docs/training.md) stays
-            # at frame 0 whatever the content does and would dominate the correlation.
-            a0, a1 = activity(j[0], group)[POP_FRAMES:], activity(j[1], group)[POP_FRAMES:]
+            # Frames from POP_FRAMES on: a take's first frames settle into the motion whatever the
+            # content does, and that transient stays at frame 0 and would dominate the correlation.
+            a0, a1 = curve(j[0], group, measure)[POP_FRAMES:], curve(j[1], group, measure)[POP_FRAMES:]
             lags.append(circular_lag(a0, a1))
             wanted = int(round(ratio * self.frames))
-        return {"prompt": prompt, "ratio": ratio, "steps": list(steps), "wanted_lag": wanted, "lags": lags,
-                "errors_of_length": [abs(x - wanted) / self.frames for x in lags]}  # fmt: skip
+        return {"prompt": prompt, "measure": measure, "ratio": ratio, "steps": list(steps), "wanted_lag": wanted,
+                "lags": lags, "errors_of_length": [abs(x - wanted) / self.frames for x in lags]}  # fmt: skip
 
     def variations(self, prompt, count=4) -> dict:
         diversity, closer = [], []
@@ -179,22 +252,18 @@ class EditEffects:
         return {"prompt": prompt, "count": count, "pairwise_joint_distance_m": diversity,
                 "share_closer_to_example_than_other_prompts": closer}  # fmt: skip
 
-    def ground(self, prompt, word, group, frames=(60, 100)) -> dict:
+    def ground(self, prompt, word, group, measure="speed", frames=(60, 100), **knobs) -> dict:
         mask = np.zeros(self.frames, bool)
         mask[frames[0] : frames[1]] = True
         base_iou, ground_iou = [], []
+        edit = {"type": "ground", "word": word, "frames": list(frames), **knobs}
         for seed in self.seeds:
             base = self.gen(prompt, seed)["joints"][0]
-            g = self.gen(prompt, seed, [{"type": "ground", "word": word, "frames": list(frames)}])["joints"][0]
-            base_iou.append(iou(active(activity(base, group)), mask))
-            ground_iou.append(iou(active(activity(g, group)), mask))
-        return {
-            "prompt": prompt,
-            "word": word,
-            "mask": list(frames),
-            "iou_baseline": base_iou,
-            "iou_grounded": ground_iou,
-        }
+            g = self.gen(prompt, seed, [edit])["joints"][0]
+            base_iou.append(iou(active(curve(base, group, measure)), mask))
+            ground_iou.append(iou(active(curve(g, group, measure)), mask))
+        return {"prompt": prompt, "word": word, "measure": measure, "mask": list(frames), "knobs": knobs,
+                "iou_baseline": base_iou, "iou_grounded": ground_iou}  # fmt: skip
 
     def all(self) -> dict:
         return {
@@ -202,9 +271,9 @@ class EditEffects:
             "emphasis_scale": [self.emphasis(p, w, g, knob="scale") for p, w, g in EMPHASIS_CASES],
             "erase": [self.erase(*c) for c in ERASE_CASES] + [self.erase(*c, anchored=False) for c in ERASE_CASES],
             "replace": [self.replace(*c) for c in REPLACE_CASES],
-            "shift": [self.shift(*c) for c in SHIFT_CASES] + [self.shift(*c, steps=(0, 10)) for c in SHIFT_CASES],
+            "shift": [self.shift(*c, steps=(0, 10)) for c in SHIFT_CASES],
             "variations": [self.variations(p) for p in VARIATION_CASES],
-            "ground": [self.ground(*c) for c in GROUND_CASES],
+            "ground": [self.ground(*c, frames=m) for c in GROUND_CASES for m in GROUND_MASKS],
         }
 
 
@@ -269,6 +338,45 @@ def write_pictures(engine, out_dir: pathlib.Path, frames: int = 120, seed: int =
     return written
 
 
+def _nums(xs, digits: int = 2) -> str:
+    return ", ".join(f"{x:.{digits}f}" if isinstance(x, float) else str(x) for x in xs)
+
+
+def markdown(results: dict) -> str:
+    """docs/editing.md's "Measured effects" table from the results of EditEffects.all()."""
+    rows = ["| edit | case | measured (seeds in order) |", "|---|---|---|"]
+    for key, knob in (("emphasis_scale", "`scale` 0..2"), ("emphasis_weight", "`weight` -0.5..+0.5")):
+        for r in results[key]:
+            n = len(r["energy"])
+            e = np.array(r["energy"])
+            rows.append(f"| emphasize {knob} | \"{r['prompt']}\", `{r['word']}` | energy strictly rising in "
+                        f"{round(r['monotonic'] * n)}/{n} seeds; energy at the top / bottom of the range "
+                        f"{_nums(list(e[:, -1] / e[:, 0]))} |")  # fmt: skip
+    for r in results["erase"]:
+        how = "anchored to the unedited take" if r["anchored"] else "whole take regenerated"
+        left = "pose (distance from standing)" if r["measure"] == "posture" else "energy"
+        rows.append(f"| erase [0.5, 1], {how} | \"{r['prompt']}\", `{r['word']}` | {left} left inside / unedited "
+                    f"{_nums(r['left_inside'])}; mean joint change before the window "
+                    f"{_nums(r['mean_joint_change_outside_m'], 3)} m |")  # fmt: skip
+    for r in results["replace"]:
+        wins = sum(r["retrieves_new_words"])
+        rows.append(f"| replace | \"{r['reference']}\" -> \"{r['edited']}\" | evaluator prefers the new words "
+                    f"{wins}/{len(r['retrieves_new_words'])} (distance margin {_nums(r['distance_margin'])}); "
+                    f"active-range IoU with the reference {_nums(r['active_iou'])} |")  # fmt: skip
+    for r in results["shift"]:
+        rows.append(f"| shift ratio {r['ratio']}, steps {r['steps']} | \"{r['prompt']}\" ({r['measure']}) | "
+                    f"lag {_nums(r['lags'])} frames (wanted {r['wanted_lag']}) |")  # fmt: skip
+    for r in results["variations"]:
+        rows.append(f"| variations x{r['count']} | \"{r['prompt']}\" | pairwise distance "
+                    f"{_nums(r['pairwise_joint_distance_m'], 3)} m; share closer to the example than other "
+                    f"prompts' motions {_nums(r['share_closer_to_example_than_other_prompts'])} |")  # fmt: skip
+    for r in results["ground"]:
+        rows.append(f"| ground to frames {r['mask']} | \"{r['prompt']}\", `{r['word']}` ({r['measure']}) | "
+                    f"active-frames IoU with the mask {_nums(r['iou_grounded'])} (without the edit "
+                    f"{_nums(r['iou_baseline'])}) |")  # fmt: skip
+    return "\n".join(rows) + "\n"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default="models/motionclr-default.safetensors")
@@ -277,7 +385,11 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--json", type=pathlib.Path, help="write the full results here")
     p.add_argument("--pictures", type=pathlib.Path, help="write the docs' heatmaps into this folder and stop")
+    p.add_argument("--markdown", type=pathlib.Path, help="render a --json file as docs/editing.md's table and stop")
     a = p.parse_args(argv)
+    if a.markdown:
+        print(markdown(json.loads(a.markdown.read_text())), end="")
+        return 0
     import motionclr
 
     if a.pictures:

@@ -111,9 +111,15 @@ struct Edit {
   // -1: no anchor (the whole take is regenerated under the edit).
   int anchor = -1;
   double feather = 6.0;
+  // erase (clean): also hide the word from the other tokens inside the text encoder (its keys
+  // are masked there), so the prompt's other embeddings do not carry its meaning. A
+  // bidirectional encoder (MiniLM, the default model's) spreads a verb over every token, and
+  // zeroing only the word's own columns then leaves most of the action in place. The released
+  // CLIP encoder is causal and gets no such mask. Default true.
+  bool isolate = false;
 
   std::vector<float> curve;  // ground: per-frame factor over the clip (resampled to its length)
-  float inside = 1.0f;       // ground without a curve: the factor inside `frames` ...
+  float inside = 1.0f;       // ground without a curve: the factor inside `frames` (make(): 2) ...
   float outside = 0.0f;      // ... and outside it
 
   // shift: content moves later by `offset` frames (negative: earlier), or by ratio * clip frames

@@ -509,6 +509,9 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
           ctl = clean_reweight(c, e, at);
           if (ctl && e.anchor >= 0)
             add_anchors(*bound, static_cast<const CrossReweight&>(*ctl), e, run);
+          if (ctl && e.kind == EditKind::Erase && e.isolate)
+            for (const auto& t : static_cast<const CrossReweight&>(*ctl).targets)
+              bound->hide_tokens(t.row, t.columns);
           break;
         case EditKind::Replace:
           ctl = clean_replace(c, e, at);

@@ -41,6 +41,19 @@ std::vector<RowPair> RowSet::resolve(const AttentionContext& ctx) const {
   return out;
 }
 
+void BoundPlan::hide_tokens(int row, const std::vector<int>& positions) {
+  for (int p : positions) hidden_.emplace_back(row, p);
+  std::sort(hidden_.begin(), hidden_.end());
+  hidden_.erase(std::unique(hidden_.begin(), hidden_.end()), hidden_.end());
+}
+
+std::vector<int> BoundPlan::hidden_tokens(int row) const {
+  std::vector<int> out;
+  for (const auto& [r, p] : hidden_)
+    if (r == row) out.push_back(p);
+  return out;
+}
+
 void BoundPlan::move_noise(float* x, int frames, int feats) const {
   const size_t row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
   std::vector<float> src(row);

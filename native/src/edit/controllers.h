@@ -151,7 +151,9 @@ class BoundPlan : public AttentionController {
   void on_probs(const AttentionContext& ctx, const AttentionProbs& probs) override {
     chain_.on_probs(ctx, probs);
   }
-  bool empty() const { return owned_.empty() && noise_moves_.empty() && anchors_.empty(); }
+  bool empty() const {
+    return owned_.empty() && noise_moves_.empty() && anchors_.empty() && hidden_.empty();
+  }
   size_t size() const { return owned_.size(); }
   void add(std::unique_ptr<AttentionController> c);
 
@@ -175,9 +177,15 @@ class BoundPlan : public AttentionController {
   // previous ones left it.
   void move_noise(float* x, int frames, int feats) const;
 
+  // Text-encoder edits (isolating erase): token positions of prompt `row` that the encoder's
+  // other tokens must not attend to. Sorted, without repeats; empty for a row without any.
+  void hide_tokens(int row, const std::vector<int>& positions);
+  std::vector<int> hidden_tokens(int row) const;
+
  private:
   std::vector<NoiseMove> noise_moves_;
   std::vector<Anchor> anchors_;
+  std::vector<std::pair<int, int>> hidden_;  // (row, token position)
   std::vector<std::unique_ptr<AttentionController>> owned_;
   ControllerChain chain_;
 };

@@ -43,6 +43,7 @@ Edit Edit::make(EditKind kind, EditMode mode) {
       break;
     case EditKind::Erase:
       e.scale = 0.1f;
+      e.isolate = true;
       e.official.steps_end = -1;
       break;
     case EditKind::Replace:
@@ -65,6 +66,11 @@ Edit Edit::make(EditKind kind, EditMode mode) {
       e.official.steps_end = 5;
       break;
     case EditKind::Ground:
+      // p -> 2p + 2 inside the mask: a factor of 1 (the word read only inside) barely moves the
+      // action on the default model, because a bidirectional text encoder spreads the verb over
+      // every token; boosting it inside pulls the action there (docs/editing.md, measured).
+      e.inside = 2.0f;
+      e.weight = 1.0f;
       break;
   }
   if (mode == EditMode::Official) {
@@ -232,6 +238,8 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
     } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "anchor") {
       e.anchor = get_int(v, where);
       if (e.anchor < 0) fail(where, "the anchor is a prompt index (>= 0)");
+    } else if (kind == EditKind::Erase && key == "isolate") {
+      e.isolate = get_bool(v, where);
     } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "feather") {
       e.feather = get_number(v, where);
       if (!(e.feather >= 0.0)) fail(where, "feather is a number of frames (>= 0)");
@@ -398,6 +406,7 @@ json clean_json(const Edit& e) {
   if (cross) j["weight"] = e.weight;
   if (k == EditKind::Emphasize || k == EditKind::Erase) {
     j["scale"] = e.scale;
+    if (k == EditKind::Erase) j["isolate"] = e.isolate;
     if (e.anchor >= 0) {
       j["anchor"] = e.anchor;
       j["feather"] = e.feather;

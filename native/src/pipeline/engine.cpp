@@ -73,8 +73,11 @@ struct Engine::Impl {
   text::Encoding tokenize(const std::string& prompt) const {
     return clip ? clip->tokenize(prompt) : text->tokenize(prompt);
   }
-  Mat encode(const text::Encoding& enc, ThreadPool* pool) const {
-    return clip ? clip->encode(enc, pool) : text->encode(enc);
+  // `hidden`: token positions the other tokens may not attend to (MiniLM only; the CLIP
+  // encoder is causal and is left as it is).
+  Mat encode(const text::Encoding& enc, ThreadPool* pool,
+             const std::vector<int>& hidden = {}) const {
+    return clip ? clip->encode(enc, pool) : text->encode(enc, hidden);
   }
   int max_tokens() const { return clip ? clip->max_tokens() : text->max_tokens(); }
   // Validates a prompt (empty, too long, unknown words) and returns its encoding.
@@ -285,8 +288,9 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     if (edits->empty()) edits.reset();  // nothing can change: keep the fused, hook-free path
   }
   for (int r = 0; r < rows; ++r) {
+    const std::vector<int> hidden = edits ? edits->hidden_tokens(r) : std::vector<int>{};
     cond[static_cast<size_t>(r)] =
-        model.encode_text(impl_->encode(encodings[static_cast<size_t>(r)], &pool), &pool);
+        model.encode_text(impl_->encode(encodings[static_cast<size_t>(r)], &pool, hidden), &pool);
   }
 
   // x_T: standard normal, drawn row by row, frame by frame (the same layout the reference uses).

@@ -254,8 +254,11 @@ BertTextEncoder::BertTextEncoder(const SafeTensors& st, int max_tokens)
   }
 }
 
-Mat BertTextEncoder::encode(const Encoding& enc) const {
-  return bert_.encode(enc.ids, enc.attention_mask());
+Mat BertTextEncoder::encode(const Encoding& enc, const std::vector<int>& hidden) const {
+  std::vector<uint8_t> mask = enc.attention_mask();
+  for (int p : hidden)
+    if (p >= 0 && p < static_cast<int>(mask.size())) mask[static_cast<size_t>(p)] = 0;
+  return bert_.encode(enc.ids, mask);
 }
 
 Mat BertTextEncoder::encode(const std::string& text, Encoding* enc) const {

@@ -86,8 +86,9 @@ class BertTextEncoder {
 
   // [CLS] pieces [SEP] [PAD]... with exactly max_tokens ids, plus word spans.
   Encoding tokenize(const std::string& text) const { return tokenizer_.encode(text, max_tokens_); }
-  // Features [enc.ids.size(), dim]; positions from enc.length on are masked as keys.
-  Mat encode(const Encoding& enc) const;
+  // Features [enc.ids.size(), dim]; positions from enc.length on are masked as keys, and so are
+  // the `hidden` positions (an isolating erase: no other token reads the erased word).
+  Mat encode(const Encoding& enc, const std::vector<int>& hidden = {}) const;
   // Tokenizes and encodes; the tokenization is returned through `enc` when given.
   Mat encode(const std::string& text, Encoding* enc = nullptr) const;
 
