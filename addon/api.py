@@ -87,7 +87,7 @@ def _snapshot(settings):
     return {"root_mode": settings.root_mode, "foot_lock": settings.foot_lock}
 
 
-def prepare(context, *, prompt, seconds, seed, steps=10, sampler="dpmpp", guidance=2.5, edits=None, arm=None,
+def prepare(context, *, prompt, seconds, seed, steps=10, sampler="dpmpp", guidance=None, edits=None, arm=None,
             model="", kind="GENERATE", prompts=None, out_rows=None, source_take="", capture=False,
             on_progress=None, reference_motions=None):  # fmt: skip
     """Checks the request and returns a Pending whose job is ready to run (sync or threaded)."""
@@ -108,6 +108,8 @@ def prepare(context, *, prompt, seconds, seed, steps=10, sampler="dpmpp", guidan
         target_name = arm.name
     model_path = prefs.resolved_model_path(context, model)
     engine = engine_host.engine_for(model_path)
+    if guidance is None:  # the model's own default (the bundled model samples best below 2.5)
+        guidance = float(engine.default_guidance)
     if edits is not None:
         _edit_plan_check(edits)  # fails here, naming the bad knob, before any work
     request = engine_host.Request(

@@ -2,7 +2,7 @@
 
     blender -b FILE.blend --python-exit-code 1 --python addon/cli.py -- \
         --prompt "a person waves" --armature Armature --out OUT.blend \
-        [--seconds 6 --seed 1 --steps 10 --sampler dpmpp --guidance 2.5 --edits plan.json \
+        [--seconds 6 --seed 1 --steps 10 --sampler dpmpp --guidance 1.25 --edits plan.json \
          --rig-map map.json --model M.safetensors --bvh OUT.bvh]
     python addon/cli.py -- --blend FILE.blend ...     (Blender as a Python module, PyPI's bpy)
 
@@ -60,7 +60,7 @@ def _parse(argv):
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--sampler", default="dpmpp", choices=("ddim", "dpmpp", "dpmpp-sde"))
-    p.add_argument("--guidance", type=float, default=2.5)
+    p.add_argument("--guidance", type=float, default=None, help="default: the model's (1.25 for the bundled one)")
     p.add_argument("--edits", help="edit plan JSON file (docs/editing.md)")
     p.add_argument("--rig-map", help='JSON file {"joint": "bone", ...} overriding the detected bone map')
     p.add_argument("--model", default="", help="model .safetensors (default: the bundled model)")

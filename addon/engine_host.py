@@ -36,14 +36,14 @@ def forget_engine():
 class Request:
     """Everything one engine.generate call needs (plain data, safe to hand to a thread)."""
 
-    def __init__(self, prompts, frames, seed, steps=10, sampler="dpmpp", guidance=2.5, threads=0, edits=None,
+    def __init__(self, prompts, frames, seed, steps=10, sampler="dpmpp", guidance=None, threads=0, edits=None,
                  capture_attention=False, capture_steps=None, reference_motions=None):  # fmt: skip
         self.prompts = list(prompts) if not isinstance(prompts, str) else [prompts]
         self.frames = int(frames)
         self.seed = int(seed)
         self.steps = int(steps)
         self.sampler = sampler
-        self.guidance = float(guidance)
+        self.guidance = None if guidance is None else float(guidance)  # None: the model's default
         self.threads = int(threads)
         self.edits = edits
         self.capture_attention = capture_attention

@@ -94,7 +94,12 @@ class MOTIONCLR_PG_settings(bpy.types.PropertyGroup):
     steps: bpy.props.IntProperty(name="Steps", description="Denoising steps", default=10, min=1, max=1000)
     sampler: bpy.props.EnumProperty(name="Sampler", items=SAMPLERS, default="dpmpp")
     guidance: bpy.props.FloatProperty(
-        name="Guidance", description="Classifier-free guidance scale", default=2.5, min=0.0, soft_max=10.0
+        name="Guidance",
+        description="Classifier-free guidance scale. The bundled model samples best at 1.25 (higher: stronger "
+        "text match and edits, but sinking, shuffling feet); the released MotionCLR checkpoint at 2.5",
+        default=1.25,
+        min=0.0,
+        soft_max=10.0,
     )
     takes: bpy.props.CollectionProperty(type=MOTIONCLR_PG_take)
     active_take: bpy.props.IntProperty(name="Active take", default=-1)

@@ -157,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--diversity-pairs", type=int, default=300)
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--sampler", default="dpmpp")
-    parser.add_argument("--guidance", type=float, default=2.5)
+    parser.add_argument("--guidance", type=float, default=None, help="default: the model's default_guidance")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--backend", choices=["auto", "engine", "torch"], default="auto")

@@ -81,13 +81,22 @@ def main() -> None:
     parser.add_argument("--out", required=True, type=pathlib.Path)
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="f16")
     parser.add_argument("--raw", action="store_true", help="export the raw weights instead of the EMA copy")
+    parser.add_argument("--default-guidance", type=float,
+                        help="the guidance the engine uses for this model by default (metadata default_guidance); "
+                        "default: the training config's sampling.guidance")  # fmt: skip
     args = parser.parse_args()
     ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
     cfg = MotionCLRConfig.from_dict(ckpt["config"])
     model = MotionCLR(cfg)
     key = "model" if args.raw or "ema" not in ckpt else "ema"
     model.load_state_dict(ckpt[key])
-    export_model(model, args.out, ckpt.get("mean"), ckpt.get("std"), args.dtype, ckpt.get("metadata"))
+    meta = dict(ckpt.get("metadata") or {})
+    guidance = args.default_guidance
+    if guidance is None:
+        guidance = (ckpt.get("train_config") or {}).get("sampling", {}).get("guidance")
+    if guidance is not None:
+        meta["default_guidance"] = guidance
+    export_model(model, args.out, ckpt.get("mean"), ckpt.get("std"), args.dtype, meta)
     print(f"wrote {args.out} ({key} weights, {args.dtype})")
 
 

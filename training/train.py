@@ -197,6 +197,8 @@ def main(argv=None) -> int:
         "attribution": "Bandai Namco Research Inc., Bandai-Namco-Research-Motiondataset",
         "model_name": cfg.get("name", args.config.stem),
     }
+    if "guidance" in cfg.get("sampling", {}):  # what the engine samples this model with by default
+        meta["default_guidance"] = cfg["sampling"]["guidance"]
 
     def save():
         if rank != 0:

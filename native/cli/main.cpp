@@ -26,7 +26,7 @@ usage:
   motionclr info --model M.safetensors [--text-encoder E.safetensors]
   motionclr generate --model M --prompt "a person walks forward" [--prompt ...] --out FILE.{bvh,npy,json}
                      [--frames 120] [--seed 0] [--steps 10] [--sampler auto|ddim|dpmpp|dpmpp-sde]
-                     [--guidance 2.5] [--threads 0] [--no-smooth] [--text-encoder E]
+                     [--guidance G] [--threads 0] [--no-smooth] [--text-encoder E]
                      [--precision fp32|bf16] [--edit-json PLAN.json] [--emphasize WORD=WEIGHT ...]
   motionclr bench --model M [--frames 196] [--steps 10] [--threads 2] [--sampler dpmpp] [--vs-torch]
                   [--precision fp32|bf16] [--python python3]
@@ -187,7 +187,8 @@ int cmd_generate(const Args& a) {
   req.seed = static_cast<uint64_t>(a.get_int("seed", 0));
   req.steps = a.get_int("steps", 10);
   req.sampler = a.get("sampler", "auto");
-  req.guidance = static_cast<float>(a.get_double("guidance", 2.5));
+  if (a.values.count("guidance") != 0)
+    req.guidance = static_cast<float>(a.get_double("guidance", 0.0));
   req.threads = a.get_int("threads", 0);
   req.precision = a.get("precision", "fp32");
   req.smooth = !a.flag("no-smooth");

@@ -129,12 +129,13 @@ RowMat reference_motion_from_python(
 }
 
 py::dict generate(const Engine& engine, const py::object& prompts, int frames, uint64_t seed,
-                  int steps, const std::string& sampler, float guidance, int threads, bool smooth,
-                  const py::object& progress, CancelToken* cancel, bool capture_attention,
-                  std::vector<int> capture_layers, std::vector<int> capture_steps,
-                  bool capture_self, bool capture_cross, const py::object& initial_noise,
-                  const py::object& step_noise, const py::object& edits,
-                  const py::object& reference_motions, const std::string& precision) {
+                  int steps, const std::string& sampler, std::optional<float> guidance, int threads,
+                  bool smooth, const py::object& progress, CancelToken* cancel,
+                  bool capture_attention, std::vector<int> capture_layers,
+                  std::vector<int> capture_steps, bool capture_self, bool capture_cross,
+                  const py::object& initial_noise, const py::object& step_noise,
+                  const py::object& edits, const py::object& reference_motions,
+                  const std::string& precision) {
   GenerateRequest req;
   req.precision = precision;
   req.edits = plan_from_python(edits);
@@ -253,7 +254,7 @@ PYBIND11_MODULE(_motionclr, m) {
           [](const Engine& e, const std::string& p) { return tokens_to_dict(e.tokenize(p)); },
           py::arg("prompt"))
       .def("generate", &generate, py::arg("prompts"), py::arg("frames") = 120, py::arg("seed") = 0,
-           py::arg("steps") = 10, py::arg("sampler") = "auto", py::arg("guidance") = 2.5f,
+           py::arg("steps") = 10, py::arg("sampler") = "auto", py::arg("guidance") = py::none(),
            py::arg("threads") = 0, py::arg("smooth") = true, py::arg("progress") = py::none(),
            py::arg("cancel") = nullptr, py::arg("capture_attention") = false,
            py::arg("capture_layers") = std::vector<int>{},
@@ -275,6 +276,7 @@ PYBIND11_MODULE(_motionclr, m) {
           },
           py::arg("reference"), py::arg("edited"),
           "For each token position of `edited`, the matching position in `reference` or -1.")
+      .def_property_readonly("default_guidance", &Engine::default_guidance)
       .def_property_readonly("min_frames", &Engine::min_frames)
       .def_property_readonly("max_frames", &Engine::max_frames)
       .def_property_readonly("fps", &Engine::fps)

@@ -109,6 +109,7 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_FALSE(p.edits[0].frames.fraction);
   EXPECT_FLOAT_EQ(p.edits[1].scale, 0.1f);  // erasing's default strength
   EXPECT_TRUE(p.edits[1].isolate);          // and it hides the word inside the text encoder
+  EXPECT_FLOAT_EQ(p.edits[1].weight, -0.25f);
   EXPECT_FALSE(EditPlan::from_json(R"([{"type": "erase", "word": "a", "isolate": false}])")
                    .edits[0]
                    .isolate);
@@ -123,7 +124,7 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_EQ(p.edits[4].steps.begin, 5);
   EXPECT_EQ(p.edits[4].steps.end, 6);
   EXPECT_EQ(p.edits[6].word.index, 2);
-  EXPECT_FLOAT_EQ(p.edits[6].inside, 2.0f);  // grounding's defaults: 2p + 2 inside the mask
+  EXPECT_FLOAT_EQ(p.edits[6].inside, 4.0f);  // grounding's defaults: 4p + 8 inside the mask
   EXPECT_FLOAT_EQ(p.edits[6].outside, 0.0f);
   const std::string once = p.to_json();
   EXPECT_EQ(EditPlan::from_json(once).to_json(), once);

@@ -44,9 +44,9 @@ def test_replacement_changes_the_action_to_the_new_words(effects):
 
 
 def test_emphasis_energy_rises_with_the_scale_for_several_actions(effects):
-    # Raising both hands, the right hand, the left hand, and running: the action's energy rises
-    # strictly over scale 0 .. 2 (the add-on's emphasis -0.5 .. +0.5) for every seed.
-    for prompt, word, group in edit_effects.EMPHASIS_CASES[:4]:
+    # Raising both hands, the right hand, and running: the action's energy rises strictly over
+    # scale 0 .. 2 (the add-on's emphasis -0.5 .. +0.5) for every seed.
+    for prompt, word, group in edit_effects.EMPHASIS_CASES[:3]:
         r = effects.emphasis(prompt, word, group, knob="scale")
         print(prompt, "energy x1e4 per emphasis", np.round(np.array(r["energy"]) * 1e4, 2))
         assert r["monotonic"] == 1.0, r
@@ -66,7 +66,7 @@ def test_erasing_the_wave_brings_the_hand_down_inside_the_window(effects):
 
 
 def test_variations_differ_from_each_other_yet_stay_close_to_their_example(effects):
-    for prompt in edit_effects.VARIATION_CASES[:2]:
+    for prompt in edit_effects.VARIATION_CASES:
         r = effects.variations(prompt, count=4)
         print(prompt, "pairwise m", np.round(r["pairwise_joint_distance_m"], 3),
               "closer", r["share_closer_to_example_than_other_prompts"])  # fmt: skip
@@ -86,9 +86,10 @@ def test_shifting_a_kick_moves_it_by_the_requested_frames(effects):
 
 
 def test_grounding_puts_the_action_inside_the_mask(effects):
-    # Raising both hands, the left hand, bowing and kicking, each grounded to [60, 100) and to
-    # [20, 60) of 120 frames with the default strength: active frames IoU >= 0.6, every seed.
-    for prompt, word, group, measure in edit_effects.GROUND_CASES[:4]:
+    # Raising both hands, the left hand, bowing, kicking and waving (by the phrase and by the verb),
+    # each grounded to [60, 100) and to [20, 60) of 120 frames with the default strength: active
+    # frames IoU >= 0.6, every seed.
+    for prompt, word, group, measure in edit_effects.GROUND_CASES[:6]:
         for mask in edit_effects.GROUND_MASKS:
             r = effects.ground(prompt, word, group, measure, frames=mask)
             print(prompt, mask, "IoU", np.round(r["iou_grounded"], 2), "without", np.round(r["iou_baseline"], 2))

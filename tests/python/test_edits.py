@@ -61,7 +61,7 @@ def test_weight_zero_is_the_baseline_bit_for_bit(engine):
     for plan in (
         [{"type": "emphasize", "word": "person", "weight": 0.0}],
         {"mode": "clean", "edits": [{"type": "emphasize", "word": "walks", "weight": 0, "scale": 1, "rows": [0]}]},
-        json.dumps([{"type": "erase", "word": "forward", "scale": 1.0, "frames": [5, 30]}]),
+        json.dumps([{"type": "erase", "word": "forward", "scale": 1.0, "weight": 0, "frames": [5, 30]}]),
         [{"type": "ground", "word": "runs", "curve": [1.0], "weight": 0.0}],
     ):
         assert np.array_equal(gen(engine, [A, B], 40, plan, x=x), base), plan
@@ -219,10 +219,10 @@ def test_edit_plan_normalises_and_round_trips(native):
     assert native.edit_plan(plan) == plan
     # Clean defaults that differ from the released code's, chosen on the default model (docs/editing.md).
     erase = native.edit_plan([{"type": "erase", "word": "x"}])["edits"][0]
-    assert erase["isolate"] is True and erase["scale"] == pytest.approx(0.1)
+    assert erase["isolate"] is True and erase["scale"] == pytest.approx(0.1) and erase["weight"] == -0.25
     assert native.edit_plan([{"type": "erase", "word": "x", "isolate": False}])["edits"][0]["isolate"] is False
     ground = native.edit_plan([{"type": "ground", "word": "x", "frames": [1, 2]}])["edits"][0]
-    assert (ground["inside"], ground["outside"], ground["weight"]) == (2.0, 0.0, 1.0)
+    assert (ground["inside"], ground["outside"], ground["weight"]) == (4.0, 0.0, 2.0)
     off = native.edit_plan({"mode": "official", "edits": [{"type": "example_based"}]})
     assert off["edits"][0] == {
         "type": "variations",
@@ -349,7 +349,7 @@ def test_emphasis_matches_the_reference(engine, small_model_file):
     for row in (0, 1):
         hook.cross.append((row, engine.word_positions([A, B][row], "person"), mul, add, lambda i: 1 <= i < 5))
     hook.cross.append((1, engine.word_positions(B, "quickly runs"), [1.0] * padded, [-0.1] * padded, lambda i: True))
-    mul, add = window(padded, 0.5 * frames, 1.0 * frames, 0.1, 0.0)  # a fraction window ends at the clip
+    mul, add = window(padded, 0.5 * frames, 1.0 * frames, 0.1, -0.25)  # a fraction window ends at the clip
     hook.cross.append((0, engine.word_positions(A, "walks"), mul, add, lambda i: True))
     hook.hidden = {0: engine.word_positions(A, "walks")}  # the erase isolates its word by default
     assert ta["words"] and tb["words"]
@@ -371,7 +371,7 @@ def test_isolating_erase_changes_only_the_text_of_its_row(engine, small_model_fi
         plan = [{"type": "erase", "word": "walks", "frames": [8, 24], "rows": [0], "isolate": isolate}]
         out = gen(engine, [A, B], frames, plan, x=x, steps=steps)
         hook = Hook(padded, 2)
-        mul, add = window(padded, 8, 24, 0.1, 0.0)
+        mul, add = window(padded, 8, 24, 0.1, -0.25)
         hook.cross.append((0, engine.word_positions(A, "walks"), mul, add, lambda i: True))
         hook.hidden = {0: engine.word_positions(A, "walks")} if isolate else {}
         assert nmse(out, reference_run(model, [A, B], frames, steps, x, hook)) <= 1e-8, isolate

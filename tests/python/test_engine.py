@@ -140,3 +140,25 @@ def test_auto_sampler_is_dpmpp_without_a_model_default(motionclr_module, small_m
     kw = dict(frames=24, seed=3, steps=3, threads=2)
     auto = engine.generate("a person walks", **kw)["normalized"]
     assert np.array_equal(auto, engine.generate("a person walks", sampler="dpmpp", **kw)["normalized"])
+
+
+def test_guidance_defaults_to_the_model_s_default_guidance(motionclr_module, small_model_file, tmp_path):
+    from training.export import export_model
+
+    _, model, mean, std = small_model_file
+    kw = dict(frames=24, seed=3, steps=3, threads=2)
+    plain = motionclr_module.Engine(str(small_model_file[0]))
+    assert plain.default_guidance == 2.5  # no metadata: the released app's
+    assert np.array_equal(plain.generate("a person walks", **kw)["normalized"],
+                          plain.generate("a person walks", guidance=2.5, **kw)["normalized"])  # fmt: skip
+    (tmp_path / "minilm-l6-v2.safetensors").symlink_to(small_model_file[0].parent / "minilm-l6-v2.safetensors")
+    path = tmp_path / "g.safetensors"
+    export_model(model, path, mean, std, "f32", {"default_guidance": 1.5})
+    engine = motionclr_module.Engine(str(path))
+    assert engine.default_guidance == 1.5
+    auto = engine.generate("a person walks", **kw)["normalized"]
+    assert np.array_equal(auto, engine.generate("a person walks", guidance=1.5, **kw)["normalized"])
+    assert not np.array_equal(auto, engine.generate("a person walks", guidance=2.5, **kw)["normalized"])
+    export_model(model, path, mean, std, "f32", {"default_guidance": "strong"})
+    with pytest.raises(motionclr_module.Error, match="default_guidance 'strong' is not a number"):
+        motionclr_module.Engine(str(path))

@@ -76,8 +76,9 @@ GROUND_CASES = [
     ("a person raises the left hand", "raises", LEFT_ARM, "posture"),
     ("a person bows", "bows", ALL, "posture"),
     ("a person kicks", "kicks", LEGS, "speed"),
-    ("a person walks forward", "walks", LEGS, "speed"),
+    ("a person waves the right hand", "waves the right hand", RIGHT_ARM, "posture"),
     ("a person waves the right hand", "waves", RIGHT_ARM, "posture"),
+    ("a person walks forward", "walks forward", LEGS, "speed"),
 ]
 GROUND_MASKS = [(60, 100), (20, 60)]
 
@@ -157,12 +158,14 @@ def circular_lag(a: np.ndarray, b: np.ndarray) -> int:
 
 
 class EditEffects:
-    def __init__(self, engine, evaluator=None, seeds=(1, 2, 3), frames: int = 120, threads: int = 2):
+    def __init__(self, engine, evaluator=None, seeds=(1, 2, 3), frames: int = 120, threads: int = 2, guidance=None):
         self.engine, self.evaluator = engine, evaluator
         self.seeds, self.frames, self.threads = tuple(seeds), frames, threads
+        self.settings = {} if guidance is None else {"guidance": float(guidance)}  # None: the engine's default
 
     def gen(self, prompts, seed: int, edits=None, **kw) -> dict:
-        return self.engine.generate(prompts, frames=self.frames, seed=seed, threads=self.threads, edits=edits, **kw)
+        return self.engine.generate(prompts, frames=self.frames, seed=seed, threads=self.threads, edits=edits,
+                                    **{**self.settings, **kw})  # fmt: skip
 
     # -- each edit --------------------------------------------------------------------------------
     def emphasis(self, prompt, word, group, weights=(-0.5, -0.25, 0.0, 0.25, 0.5), knob="weight") -> dict:
@@ -299,9 +302,14 @@ def word_heatmap(engine, prompt: str, frames: int, seed: int, edits=None, thread
 
 PICTURES = [
     # name, prompt(s), edit plan, row shown
-    ("emphasize", "a person waves the right hand", [{"type": "emphasize", "word": "waves", "weight": 0.3}], 0),
-    ("erase", "a person kicks", [{"type": "erase", "word": "kicks", "window": [0.5, 1.0]}], 0),
-    ("ground", "a person kicks", [{"type": "ground", "word": "kicks", "frames": [60, 100]}], 0),
+    ("emphasize", "a person raises the right hand", [{"type": "emphasize", "word": "raises", "scale": 2.0}], 0),
+    (
+        "erase",
+        "a person waves the right hand",
+        [{"type": "erase", "word": "waves the right hand", "window": [0.5, 1.0]}],
+        0,
+    ),
+    ("ground", "a person raises both hands", [{"type": "ground", "word": "raises", "frames": [60, 100]}], 0),
 ]
 
 

@@ -32,6 +32,15 @@ def import_engine():
     return motionclr
 
 
+def model_default_guidance(model: pathlib.Path) -> float:
+    """The guidance the engine uses for this file when none is given (its default_guidance
+    metadata, else the released app's 2.5)."""
+    from safetensors import safe_open
+
+    with safe_open(str(model), "np") as f:
+        return float((f.metadata() or {}).get("default_guidance", 2.5))
+
+
 class EngineGenerator:
     name = "engine"
 
@@ -61,7 +70,8 @@ class TorchGenerator:
         self.model, self.mean, self.std, _ = load_exported(model)
         cfg = self.model.cfg
         self.encoder = make_text_encoder(cfg.text_encoder, max_tokens=cfg.max_tokens)
-        self.steps, self.sampler, self.guidance = steps, sampler, guidance
+        self.steps, self.sampler = steps, sampler
+        self.guidance = model_default_guidance(model) if guidance is None else guidance
         self.max_frames = cfg.max_frames
 
     def __call__(self, prompts: list, frames: int, seed: int) -> np.ndarray:
@@ -78,7 +88,7 @@ class TorchGenerator:
 
 
 def make_generator(model: pathlib.Path, backend: str = "auto", threads: int = 2, steps: int = 10,
-                   sampler: str = "dpmpp", guidance: float = 2.5):  # fmt: skip
+                   sampler: str = "dpmpp", guidance: float | None = None):  # fmt: skip
     """backend: "engine", "torch" or "auto" (the engine if it imports and loads the model, else torch)."""
     if backend in ("auto", "engine"):
         try:

@@ -119,7 +119,7 @@ struct Edit {
   bool isolate = false;
 
   std::vector<float> curve;  // ground: per-frame factor over the clip (resampled to its length)
-  float inside = 1.0f;       // ground without a curve: the factor inside `frames` (make(): 2) ...
+  float inside = 1.0f;       // ground without a curve: the factor inside `frames` (make(): 4) ...
   float outside = 0.0f;      // ... and outside it
 
   // shift: content moves later by `offset` frames (negative: earlier), or by ratio * clip frames

@@ -18,6 +18,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -52,7 +53,8 @@ struct GenerateRequest {
   int steps = 10;
   // auto (the model's default_sampler metadata, else dpmpp) | ddim | dpmpp | dpmpp-sde
   std::string sampler = "auto";
-  float guidance = 2.5f;  // classifier-free guidance scale on x0
+  // Classifier-free guidance scale on x0; unset: the model's default (default_guidance()).
+  std::optional<float> guidance;
   // Arithmetic of the matrix products: "fp32" (exact float32, the default) or "bf16" (operands
   // rounded to bfloat16, float32 accumulation, about 1e-4 normalised error on a whole run; faster
   // only where the CPU runs bf16 dot products faster than float32 FMAs, which the development
@@ -119,6 +121,9 @@ class Engine {
   // Validates and tokenizes one prompt (throws on empty, over-long or unknown-word prompts).
   Tokens tokenize(const std::string& prompt) const;
   EngineInfo info() const;
+  // The guidance a request without one gets: the model's `default_guidance` metadata, else 2.5
+  // (the released app's). The bundled default model samples best at a lower one (models/README.md).
+  float default_guidance() const;
   int min_frames() const;
   int max_frames() const;
   int feature_dim() const;

@@ -42,7 +42,11 @@ Edit Edit::make(EditKind kind, EditMode mode) {
     case EditKind::Emphasize:
       break;
     case EditKind::Erase:
+      // The released erasing_motion_weight (0.1) plus a small negative weight that pushes the row
+      // away from the word's values: at the default model's guidance of 1.25 the multiplication
+      // alone leaves most of a wave in place (docs/editing.md, measured).
       e.scale = 0.1f;
+      e.weight = -0.25f;
       e.isolate = true;
       e.official.steps_end = -1;
       break;
@@ -66,11 +70,12 @@ Edit Edit::make(EditKind kind, EditMode mode) {
       e.official.steps_end = 5;
       break;
     case EditKind::Ground:
-      // p -> 2p + 2 inside the mask: a factor of 1 (the word read only inside) barely moves the
+      // p -> 4p + 8 inside the mask: a factor of 1 (the word read only inside) barely moves the
       // action on the default model, because a bidirectional text encoder spreads the verb over
-      // every token; boosting it inside pulls the action there (docs/editing.md, measured).
-      e.inside = 2.0f;
-      e.weight = 1.0f;
+      // every token; boosting it inside pulls the action there. At the model's guidance of 1.25
+      // it takes this much (2p + 2 sufficed at 2.5; docs/editing.md, measured).
+      e.inside = 4.0f;
+      e.weight = 2.0f;
       break;
   }
   if (mode == EditMode::Official) {

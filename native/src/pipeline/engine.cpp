@@ -69,6 +69,7 @@ struct Engine::Impl {
   // The sampler "auto" (the default) resolves to: the model's own `default_sampler` metadata (the
   // released checkpoint's converter writes dpmpp-sde, the authors' default), else dpmpp.
   std::string default_sampler = "dpmpp";
+  float default_guidance = 2.5f;
 
   text::Encoding tokenize(const std::string& prompt) const {
     return clip ? clip->tokenize(prompt) : text->tokenize(prompt);
@@ -110,6 +111,16 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
       throw Error(model_path + ": metadata default_sampler '" + ds->second +
                   "' is not a sampler (ddim, dpmpp, dpmpp-sde)");
     }
+  }
+
+  auto dg = file->metadata().find("default_guidance");
+  if (dg != file->metadata().end()) {
+    char* end = nullptr;
+    const double g = std::strtod(dg->second.c_str(), &end);
+    if (end == dg->second.c_str() || *end != '\0' || !(g >= 0.0 && g <= 20.0))
+      throw Error(model_path + ": metadata default_guidance '" + dg->second +
+                  "' is not a number in [0, 20]");
+    e->impl_->default_guidance = static_cast<float>(g);
   }
 
   const ModelConfig& cfg = e->impl_->model->config();
@@ -191,6 +202,8 @@ int Engine::max_frames() const { return impl_->model->config().max_frames; }
 int Engine::feature_dim() const { return impl_->model->config().input_feats; }
 double Engine::fps() const { return impl_->model->config().fps; }
 
+float Engine::default_guidance() const { return impl_->default_guidance; }
+
 EngineInfo Engine::info() const {
   return {impl_->model_path, impl_->text_path, impl_->model->metadata(), impl_->parameters,
           impl_->config_json};
@@ -216,8 +229,9 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   if (req.steps < 1 || req.steps > 1000) {
     throw Error("steps must be in [1, 1000], got " + std::to_string(req.steps));
   }
-  if (!(req.guidance >= 0.0f && req.guidance <= 20.0f)) {
-    throw Error("guidance must be in [0, 20], got " + std::to_string(req.guidance));
+  const float guidance = req.guidance.value_or(impl_->default_guidance);
+  if (!(guidance >= 0.0f && guidance <= 20.0f)) {
+    throw Error("guidance must be in [0, 20], got " + std::to_string(guidance));
   }
   const std::string& sampler_name =
       (req.sampler.empty() || req.sampler == "auto") ? impl_->default_sampler : req.sampler;
@@ -283,7 +297,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     run.steps = req.steps;
     run.max_tokens = cfg.max_tokens;
     // Guidance 1 runs the plain forward below, which has no unconditional copies.
-    run.cfg = req.guidance != 1.0f;
+    run.cfg = guidance != 1.0f;
     edits = edit::bind(req.edits, toks, run);
     if (edits->empty()) edits.reset();  // nothing can change: keep the fused, hook-free path
   }
@@ -357,9 +371,8 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     std::vector<int> ts(static_cast<size_t>(rows), t);
     opt.step = i;
     // Guidance 1 is the plain conditional model: no unconditional copy is needed.
-    std::vector<Mat> pred = req.guidance == 1.0f
-                                ? model.forward(xt, ts, cond, all_rows, opt)
-                                : model.forward_with_cfg(xt, ts, cond, req.guidance, opt);
+    std::vector<Mat> pred = guidance == 1.0f ? model.forward(xt, ts, cond, all_rows, opt)
+                                             : model.forward_with_cfg(xt, ts, cond, guidance, opt);
     for (int r = 0; r < rows; ++r) {
       std::copy_n(pred[static_cast<size_t>(r)].data(), per_row,
                   x0.data() + static_cast<size_t>(r) * per_row);
