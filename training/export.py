@@ -83,19 +83,16 @@ def main() -> None:
     parser.add_argument("--raw", action="store_true", help="export the raw weights instead of the EMA copy")
     parser.add_argument("--default-guidance", type=float,
                         help="the guidance the engine uses for this model by default (metadata default_guidance); "
-                        "default: the training config's sampling.guidance")  # fmt: skip
+                        "default: the checkpoint's, from its training config's sampling.guidance")  # fmt: skip
     args = parser.parse_args()
     ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
     cfg = MotionCLRConfig.from_dict(ckpt["config"])
     model = MotionCLR(cfg)
     key = "model" if args.raw or "ema" not in ckpt else "ema"
     model.load_state_dict(ckpt[key])
-    meta = dict(ckpt.get("metadata") or {})
-    guidance = args.default_guidance
-    if guidance is None:
-        guidance = (ckpt.get("train_config") or {}).get("sampling", {}).get("guidance")
-    if guidance is not None:
-        meta["default_guidance"] = guidance
+    meta = dict(ckpt.get("metadata") or {})  # train.py puts the config's sampling.guidance there
+    if args.default_guidance is not None:
+        meta["default_guidance"] = args.default_guidance
     export_model(model, args.out, ckpt.get("mean"), ckpt.get("std"), args.dtype, meta)
     print(f"wrote {args.out} ({key} weights, {args.dtype})")
 

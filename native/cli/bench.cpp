@@ -142,8 +142,8 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   req.threads = threads;
   req.sampler = sampler;
   req.precision = precision;
-  req.guidance =
-      2.5f;  // always a guided run (two rows per forward), as training/bench_torch.py times
+  // Always a guided run (two rows per forward), as training/bench_torch.py times it.
+  req.guidance = 2.5f;
   req.seed = 1;
   {
     GenerateRequest warm = req;

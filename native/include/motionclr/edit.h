@@ -115,8 +115,8 @@ struct Edit {
   // are masked there), so the prompt's other embeddings do not carry its meaning. A
   // bidirectional encoder (MiniLM, the default model's) spreads a verb over every token, and
   // zeroing only the word's own columns then leaves most of the action in place. The released
-  // CLIP encoder is causal and gets no such mask. Default true.
-  bool isolate = false;
+  // CLIP encoder is causal and gets no such mask.
+  bool isolate = false;  // make(): true for erase
 
   std::vector<float> curve;  // ground: per-frame factor over the clip (resampled to its length)
   float inside = 1.0f;       // ground without a curve: the factor inside `frames` (make(): 4) ...

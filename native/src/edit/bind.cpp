@@ -507,11 +507,12 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
         case EditKind::Erase:
         case EditKind::Ground:
           ctl = clean_reweight(c, e, at);
-          if (ctl && e.anchor >= 0)
-            add_anchors(*bound, static_cast<const CrossReweight&>(*ctl), e, run);
-          if (ctl && e.kind == EditKind::Erase && e.isolate)
-            for (const auto& t : static_cast<const CrossReweight&>(*ctl).targets)
-              bound->hide_tokens(t.row, t.columns);
+          if (ctl) {
+            const auto& reweight = static_cast<const CrossReweight&>(*ctl);
+            if (e.anchor >= 0) add_anchors(*bound, reweight, e, run);
+            if (e.kind == EditKind::Erase && e.isolate)
+              for (const auto& t : reweight.targets) bound->hide_tokens(t.row, t.columns);
+          }
           break;
         case EditKind::Replace:
           ctl = clean_replace(c, e, at);
