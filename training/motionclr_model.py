@@ -378,10 +378,19 @@ class MotionCLR(nn.Module):
         self.unet = CondUnet1D(cfg)
 
     # -- text ---------------------------------------------------------------------------------
-    def encode_text(self, token_features: torch.Tensor) -> torch.Tensor:
-        """[B, N, text_dim] frozen-encoder features -> [B, N, text_latent_dim] condition tokens."""
+    def encode_text(self, token_features: torch.Tensor, hidden: dict | None = None) -> torch.Tensor:
+        """[B, N, text_dim] frozen-encoder features -> [B, N, text_latent_dim] condition tokens.
+
+        hidden: {row: token positions} no token of that row may attend to (the isolating erase of
+        docs/editing.md); without it every token, padding included, is read."""
         x = self.embed_text(token_features).permute(1, 0, 2)  # sequence-first, no padding mask
-        x = self.textTransEncoder(x)
+        if hidden and any(len(v) for v in hidden.values()):
+            ignore = torch.zeros(x.shape[1], x.shape[0], dtype=torch.bool, device=x.device)
+            for row, positions in hidden.items():
+                ignore[row, list(positions)] = True
+            x = self.textTransEncoder(x, src_key_padding_mask=ignore)
+        else:
+            x = self.textTransEncoder(x)
         return self.text_ln(x).permute(1, 0, 2)
 
     # -- attention hooks ------------------------------------------------------------------------

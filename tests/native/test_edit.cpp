@@ -109,7 +109,7 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_FALSE(p.edits[0].frames.fraction);
   EXPECT_FLOAT_EQ(p.edits[1].scale, 0.1f);  // erasing's default strength
   EXPECT_TRUE(p.edits[1].isolate);          // and it hides the word inside the text encoder
-  EXPECT_FLOAT_EQ(p.edits[1].weight, -0.25f);
+  EXPECT_FLOAT_EQ(p.edits[1].weight, -0.05f);
   EXPECT_FALSE(EditPlan::from_json(R"([{"type": "erase", "word": "a", "isolate": false}])")
                    .edits[0]
                    .isolate);
@@ -417,11 +417,19 @@ TEST(EditBind, IsolatingEraseHidesItsWordFromTheTextEncoderOfItsRowsOnly) {
       "window": [0.5, 1.0], "isolate": false}])"),
                           {a, b}, run_info(2, 40));
   EXPECT_TRUE(plain->hidden_tokens(0).empty());
-  // An emphasis never hides its word.
+  // An emphasis or a grounding hides its word only when asked to.
   auto emph =
       edit::bind(EditPlan::from_json(R"([{"type": "emphasize", "word": "walks", "weight": 1}])"),
                  {a, b}, run_info(2, 40));
   EXPECT_TRUE(emph->hidden_tokens(0).empty());
+  auto ground = edit::bind(EditPlan::from_json(R"([{"type": "ground", "word": "forward",
+      "frames": [10, 20], "isolate": true}])"),
+                           {a, b}, run_info(2, 40));
+  const auto fwd = a.words[3];
+  std::vector<int> both;
+  for (int t = fwd.token_begin; t < fwd.token_end; ++t) both.push_back(t);
+  EXPECT_EQ(ground->hidden_tokens(0), both);
+  EXPECT_EQ(ground->hidden_tokens(1).size(), both.size());  // "forward" is in both prompts
 }
 
 TEST(EditBind, RejectsWhatTheRunCannotDo) {

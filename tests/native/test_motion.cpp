@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -470,6 +471,25 @@ TEST(MotionFilter, FloorAndSmoothing) {
   EXPECT_LT(max_err(C, Cs), 1e-7);
   Mat four_cols(2, 4);
   EXPECT_THROW(place_on_floor(four_cols), Error);
+}
+
+TEST(MotionPostprocess, FloorPerFrame) {
+  // Frames 0-9 keep a take whose floor is at 0.7, frames 10-19 stand on their own floor at 0.2.
+  Mat J = synthetic_motion(20, 3);
+  for (Eigen::Index t = 0; t < J.rows(); ++t)
+    for (int j = 0; j < kNumJoints; ++j) J(t, 3 * j + 1) += t < 10 ? 0.7f : 0.2f;
+  std::vector<uint8_t> late(20, 0);
+  for (int t = 10; t < 20; ++t) late[static_cast<size_t>(t)] = 1;
+  const float own = floor_height(J, late);
+  EXPECT_LE(own, floor_height(J) + 0.5f + 1e-6f);
+  EXPECT_EQ(floor_height(J, std::vector<uint8_t>(20, 0)), std::numeric_limits<float>::infinity());
+  std::vector<float> floors(20, 0.3f);
+  Mat K = J;
+  postprocess_joints_on(K, floors, /*smooth=*/false);
+  for (Eigen::Index t = 0; t < J.rows(); ++t)
+    for (int j = 0; j < kNumJoints; ++j) EXPECT_FLOAT_EQ(K(t, 3 * j + 1), J(t, 3 * j + 1) - 0.3f);
+  EXPECT_THROW(postprocess_joints_on(K, std::vector<float>(19, 0.0f)), Error);
+  EXPECT_THROW(floor_height(J, std::vector<uint8_t>(3, 1)), Error);
 }
 
 // ---------------------------------------------------------------- writers

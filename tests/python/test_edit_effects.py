@@ -53,16 +53,18 @@ def test_emphasis_energy_rises_with_the_scale_for_several_actions(effects):
         assert r["ratio_max_min"] > 1.1, r
 
 
-def test_erasing_the_wave_brings_the_hand_down_inside_the_window(effects):
-    prompt, phrase, group, measure = edit_effects.ERASE_CASES[1]  # "waves the right hand", second half
-    r = effects.erase(prompt, phrase, group, measure)  # anchored to the unedited take, as the add-on runs it
-    print(prompt, "pose left inside / baseline", np.round(r["left_inside"], 2),
-          "joint change before the window (m)", np.round(r["mean_joint_change_outside_m"], 3))  # fmt: skip
-    # Less than 60 % of the raised-arm pose (distance from a standing take) is left in the window.
-    assert max(r["left_inside"]) < 0.6, r
-    # The rest stays the take: under 3 cm per joint on average before the window (its 6-frame
-    # feather included).
-    assert max(r["mean_joint_change_outside_m"]) < 0.03, r
+def test_erasing_removes_the_action_inside_the_window_and_keeps_the_rest(effects):
+    # Raising both hands, waving, raising the right hand, running, walking and bowing, erased from
+    # the second half, anchored to the unedited take as the add-on runs it.
+    for prompt, phrase, group, measure in edit_effects.ERASE_CASES[:6]:
+        r = effects.erase(prompt, phrase, group, measure)
+        print(prompt, measure, "left inside / baseline", np.round(r["left_inside"], 2),
+              "joint change before the window (m)", np.round(r["mean_joint_change_outside_m"], 3))  # fmt: skip
+        # Less than 60 % of the action is left in the window: of the held pose's distance from a
+        # standing take, or of the movement's energy.
+        assert max(r["left_inside"]) < 0.6, r
+        # The rest stays the take: under 3 cm per joint on average before the window's feather.
+        assert max(r["mean_joint_change_outside_m"]) < 0.03, r
 
 
 def test_variations_differ_from_each_other_yet_stay_close_to_their_example(effects):

@@ -106,6 +106,13 @@ def test_anchored_erase_regenerates_only_its_window(engine, motionclr_module):
     y = x.copy()
     y[1] = noise(1, 48, seed=99)[0]
     assert np.array_equal(gen(engine, [A, A], 48, plan, x=y), out)
+    # Its joints stand on the anchor's floor where it keeps the anchor's take: before the window
+    # they are the anchor's, unsmoothed (after it the root has travelled its own path). In the
+    # window they stand on their own floor: nothing sinks below it.
+    j = engine.generate([A, A], frames=48, steps=4, sampler="dpmpp", edits=plan, initial_noise=x, threads=2,
+                        smooth=False)["joints"]  # fmt: skip
+    assert np.array_equal(j[1][:15], j[0][:15])
+    assert j[1][20:36, :, 1].min() >= -1e-6
     for bad, words in (
         ([{"type": "erase", "word": "walks", "anchor": 0}], "needs frames or window"),
         ([{"type": "erase", "word": "walks", "frames": [2, 9], "anchor": 0, "rows": [0]}], "its own anchor"),
@@ -219,7 +226,7 @@ def test_edit_plan_normalises_and_round_trips(native):
     assert native.edit_plan(plan) == plan
     # Clean defaults that differ from the released code's, chosen on the default model (docs/editing.md).
     erase = native.edit_plan([{"type": "erase", "word": "x"}])["edits"][0]
-    assert erase["isolate"] is True and erase["scale"] == pytest.approx(0.1) and erase["weight"] == -0.25
+    assert erase["isolate"] is True and erase["scale"] == pytest.approx(0.1) and erase["weight"] == pytest.approx(-0.05)
     assert native.edit_plan([{"type": "erase", "word": "x", "isolate": False}])["edits"][0]["isolate"] is False
     ground = native.edit_plan([{"type": "ground", "word": "x", "frames": [1, 2]}])["edits"][0]
     assert (ground["inside"], ground["outside"], ground["weight"]) == (4.0, 0.0, 2.0)
@@ -313,7 +320,7 @@ def reference_run(model, prompts, frames, steps, x_init, hook):
         m.set_attention_hook(hook)
         with torch.no_grad():
             feats, _ = enc.encode(prompts, hidden=hook.hidden)
-            cond = m.encode_text(feats.double())
+            cond = m.encode_text(feats.double(), hidden=hook.hidden)  # both encoders isolate
             sched = make_scheduler("dpmpp", steps)
             x = torch.from_numpy(x_init.astype(np.float64))
             for i, t in enumerate(sched.timesteps):
@@ -349,7 +356,7 @@ def test_emphasis_matches_the_reference(engine, small_model_file):
     for row in (0, 1):
         hook.cross.append((row, engine.word_positions([A, B][row], "person"), mul, add, lambda i: 1 <= i < 5))
     hook.cross.append((1, engine.word_positions(B, "quickly runs"), [1.0] * padded, [-0.1] * padded, lambda i: True))
-    mul, add = window(padded, 0.5 * frames, 1.0 * frames, 0.1, -0.25)  # a fraction window ends at the clip
+    mul, add = window(padded, 0.5 * frames, 1.0 * frames, 0.1, -0.05)  # a fraction window ends at the clip
     hook.cross.append((0, engine.word_positions(A, "walks"), mul, add, lambda i: True))
     hook.hidden = {0: engine.word_positions(A, "walks")}  # the erase isolates its word by default
     assert ta["words"] and tb["words"]
@@ -371,7 +378,7 @@ def test_isolating_erase_changes_only_the_text_of_its_row(engine, small_model_fi
         plan = [{"type": "erase", "word": "walks", "frames": [8, 24], "rows": [0], "isolate": isolate}]
         out = gen(engine, [A, B], frames, plan, x=x, steps=steps)
         hook = Hook(padded, 2)
-        mul, add = window(padded, 8, 24, 0.1, -0.25)
+        mul, add = window(padded, 8, 24, 0.1, -0.05)
         hook.cross.append((0, engine.word_positions(A, "walks"), mul, add, lambda i: True))
         hook.hidden = {0: engine.word_positions(A, "walks")} if isolate else {}
         assert nmse(out, reference_run(model, [A, B], frames, steps, x, hook)) <= 1e-8, isolate

@@ -49,14 +49,19 @@ EMPHASIS_CASES = [
     ("a person waves the right hand", "waves", RIGHT_ARM),
 ]
 # Erasing names the whole phrase of the action: on this data "both hands" alone already means
-# raising or waving them, so erasing only the verb leaves the hands up.
+# raising or waving them, and "forward" alone means walking, so erasing only the verb leaves the
+# hands up or the legs walking.
 ERASE_CASES = [
     ("a person raises both hands", "raises both hands", ARMS, "posture"),
     ("a person waves the right hand", "waves the right hand", RIGHT_ARM, "posture"),
     ("a person raises the right hand", "raises the right hand", RIGHT_ARM, "posture"),
-    ("a person runs forward", "runs", LEGS, "speed"),
+    ("a person runs forward", "runs forward", LEGS, "speed"),
+    ("a person walks forward", "walks forward", LEGS, "speed"),
+    ("a person bows", "bows", ALL, "posture"),
+    ("a person raises the left hand", "raises the left hand", LEFT_ARM, "posture"),
     ("a person kicks", "kicks", LEGS, "speed"),
 ]
+FEATHER = 6  # the erase's default blend, in frames on each side of its window
 NEUTRAL_PROMPT = "a person stands still"  # the pose an erased posture is measured against
 REPLACE_CASES = [
     ("a person walks forward", "a person runs forward", "runs", LEGS, "speed"),
@@ -204,7 +209,7 @@ class EditEffects:
             else:
                 left = energy(erased, group, slice(a, b)) / energy(base, group, slice(a, b))
             inside.append(left)
-            outside = slice(0, a)
+            outside = slice(0, a - FEATHER)  # the feather blends into the edit: it is part of it
             outside_m.append(float(np.linalg.norm(erased[outside] - base[outside], axis=-1).mean()))
         return {"prompt": prompt, "word": word, "measure": measure, "window": list(window), "anchored": anchored,
                 "left_inside": inside, "mean_joint_change_outside_m": outside_m}  # fmt: skip
@@ -364,7 +369,7 @@ def markdown(results: dict) -> str:
         how = "anchored to the unedited take" if r["anchored"] else "whole take regenerated"
         left = "pose (distance from standing)" if r["measure"] == "posture" else "energy"
         rows.append(f"| erase [0.5, 1], {how} | \"{r['prompt']}\", `{r['word']}` | {left} left inside / unedited "
-                    f"{_nums(r['left_inside'])}; mean joint change before the window "
+                    f"{_nums(r['left_inside'])}; mean joint change before the window and its feather "
                     f"{_nums(r['mean_joint_change_outside_m'], 3)} m |")  # fmt: skip
     for r in results["replace"]:
         wins = sum(r["retrieves_new_words"])

@@ -510,7 +510,7 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
           if (ctl) {
             const auto& reweight = static_cast<const CrossReweight&>(*ctl);
             if (e.anchor >= 0) add_anchors(*bound, reweight, e, run);
-            if (e.kind == EditKind::Erase && e.isolate)
+            if (e.isolate)
               for (const auto& t : reweight.targets) bound->hide_tokens(t.row, t.columns);
           }
           break;

@@ -71,6 +71,30 @@ void BoundPlan::move_noise(float* x, int frames, int feats) const {
   }
 }
 
+int BoundPlan::anchor_root(int row) const {
+  int at = row, root = -1;
+  // At most one hop per anchor: a cycle (row 0 anchored to 1 and 1 to 0) stops there.
+  for (size_t hop = 0; hop < anchors_.size(); ++hop) {
+    auto it = std::find_if(anchors_.begin(), anchors_.end(),
+                           [&](const Anchor& a) { return a.dst == at; });
+    if (it == anchors_.end() || it->src == row) break;
+    root = at = it->src;
+  }
+  return root;
+}
+
+std::vector<float> BoundPlan::anchored_share(int row, int frames) const {
+  std::vector<float> own;  // the share of the row's own sample left after its anchors
+  for (const Anchor& a : anchors_) {
+    if (a.dst != row) continue;
+    if (own.empty()) own.assign(static_cast<size_t>(frames), 1.0f);
+    for (int f = 0; f < frames && f < static_cast<int>(a.keep.size()); ++f)
+      own[static_cast<size_t>(f)] *= 1.0f - a.keep[static_cast<size_t>(f)];
+  }
+  for (float& v : own) v = 1.0f - v;
+  return own;
+}
+
 void BoundPlan::apply_anchors(float* x, int frames, int feats) const {
   const size_t row = static_cast<size_t>(frames) * static_cast<size_t>(feats);
   for (const Anchor& a : anchors_) {

@@ -173,6 +173,12 @@ class BoundPlan : public AttentionController {
   };
   void add_anchor(Anchor a) { anchors_.push_back(std::move(a)); }
   void apply_anchors(float* x, int frames, int feats) const;
+  // The row whose take row `row` keeps outside its windows (followed through anchors of
+  // anchors), or -1 when no anchor edits it.
+  int anchor_root(int row) const;
+  // How much of each clip frame of row `row` its anchors keep (0..1, several anchors combined);
+  // empty when no anchor edits the row.
+  std::vector<float> anchored_share(int row, int frames) const;
   // x holds [rows][frames][feats]; moves run in plan order, each reading the noise as the
   // previous ones left it.
   void move_noise(float* x, int frames, int feats) const;

@@ -43,10 +43,11 @@ Edit Edit::make(EditKind kind, EditMode mode) {
       break;
     case EditKind::Erase:
       // The released erasing_motion_weight (0.1) plus a small negative weight that pushes the row
-      // away from the word's values: at the default model's guidance of 1.25 the multiplication
-      // alone leaves most of a wave in place (docs/editing.md, measured).
+      // away from the word's values, with the word hidden from the other tokens in both text
+      // encoders. Measured on the default model (docs/editing.md): weight 0 left up to 66 % of a
+      // raised hand in some takes, -0.1 and below pushed the arms into other poses.
       e.scale = 0.1f;
-      e.weight = -0.25f;
+      e.weight = -0.05f;
       e.isolate = true;
       e.official.steps_end = -1;
       break;
@@ -243,7 +244,7 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
     } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "anchor") {
       e.anchor = get_int(v, where);
       if (e.anchor < 0) fail(where, "the anchor is a prompt index (>= 0)");
-    } else if (kind == EditKind::Erase && key == "isolate") {
+    } else if (cross && key == "isolate") {
       e.isolate = get_bool(v, where);
     } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "feather") {
       e.feather = get_number(v, where);
@@ -408,10 +409,12 @@ json clean_json(const Edit& e) {
   }
   if ((cross || k == EditKind::Shift) && e.frames.set)
     j[e.frames.fraction ? "window" : "frames"] = window_json(e.frames);
-  if (cross) j["weight"] = e.weight;
+  if (cross) {
+    j["weight"] = e.weight;
+    j["isolate"] = e.isolate;
+  }
   if (k == EditKind::Emphasize || k == EditKind::Erase) {
     j["scale"] = e.scale;
-    if (k == EditKind::Erase) j["isolate"] = e.isolate;
     if (e.anchor >= 0) {
       j["anchor"] = e.anchor;
       j["feather"] = e.feather;

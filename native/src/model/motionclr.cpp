@@ -355,7 +355,8 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
 // ---------------------------------------------------------------------------------------------
 // Text head
 
-Mat Model::encode_text(const Mat& features, ThreadPool* pool) const {
+Mat Model::encode_text(const Mat& features, ThreadPool* pool,
+                        const std::vector<int>& hidden_tokens) const {
   ScopedFlushDenormals flush;
   const ModelConfig& c = config_;
   if (features.cols() != c.text_dim)
@@ -363,6 +364,11 @@ Mat Model::encode_text(const Mat& features, ThreadPool* pool) const {
                 " channels, the model expects " + std::to_string(c.text_dim));
   if (features.rows() < 1) throw Error("encode_text: no tokens");
   const int64_t n = features.rows();
+  std::vector<uint8_t> keep(static_cast<size_t>(n), 1);
+  for (int p : hidden_tokens)
+    if (p >= 0 && p < n) keep[static_cast<size_t>(p)] = 0;
+  const bool masked = std::find(keep.begin(), keep.end(), uint8_t{1}) != keep.end() &&
+                      std::find(keep.begin(), keep.end(), uint8_t{0}) != keep.end();
   const int64_t D = c.text_latent_dim;
   const int heads = c.text_heads;
   const int dh = static_cast<int>(D / heads);
@@ -381,6 +387,19 @@ Mat Model::encode_text(const Mat& features, ThreadPool* pool) const {
         float* p = probs.data() + h * n * n;
         ops::head_probs(qkv.data() + h * dh, 3 * D, qkv.data() + D + h * dh, 3 * D,
                         static_cast<int>(n), static_cast<int>(n), dh, scale, p);
+        if (masked) {
+          // A masked key is a -inf logit: its probability is 0 and the row renormalises.
+          for (int64_t i = 0; i < n; ++i) {
+            float* row = p + i * n;
+            double sum = 0.0;
+            for (int64_t j = 0; j < n; ++j) {
+              if (!keep[static_cast<size_t>(j)]) row[j] = 0.0f;
+              sum += row[j];
+            }
+            const float inv = static_cast<float>(1.0 / sum);
+            for (int64_t j = 0; j < n; ++j) row[j] *= inv;
+          }
+        }
         ops::head_apply(p, qkv.data() + 2 * D + h * dh, 3 * D, static_cast<int>(n),
                         static_cast<int>(n), dh, att.data() + h * dh, D, false);
       }

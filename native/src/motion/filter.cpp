@@ -64,21 +64,54 @@ Mat smooth_over_time(const Mat& x, double sigma, double truncate) {
   return out;
 }
 
-void place_on_floor(Mat& joints) {
+namespace {
+void check_joint_columns(const Mat& joints) {
   if (joints.cols() % 3 != 0)
     throw Error("place_on_floor: joints need 3 columns per joint, got " +
                 std::to_string(joints.cols()));
-  if (joints.size() == 0) return;
+}
+}  // namespace
+
+float floor_height(const Mat& joints, const std::vector<uint8_t>& frames) {
+  check_joint_columns(joints);
+  if (!frames.empty() && frames.size() != static_cast<size_t>(joints.rows()))
+    throw Error("floor_height: " + std::to_string(frames.size()) + " frame flags for " +
+                std::to_string(joints.rows()) + " frames");
   float lo = std::numeric_limits<float>::infinity();
-  for (Eigen::Index t = 0; t < joints.rows(); ++t)
-    for (Eigen::Index c = 1; c < joints.cols(); c += 3) lo = std::min(lo, joints(t, c));
-  if (!std::isfinite(lo)) throw Error("place_on_floor: joints contain non-finite values");
+  for (Eigen::Index t = 0; t < joints.rows(); ++t) {
+    if (!frames.empty() && frames[static_cast<size_t>(t)] == 0) continue;
+    for (Eigen::Index c = 1; c < joints.cols(); c += 3) {
+      if (!std::isfinite(joints(t, c)))
+        throw Error("place_on_floor: joints contain non-finite values");
+      lo = std::min(lo, joints(t, c));
+    }
+  }
+  return lo;
+}
+
+void place_on_floor(Mat& joints) {
+  const float lo = floor_height(joints);
+  if (joints.size() == 0 || !std::isfinite(lo)) return;
   for (Eigen::Index t = 0; t < joints.rows(); ++t)
     for (Eigen::Index c = 1; c < joints.cols(); c += 3) joints(t, c) -= lo;
 }
 
 void postprocess_joints(Mat& joints, bool smooth, double sigma) {
   place_on_floor(joints);
+  if (smooth && joints.rows() > 1) joints = smooth_over_time(joints, sigma);
+}
+
+void postprocess_joints_on(Mat& joints, const std::vector<float>& floor_y, bool smooth,
+                           double sigma) {
+  check_joint_columns(joints);
+  if (floor_y.size() != static_cast<size_t>(joints.rows()))
+    throw Error("place_on_floor: " + std::to_string(floor_y.size()) + " floor heights for " +
+                std::to_string(joints.rows()) + " frames");
+  for (Eigen::Index t = 0; t < joints.rows(); ++t) {
+    const float y = floor_y[static_cast<size_t>(t)];
+    if (!std::isfinite(y)) throw Error("place_on_floor: a floor height is not finite");
+    for (Eigen::Index c = 1; c < joints.cols(); c += 3) joints(t, c) -= y;
+  }
   if (smooth && joints.rows() > 1) joints = smooth_over_time(joints, sigma);
 }
 

@@ -304,7 +304,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   for (int r = 0; r < rows; ++r) {
     const std::vector<int> hidden = edits ? edits->hidden_tokens(r) : std::vector<int>{};
     cond[static_cast<size_t>(r)] =
-        model.encode_text(impl_->encode(encodings[static_cast<size_t>(r)], &pool, hidden), &pool);
+        model.encode_text(impl_->encode(encodings[static_cast<size_t>(r)], &pool, hidden), &pool, hidden);
   }
 
   // x_T: standard normal, drawn row by row, frame by frame (the same layout the reference uses).
@@ -390,6 +390,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   if (edits) edits->apply_anchors(x.data(), frames, feats);
   const auto& mean = model.mean();
   const auto& stdv = model.stddev();
+  std::vector<Mat> joints(static_cast<size_t>(rows));
   for (int r = 0; r < rows; ++r) {
     auto& row = result.rows[static_cast<size_t>(r)];
     row.normalized =
@@ -399,10 +400,32 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
       row.features.col(f) =
           row.features.col(f).array() * stdv[static_cast<size_t>(f)] + mean[static_cast<size_t>(f)];
     }
-    Mat joints = motion::recover_from_ric(row.features);
-    motion::postprocess_joints(joints, req.smooth);
-    row.joints = joints;
+    joints[static_cast<size_t>(r)] = motion::recover_from_ric(row.features);
   }
+  // An anchored row stands on its anchor's floor where it keeps the anchor's take (those frames
+  // then come out joint for joint as the anchor's) and on its own floor where it regenerates.
+  std::vector<float> floors(static_cast<size_t>(rows));
+  for (int r = 0; r < rows; ++r)
+    floors[static_cast<size_t>(r)] = motion::floor_height(joints[static_cast<size_t>(r)]);
+  for (int r = 0; r < rows; ++r) {
+    Mat& j = joints[static_cast<size_t>(r)];
+    const int root = edits ? edits->anchor_root(r) : -1;
+    if (root < 0) {
+      motion::postprocess_joints(j, req.smooth);
+      continue;
+    }
+    const std::vector<float> kept = edits->anchored_share(r, frames);
+    std::vector<uint8_t> regenerated(kept.size());
+    for (size_t f = 0; f < kept.size(); ++f) regenerated[f] = kept[f] < 1.0f;
+    const float anchor_floor = floors[static_cast<size_t>(root)];
+    float own_floor = motion::floor_height(j, regenerated);
+    if (!std::isfinite(own_floor)) own_floor = anchor_floor;  // it regenerates no frame
+    std::vector<float> floor_y(kept.size());
+    for (size_t f = 0; f < kept.size(); ++f)
+      floor_y[f] = kept[f] * anchor_floor + (1.0f - kept[f]) * own_floor;
+    motion::postprocess_joints_on(j, floor_y, req.smooth);
+  }
+  for (int r = 0; r < rows; ++r) result.rows[static_cast<size_t>(r)].joints = joints[static_cast<size_t>(r)];
   if (req.capture_attention) result.attention = capture.records();
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return result;
