@@ -124,8 +124,14 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_EQ(p.edits[4].steps.begin, 5);
   EXPECT_EQ(p.edits[4].steps.end, 6);
   EXPECT_EQ(p.edits[6].word.index, 2);
-  EXPECT_FLOAT_EQ(p.edits[6].inside, 4.0f);  // grounding's defaults: 4p + 8 inside the mask
-  EXPECT_FLOAT_EQ(p.edits[6].outside, 0.0f);
+  EXPECT_FLOAT_EQ(p.edits[6].inside, 6.0f);  // grounding's defaults: 6p inside the mask, 0 out,
+  EXPECT_FLOAT_EQ(p.edits[6].outside, 0.0f);  // the word isolated
+  EXPECT_FLOAT_EQ(p.edits[6].weight, 0.1f);  // as given
+  EXPECT_TRUE(p.edits[6].isolate);
+  EXPECT_FLOAT_EQ(EditPlan::from_json(R"([{"type": "ground", "word": 1, "frames": [0, 4]}])")
+                      .edits[0]
+                      .weight,
+                  0.0f);
   const std::string once = p.to_json();
   EXPECT_EQ(EditPlan::from_json(once).to_json(), once);
 
@@ -417,13 +423,13 @@ TEST(EditBind, IsolatingEraseHidesItsWordFromTheTextEncoderOfItsRowsOnly) {
       "window": [0.5, 1.0], "isolate": false}])"),
                           {a, b}, run_info(2, 40));
   EXPECT_TRUE(plain->hidden_tokens(0).empty());
-  // An emphasis or a grounding hides its word only when asked to.
+  // An emphasis hides its word only when asked to; a grounding does by default.
   auto emph =
       edit::bind(EditPlan::from_json(R"([{"type": "emphasize", "word": "walks", "weight": 1}])"),
                  {a, b}, run_info(2, 40));
   EXPECT_TRUE(emph->hidden_tokens(0).empty());
   auto ground = edit::bind(EditPlan::from_json(R"([{"type": "ground", "word": "forward",
-      "frames": [10, 20], "isolate": true}])"),
+      "frames": [10, 20]}])"),
                            {a, b}, run_info(2, 40));
   const auto fwd = a.words[3];
   std::vector<int> both;

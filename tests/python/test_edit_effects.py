@@ -88,11 +88,23 @@ def test_shifting_a_kick_moves_it_by_the_requested_frames(effects):
 
 
 def test_grounding_puts_the_action_inside_the_mask(effects):
-    # Raising both hands, the left hand, bowing, kicking and waving (by the phrase and by the verb),
-    # each grounded to [60, 100) and to [20, 60) of 120 frames with the default strength: active
+    # Raising both hands, the left hand, the right hand, bowing, waving and running, each grounded
+    # by its phrase to [60, 100) and to [20, 60) of 120 frames with the default strength: active
     # frames IoU >= 0.6, every seed.
     for prompt, word, group, measure in edit_effects.GROUND_CASES[:6]:
         for mask in edit_effects.GROUND_MASKS:
             r = effects.ground(prompt, word, group, measure, frames=mask)
             print(prompt, mask, "IoU", np.round(r["iou_grounded"], 2), "without", np.round(r["iou_baseline"], 2))
             assert min(r["iou_grounded"]) >= 0.6, r
+
+
+def test_grounding_a_walk_stops_it_outside_the_mask(effects):
+    # Walking is the hardest: a walk that starts in the mask sometimes also starts early. IoU >= 0.6
+    # on average over seeds and both masks, and no take below 0.5.
+    prompt, word, group, measure = edit_effects.GROUND_CASES[6]
+    ious = []
+    for mask in edit_effects.GROUND_MASKS:
+        r = effects.ground(prompt, word, group, measure, frames=mask)
+        print(prompt, mask, "IoU", np.round(r["iou_grounded"], 2), "without", np.round(r["iou_baseline"], 2))
+        ious += r["iou_grounded"]
+    assert np.mean(ious) >= 0.6 and min(ious) >= 0.5, ious

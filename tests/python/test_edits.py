@@ -229,7 +229,7 @@ def test_edit_plan_normalises_and_round_trips(native):
     assert erase["isolate"] is True and erase["scale"] == pytest.approx(0.1) and erase["weight"] == pytest.approx(-0.05)
     assert native.edit_plan([{"type": "erase", "word": "x", "isolate": False}])["edits"][0]["isolate"] is False
     ground = native.edit_plan([{"type": "ground", "word": "x", "frames": [1, 2]}])["edits"][0]
-    assert (ground["inside"], ground["outside"], ground["weight"]) == (4.0, 0.0, 2.0)
+    assert (ground["inside"], ground["outside"], ground["weight"], ground["isolate"]) == (6.0, 0.0, 0.0, True)
     off = native.edit_plan({"mode": "official", "edits": [{"type": "example_based"}]})
     assert off["edits"][0] == {
         "type": "variations",

@@ -76,14 +76,20 @@ SHIFT_CASES = [
 ]
 VARIATION_CASES = ["a person raises both hands", "a person bows", "a person waves the right hand"]
 OTHER_PROMPTS = ["a person walks forward", "a person bows", "a person raises both hands", "a person runs forward"]
+# Grounding, like erasing, names the action's whole phrase: the word is hidden from the rest of the
+# prompt, so "both hands" left behind would still raise the hands outside the mask. The last two
+# cases show that (the verb alone), and the kick is the out-of-distribution check.
 GROUND_CASES = [
-    ("a person raises both hands", "raises", ARMS, "posture"),
-    ("a person raises the left hand", "raises", LEFT_ARM, "posture"),
+    ("a person raises both hands", "raises both hands", ARMS, "posture"),
+    ("a person raises the left hand", "raises the left hand", LEFT_ARM, "posture"),
+    ("a person raises the right hand", "raises the right hand", RIGHT_ARM, "posture"),
     ("a person bows", "bows", ALL, "posture"),
-    ("a person kicks", "kicks", LEGS, "speed"),
     ("a person waves the right hand", "waves the right hand", RIGHT_ARM, "posture"),
-    ("a person waves the right hand", "waves", RIGHT_ARM, "posture"),
+    ("a person runs forward", "runs forward", LEGS, "speed"),
     ("a person walks forward", "walks forward", LEGS, "speed"),
+    ("a person kicks", "kicks", LEGS, "speed"),
+    ("a person raises both hands", "raises", ARMS, "posture"),
+    ("a person waves the right hand", "waves", RIGHT_ARM, "posture"),
 ]
 GROUND_MASKS = [(60, 100), (20, 60)]
 
@@ -314,7 +320,12 @@ PICTURES = [
         [{"type": "erase", "word": "waves the right hand", "window": [0.5, 1.0]}],
         0,
     ),
-    ("ground", "a person raises both hands", [{"type": "ground", "word": "raises", "frames": [60, 100]}], 0),
+    (
+        "ground",
+        "a person raises both hands",
+        [{"type": "ground", "word": "raises both hands", "frames": [60, 100]}],
+        0,
+    ),
 ]
 
 

@@ -71,12 +71,15 @@ Edit Edit::make(EditKind kind, EditMode mode) {
       e.official.steps_end = 5;
       break;
     case EditKind::Ground:
-      // p -> 4p + 8 inside the mask: a factor of 1 (the word read only inside) barely moves the
-      // action on the default model, because a bidirectional text encoder spreads the verb over
-      // every token; boosting it inside pulls the action there. At the model's guidance of 1.25
-      // it takes this much (2p + 2 sufficed at 2.5; docs/editing.md, measured).
-      e.inside = 4.0f;
-      e.weight = 2.0f;
+      // p -> 6p inside the mask, 0 outside, with the word hidden from the prompt's other tokens
+      // in the text encoders. Without the isolation a bidirectional encoder spreads the action
+      // over every token, so the rest of the prompt keeps it going outside the mask (a walk never
+      // stopped); with it, the word alone carries the action and must be boosted to hold it in
+      // the mask. An additive weight over-drives locomotion (gliding at 4 m/s). Measured on the
+      // default model at its guidance of 1.25: docs/editing.md.
+      e.inside = 6.0f;
+      e.weight = 0.0f;
+      e.isolate = true;
       break;
   }
   if (mode == EditMode::Official) {
