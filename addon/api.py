@@ -153,6 +153,7 @@ def word_controls(settings, take):
                 erase_range=(w.erase_start - take.frame_start, w.erase_end - take.frame_start + 1),
                 replace=w.replace, ground=w.ground,
                 ground_range=(w.ground_start - take.frame_start, w.ground_end - take.frame_start + 1),
+                phrase=w.phrase,
             )
         )  # fmt: skip
     return out

@@ -13,12 +13,30 @@ are clip frames [begin, end).
 
 import json
 
+# Words that end an action's phrase: "raises both hands and then walks" holds two actions.
+PHRASE_BREAKS = frozenset({"and", "then", "while", "before", "after", "but", "or", "as", "until", "when", ",", ".",
+                           ";", ":", "!", "?"})  # fmt: skip
+
+
+def phrase_span(words, index):
+    """[index, end): the word and the words after it up to the next phrase break or the end.
+
+    Erasing and grounding hide their words from the rest of the prompt (docs/editing.md); on the
+    default model "both hands" alone still means raising them, so erasing or grounding only
+    "raises" would leave the hands up. The panel therefore acts on the verb's whole phrase."""
+    end = index + 1
+    while end < len(words) and words[end]["text"].lower() not in PHRASE_BREAKS:
+        end += 1
+    return index, end
+
 
 class WordControl:
-    """One word's controls, as plain data (the panel's WordControl property group mirrors it)."""
+    """One word's controls, as plain data (the panel's WordControl property group mirrors it).
+    phrase: erase and ground act on the word's whole phrase (phrase_span), not the word alone."""
 
     def __init__(self, index, text, emphasis=0.0, erase=False, erase_range=(0, -1), replace="", ground=False,
-                 ground_range=(0, -1)):  # fmt: skip
+                 ground_range=(0, -1), phrase=True):  # fmt: skip
+        self.phrase = bool(phrase)
         self.index = int(index)
         self.text = text
         self.emphasis = float(emphasis)
@@ -92,7 +110,21 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
     def ref(c):  # the word's index in the edited row's own word list
         return _index_at(new_words, starts[c.index]) if replaced else c.index
 
+    def span(c):  # the word indices an erase or a grounding of c acts on, in the prompt's words
+        return range(*phrase_span(words, c.index)) if c.phrase else range(c.index, c.index + 1)
+
     edits = []
+    seen = set()  # (kind, word, frames): a word in two ticked phrases with one range is edited once
+
+    def per_word(kind, c, frames, **once):  # `once`: knobs only the first edit of a range carries
+        for i in span(c):
+            if (kind, i, tuple(frames)) in seen:
+                continue
+            extra = {} if (kind, tuple(frames)) in seen else once
+            seen.update({(kind, i, tuple(frames)), (kind, tuple(frames))})
+            word = _index_at(new_words, starts[i]) if replaced else i
+            edits.append({"type": kind, "word": word, "frames": frames, "rows": [edited], **extra})
+
     for c in replaced:
         edits.append({"type": "replace", "reference": 0, "rows": [edited], "word": c.replace})
     if shift_frames:
@@ -107,14 +139,10 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
             scale = max(0.0, 1.0 + 2.0 * c.emphasis)
             edits.append({"type": "emphasize", "word": ref(c), "scale": scale, "rows": [edited]})
         if c.ground:
-            edits.append(
-                {"type": "ground", "word": ref(c), "frames": _window(c.ground_range, frames), "rows": [edited]}
-            )
+            per_word("ground", c, _window(c.ground_range, frames))
         if c.erase:
-            erase = {"type": "erase", "word": ref(c), "frames": _window(c.erase_range, frames), "rows": [edited]}
-            if anchored:
-                erase["anchor"] = 0
-            edits.append(erase)
+            # One anchor per erased range: the other words erased there share its window.
+            per_word("erase", c, _window(c.erase_range, frames), **({"anchor": 0} if anchored else {}))
     return prompts, {"mode": "clean", "edits": edits}, edited
 
 

@@ -33,6 +33,12 @@ class MOTIONCLR_PG_word(bpy.types.PropertyGroup):
     ground: bpy.props.BoolProperty(name="Ground", description="Let this word act only in the frame range")
     ground_start: bpy.props.IntProperty(name="From", default=1)
     ground_end: bpy.props.IntProperty(name="To", default=250)
+    phrase: bpy.props.BoolProperty(
+        name="Whole phrase",
+        description="Erase and ground this word together with the words after it, up to the next 'and', 'then' or "
+        "punctuation: on the default model 'both hands' alone still means raising them",
+        default=True,
+    )
     show: bpy.props.BoolProperty(name="Show controls", default=False)
 
 

@@ -5,6 +5,7 @@ import json
 import bpy
 
 from . import paths, takes
+from .edit_plan import phrase_span
 
 
 class MOTIONCLR_UL_takes(bpy.types.UIList):
@@ -141,6 +142,10 @@ class MOTIONCLR_PT_words(_Panel, bpy.types.Panel):
             box = layout.box()
             box.label(text=f"“{w.text}”")
             box.prop(w, "emphasis")
+            if w.erase or w.ground:
+                first, end = phrase_span([{"text": x.text} for x in s.words], i)
+                phrase = " ".join(x.text for x in list(s.words)[first:end])
+                box.prop(w, "phrase", text=f"Whole phrase: “{phrase}”" if w.phrase else "Whole phrase")
             for flag, start, end, target in (("erase", "erase_start", "erase_end", "ERASE"),
                                              ("ground", "ground_start", "ground_end", "GROUND")):  # fmt: skip
                 box.prop(w, flag)

@@ -52,12 +52,10 @@ class EditsTest(AddonTestCase):
         self.assertEqual((erase["anchor"], erase["rows"], erase["frames"]), (0, [1], [30, 60]))
         takes = submodule("takes")
         before, after = takes.load_joints(s.takes[0]), takes.load_joints(edited)
-        # Outside the window and its 6-frame feather (plus the display smoothing's reach) the
-        # take is the original one, up to the whole take's floor height (the engine puts each
-        # take's lowest point on the floor); inside, the motion changed.
-        d = after[:20] - before[:20]
-        np.testing.assert_allclose(d[..., [0, 2]], 0.0, atol=1e-5)
-        self.assertLess(float(np.ptp(d[..., 1])), 1e-5)
+        # Before the window and its 6-frame feather (plus the display smoothing's reach) the take
+        # is the original one, its height included (the edited take stands on the original's
+        # floor there); inside, the motion changed.
+        np.testing.assert_allclose(after[:20], before[:20], atol=1e-5)
         self.assertGreater(float(np.abs(after[30:] - before[30:]).max()), 1e-3)
 
     def test_erase_replace_and_ground_make_one_plan(self):
@@ -74,6 +72,27 @@ class EditsTest(AddonTestCase):
         self.assertEqual(kinds["erase"]["frames"], [30, 60])
         self.assertEqual(kinds["ground"]["frames"], [0, 20])
         self.assertEqual(kinds["replace"]["rows"], [1])
+
+    def test_erase_and_ground_act_on_the_words_phrase(self):
+        # "walks" grounds "walks forward" (up to "and"); with Whole phrase off only "walks".
+        g = self.word("walks")
+        g.ground, g.ground_start, g.ground_end = True, 11, 40
+        f = self.word("forward")  # also ticked, same range: its word is grounded once
+        f.ground, f.ground_start, f.ground_end = True, 11, 40
+        self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+        plan = json.loads(self.settings.takes[1].edit_plan)["edits"]
+        self.assertEqual(
+            [(e["type"], e["word"], e["frames"]) for e in plan], [("ground", 2, [10, 40]), ("ground", 3, [10, 40])]
+        )
+        g.phrase = f.ground = False
+        self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+        plan = json.loads(self.settings.takes[2].edit_plan)["edits"]
+        self.assertEqual([(e["type"], e["word"]) for e in plan], [("ground", 2)])
+        # An erased phrase in part of the take: one anchor for its range.
+        g.ground, g.phrase, g.erase, g.erase_start, g.erase_end = False, True, True, 31, 60
+        self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+        plan = json.loads(self.settings.takes[3].edit_plan)["edits"]
+        self.assertEqual([(e["word"], e.get("anchor")) for e in plan], [(2, 0), (3, None)])
 
     def test_unknown_edit_input_changes_nothing(self):
         before = self.action_names()

@@ -124,14 +124,13 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_EQ(p.edits[4].steps.begin, 5);
   EXPECT_EQ(p.edits[4].steps.end, 6);
   EXPECT_EQ(p.edits[6].word.index, 2);
-  EXPECT_FLOAT_EQ(p.edits[6].inside, 6.0f);  // grounding's defaults: 6p inside the mask, 0 out,
+  EXPECT_FLOAT_EQ(p.edits[6].inside, 6.0f);   // grounding's defaults: 6p inside the mask, 0 out,
   EXPECT_FLOAT_EQ(p.edits[6].outside, 0.0f);  // the word isolated
-  EXPECT_FLOAT_EQ(p.edits[6].weight, 0.1f);  // as given
+  EXPECT_FLOAT_EQ(p.edits[6].weight, 0.1f);   // as given
   EXPECT_TRUE(p.edits[6].isolate);
-  EXPECT_FLOAT_EQ(EditPlan::from_json(R"([{"type": "ground", "word": 1, "frames": [0, 4]}])")
-                      .edits[0]
-                      .weight,
-                  0.0f);
+  EXPECT_FLOAT_EQ(
+      EditPlan::from_json(R"([{"type": "ground", "word": 1, "frames": [0, 4]}])").edits[0].weight,
+      0.0f);
   const std::string once = p.to_json();
   EXPECT_EQ(EditPlan::from_json(once).to_json(), once);
 

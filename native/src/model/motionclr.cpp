@@ -356,7 +356,7 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
 // Text head
 
 Mat Model::encode_text(const Mat& features, ThreadPool* pool,
-                        const std::vector<int>& hidden_tokens) const {
+                       const std::vector<int>& hidden_tokens) const {
   ScopedFlushDenormals flush;
   const ModelConfig& c = config_;
   if (features.cols() != c.text_dim)

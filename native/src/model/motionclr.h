@@ -74,9 +74,9 @@ class Model {
   size_t weight_bytes() const;
 
   // Text head: frozen-encoder token features [N, text_dim] -> condition tokens [N, text_latent_dim]
-  // (embed_text, post-norm transformer encoder, text_ln). `hidden_tokens`: token positions no token may
-  // attend to inside the encoder (the isolating erase: the word's meaning must not leak into the
-  // other tokens); their own rows are still computed, from the other tokens.
+  // (embed_text, post-norm transformer encoder, text_ln). `hidden_tokens`: token positions that
+  // no token may attend to inside the encoder (the isolating erase and grounding: the word's
+  // meaning must not leak into the other tokens); their own rows are still computed.
   Mat encode_text(const Mat& token_features, ThreadPool* pool = nullptr,
                   const std::vector<int>& hidden_tokens = {}) const;
 

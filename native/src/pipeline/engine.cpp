@@ -303,8 +303,8 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   }
   for (int r = 0; r < rows; ++r) {
     const std::vector<int> hidden = edits ? edits->hidden_tokens(r) : std::vector<int>{};
-    cond[static_cast<size_t>(r)] =
-        model.encode_text(impl_->encode(encodings[static_cast<size_t>(r)], &pool, hidden), &pool, hidden);
+    cond[static_cast<size_t>(r)] = model.encode_text(
+        impl_->encode(encodings[static_cast<size_t>(r)], &pool, hidden), &pool, hidden);
   }
 
   // x_T: standard normal, drawn row by row, frame by frame (the same layout the reference uses).
@@ -425,7 +425,8 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
       floor_y[f] = kept[f] * anchor_floor + (1.0f - kept[f]) * own_floor;
     motion::postprocess_joints_on(j, floor_y, req.smooth);
   }
-  for (int r = 0; r < rows; ++r) result.rows[static_cast<size_t>(r)].joints = joints[static_cast<size_t>(r)];
+  for (int r = 0; r < rows; ++r)
+    result.rows[static_cast<size_t>(r)].joints = joints[static_cast<size_t>(r)];
   if (req.capture_attention) result.attention = capture.records();
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return result;
