@@ -33,14 +33,14 @@ def effects(motionclr_module):
 def test_replacement_changes_the_action_to_the_new_words(effects):
     # The edited motion must sit closer to the new prompt than to the reference prompt in the
     # evaluator's joint text-motion space, for every seed.
-    for reference, edited, word, group, measure in edit_effects.REPLACE_CASES[:2]:
+    for reference, edited, word, group, measure in edit_effects.REPLACE_CASES:
         r = effects.replace(reference, edited, word, group, measure)
         print(edited, "margins", np.round(r["distance_margin"], 3), "active IoU", np.round(r["active_iou"], 2))
         assert all(r["retrieves_new_words"]), r
         assert min(r["distance_margin"]) > 0.05, r
-        if edited == "a person runs forward":
-            # In place: the running legs are active where the walking legs were (paper: IoU >= 0.6).
-            assert np.mean(r["active_iou"]) >= 0.6, r
+        # In place: the new action is active where the old one was (paper: IoU >= 0.6), on average
+        # over the seeds.
+        assert np.mean(r["active_iou"]) >= 0.6, r
 
 
 def test_emphasis_energy_rises_with_the_scale_for_several_actions(effects):
@@ -78,13 +78,15 @@ def test_variations_differ_from_each_other_yet_stay_close_to_their_example(effec
         assert min(r["share_closer_to_example_than_other_prompts"]) >= 0.75, r
 
 
-def test_shifting_a_kick_moves_it_by_the_requested_frames(effects):
+def test_shifting_moves_the_action_by_the_requested_frames(effects):
     # Shift by a quarter of the 120-frame clip over the whole schedule (steps [0, 10)), with the
-    # reference's noise moved along (the clean default). Only the kick does this reliably on the
-    # current model; the other shift cases are reported in docs/editing.md.
-    r = effects.shift("a person kicks", edit_effects.LEGS, "speed", ratio=0.25, steps=(0, 10))
-    print("a person kicks", "lags", r["lags"], "wanted", r["wanted_lag"])
-    assert max(r["errors_of_length"]) <= 0.10, r  # within 10 % of the length, every seed
+    # reference's noise moved along (the clean default): a raised right hand (a held pose, read
+    # from its distance from a standing take) and a kick. The other shift cases are reported in
+    # docs/editing.md.
+    for prompt, group, measure in (edit_effects.SHIFT_CASES[1], edit_effects.SHIFT_CASES[3]):
+        r = effects.shift(prompt, group, measure, ratio=0.25, steps=(0, 10))
+        print(prompt, "lags", r["lags"], "wanted", r["wanted_lag"])
+        assert max(r["errors_of_length"]) <= 0.10, r  # within 10 % of the length, every seed
 
 
 def test_grounding_puts_the_action_inside_the_mask(effects):

@@ -53,6 +53,17 @@ def test_posture_marks_the_frames_a_pose_is_held_whatever_the_heading():
     assert edit_effects.iou(moving, truth) < 0.4
 
 
+def test_posture_from_a_standing_take_marks_a_pose_held_for_most_of_the_take():
+    joints = _standing()
+    joints[10:110, 21, 1] = 0.6  # the hand is up for 100 of 120 frames: the median is "up"
+    truth = np.zeros(120, bool)
+    truth[10:110] = True
+    from_median = edit_effects.active(edit_effects.curve(joints, edit_effects.RIGHT_ARM, "posture"))
+    assert edit_effects.iou(from_median, truth) < 0.2  # the standing frames read as active
+    from_rest = edit_effects.curve(joints, edit_effects.RIGHT_ARM, "posture", neutral=_standing())
+    assert edit_effects.iou(edit_effects.active(from_rest), truth) > 0.9
+
+
 def test_pose_amount_is_zero_for_the_neutral_pose_and_grows_with_the_pose():
     neutral = _standing()
     raised = _standing()

@@ -122,20 +122,25 @@ def _body_frame(joints: np.ndarray) -> np.ndarray:
     return out
 
 
-def posture(joints: np.ndarray, group=ALL) -> np.ndarray:
-    """Per-frame distance (m, summed over the group) of the group's joints from their median pose
-    in the body frame, smoothed. For actions that are a held pose (raising hands, bowing) speed only
-    marks the moments of getting in and out of it; this marks the frames the pose is held."""
+def posture(joints: np.ndarray, group=ALL, neutral: np.ndarray | None = None) -> np.ndarray:
+    """Per-frame distance (m, summed over the group) of the group's joints from a rest pose in the
+    body frame, smoothed. For actions that are a held pose (raising hands, bowing) speed only marks
+    the moments of getting in and out of it; this marks the frames the pose is held.
+
+    The rest pose is the neutral take's mean pose ("a person stands still", same seed) when one is
+    given, else the take's own median pose. The median needs no other take, but a pose held for
+    most of the take becomes the median itself, and the frames of standing then read as active."""
     body = _body_frame(joints)[:, list(group)]
-    return _smooth(np.linalg.norm(body - np.median(body, axis=0), axis=-1).sum(-1))
+    rest = _body_frame(neutral)[:, list(group)].mean(0) if neutral is not None else np.median(body, axis=0)
+    return _smooth(np.linalg.norm(body - rest, axis=-1).sum(-1))
 
 
-def curve(joints: np.ndarray, group=ALL, measure: str = "speed") -> np.ndarray:
+def curve(joints: np.ndarray, group=ALL, measure: str = "speed", neutral: np.ndarray | None = None) -> np.ndarray:
     """The per-frame activity an action's active frames are read from (see the cases above)."""
     if measure == "speed":
         return activity(joints, group)
     if measure == "posture":
-        return posture(joints, group)
+        return posture(joints, group, neutral)
     raise ValueError(f"unknown measure {measure!r}: speed or posture")
 
 
@@ -173,6 +178,16 @@ class EditEffects:
         self.engine, self.evaluator = engine, evaluator
         self.seeds, self.frames, self.threads = tuple(seeds), frames, threads
         self.settings = {} if guidance is None else {"guidance": float(guidance)}  # None: the engine's default
+        self._neutral = {}
+
+    def neutral(self, seed: int) -> np.ndarray:
+        """The standing take of this seed: the rest pose that held poses are measured from."""
+        if seed not in self._neutral:
+            self._neutral[seed] = self.gen(NEUTRAL_PROMPT, seed)["joints"][0]
+        return self._neutral[seed]
+
+    def curve(self, joints, group, measure, seed: int) -> np.ndarray:
+        return curve(joints, group, measure, self.neutral(seed) if measure == "posture" else None)
 
     def gen(self, prompts, seed: int, edits=None, **kw) -> dict:
         return self.engine.generate(prompts, frames=self.frames, seed=seed, threads=self.threads, edits=edits,
@@ -210,7 +225,7 @@ class EditEffects:
                 base = self.gen(prompt, seed)["joints"][0]
                 erased = self.gen(prompt, seed, [edit])["joints"][0]
             if measure == "posture":
-                neutral = self.gen(NEUTRAL_PROMPT, seed)["joints"][0]
+                neutral = self.neutral(seed)
                 left = pose_amount(erased, neutral, group, slice(a, b)) / pose_amount(base, neutral, group, slice(a, b))
             else:
                 left = energy(erased, group, slice(a, b)) / energy(base, group, slice(a, b))
@@ -226,7 +241,9 @@ class EditEffects:
         for seed in self.seeds:
             out = self.gen([reference, edited], seed, [{"type": "replace", "reference": 0, "row": 1, "word": word}])
             j = out["joints"]
-            ious.append(iou(active(curve(j[0], group, measure)), active(curve(j[1], group, measure))))
+            ious.append(
+                iou(active(self.curve(j[0], group, measure, seed)), active(self.curve(j[1], group, measure, seed)))
+            )
             if text is not None:
                 m = self.evaluator.embed_motions([out["features"][1]])[0]
                 d_ref, d_new = np.linalg.norm(text[0] - m), np.linalg.norm(text[1] - m)
@@ -243,7 +260,8 @@ class EditEffects:
             j = out["joints"]
             # Frames from POP_FRAMES on: a take's first frames settle into the motion whatever the
             # content does, and that transient stays at frame 0 and would dominate the correlation.
-            a0, a1 = curve(j[0], group, measure)[POP_FRAMES:], curve(j[1], group, measure)[POP_FRAMES:]
+            a0 = self.curve(j[0], group, measure, seed)[POP_FRAMES:]
+            a1 = self.curve(j[1], group, measure, seed)[POP_FRAMES:]
             lags.append(circular_lag(a0, a1))
             wanted = int(round(ratio * self.frames))
         return {"prompt": prompt, "measure": measure, "ratio": ratio, "steps": list(steps), "wanted_lag": wanted,
@@ -274,8 +292,8 @@ class EditEffects:
         for seed in self.seeds:
             base = self.gen(prompt, seed)["joints"][0]
             g = self.gen(prompt, seed, [edit])["joints"][0]
-            base_iou.append(iou(active(curve(base, group, measure)), mask))
-            ground_iou.append(iou(active(curve(g, group, measure)), mask))
+            base_iou.append(iou(active(self.curve(base, group, measure, seed)), mask))
+            ground_iou.append(iou(active(self.curve(g, group, measure, seed)), mask))
         return {"prompt": prompt, "word": word, "measure": measure, "mask": list(frames), "knobs": knobs,
                 "iou_baseline": base_iou, "iou_grounded": ground_iou}  # fmt: skip
 
