@@ -407,6 +407,38 @@ TEST(EditReweight, FactorsAverageOverCoarseFrames) {
   EXPECT_EQ(m, (std::vector<float>{1, 1, 0.1f, 0.1f, 0.1f}));
 }
 
+TEST(EditBind, WholeTakeEmphasisSpreadsItsScaleIntoTheOtherTokens) {
+  const Tokens a = tokens_of("a person walks forward");
+  const auto walks = a.words[2];
+  auto bound = [&](const char* plan) {
+    return edit::bind(EditPlan::from_json(plan), {a}, run_info(1, 40));
+  };
+  auto whole = bound(R"([{"type": "emphasize", "word": "walks", "scale": 1.5}])");
+  ASSERT_EQ(whole->spreads().size(), 1u);
+  EXPECT_EQ(whole->spreads()[0].row, 0);
+  EXPECT_FLOAT_EQ(whole->spreads()[0].amount, 0.5f);
+  std::vector<int> want;
+  for (int t = walks.token_begin; t < walks.token_end; ++t) want.push_back(t);
+  EXPECT_EQ(whole->spreads()[0].positions, want);
+  // "auto" stays off where the text cannot follow: a window, steps or layers; and scale 1.
+  for (const char* plan :
+       {R"([{"type": "emphasize", "word": "walks", "scale": 2, "frames": [0, 9]}])",
+        R"([{"type": "emphasize", "word": "walks", "scale": 2, "steps": [0, 3]}])",
+        R"([{"type": "emphasize", "word": "walks", "scale": 2, "layers": [1, 4]}])",
+        R"([{"type": "emphasize", "word": "walks", "weight": 0.3}])",
+        R"([{"type": "emphasize", "word": "walks", "scale": 2, "spread": false}])",
+        R"([{"type": "erase", "word": "walks"}])"})
+    EXPECT_TRUE(bound(plan)->spreads().empty()) << plan;
+  EXPECT_THROW(bound(R"([{"type": "emphasize", "word": "walks", "scale": 2, "window": [0, 0.5],
+      "spread": true}])"),
+               Error);
+  EXPECT_THROW(EditPlan::from_json(R"([{"type": "emphasize", "word": 1, "spread": 1}])"), Error);
+  EXPECT_NE(EditPlan::from_json(R"([{"type": "emphasize", "word": 1}])")
+                .to_json()
+                .find(R"("spread":"auto")"),
+            std::string::npos);
+}
+
 TEST(EditBind, IsolatingEraseHidesItsWordFromTheTextEncoderOfItsRowsOnly) {
   const Tokens a = tokens_of("a person walks forward");
   const Tokens b = tokens_of("a person runs forward");

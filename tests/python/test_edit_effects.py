@@ -44,13 +44,14 @@ def test_replacement_changes_the_action_to_the_new_words(effects):
 
 
 def test_emphasis_energy_rises_with_the_scale_for_several_actions(effects):
-    # Raising both hands, the right hand, and running: the action's energy rises strictly over
-    # scale 0 .. 2 (the add-on's emphasis -0.5 .. +0.5) for every seed.
-    for prompt, word, group in edit_effects.EMPHASIS_CASES[:3]:
+    # Raising both hands, the right hand, running and waving: the action's energy rises strictly
+    # over scale 0 .. 2 (the add-on's emphasis -0.5 .. +0.5, spread into the other tokens) for
+    # every seed.
+    for prompt, word, group in edit_effects.EMPHASIS_CASES[:4]:
         r = effects.emphasis(prompt, word, group, knob="scale")
         print(prompt, "energy x1e4 per emphasis", np.round(np.array(r["energy"]) * 1e4, 2))
         assert r["monotonic"] == 1.0, r
-        assert r["ratio_max_min"] > 1.1, r
+        assert r["ratio_max_min"] > 1.5, r
 
 
 def test_erasing_removes_the_action_inside_the_window_and_keeps_the_rest(effects):

@@ -289,6 +289,7 @@ class Hook:
         self.self_copy = []  # (dst, src, steps)
         self.cross_copy = []  # (dst, src, token map, steps)
         self.hidden = {}  # text encoder: {row: token positions the other tokens may not read}
+        self.spread = []  # (row, columns, amount): spread emphasis of the condition tokens
 
     def __call__(self, kind, layer, probs, rows):
         p = probs.clone()
@@ -321,6 +322,14 @@ def reference_run(model, prompts, frames, steps, x_init, hook):
         with torch.no_grad():
             feats, _ = enc.encode(prompts, hidden=hook.hidden)
             cond = m.encode_text(feats.double(), hidden=hook.hidden)  # both encoders isolate
+            base = cond.clone()
+            for row, cols, amount in hook.spread:
+                # The other tokens move along what the word adds to them: c + a * (c - c_without).
+                more = {0: sorted(set(hook.hidden.get(row, [])) | set(cols))}
+                f2, _ = enc.encode([prompts[row]], hidden=more)
+                without = m.encode_text(f2.double(), hidden=more)[0]
+                others = [t for t in range(cond.shape[1]) if t not in cols]
+                cond[row, others] += amount * (base[row, others] - without[others])
             sched = make_scheduler("dpmpp", steps)
             x = torch.from_numpy(x_init.astype(np.float64))
             for i, t in enumerate(sched.timesteps):
@@ -365,6 +374,44 @@ def test_emphasis_matches_the_reference(engine, small_model_file):
     print(f"emphasis vs reference: nmse {err:.3e}")
     assert err <= 1e-8
     assert nmse(gen(engine, [A, B], frames, x=x, steps=steps), ref) > 1e-6  # the edit did something
+
+
+def test_spread_emphasis_matches_the_reference(engine, small_model_file):
+    # A whole-take emphasis by scale also moves the other tokens along the word's share of them
+    # (spread "auto"); with "spread": false it is the column scale alone. Both match the reference.
+    _, model, _, _ = small_model_file
+    frames, steps, padded = 32, 4, 32
+    x = noise(2, frames, seed=9)
+    outs = {}
+    for spread in ("auto", False):
+        plan = [
+            {"type": "emphasize", "word": "walks", "scale": 1.7, "rows": [0], "spread": spread},
+            {"type": "emphasize", "word": "quickly runs", "scale": 0.4, "rows": [1], "spread": spread},
+        ]
+        out = gen(engine, [A, B], frames, plan, x=x, steps=steps)
+        hook = Hook(padded, 2)
+        for row, prompt, word, scale in ((0, A, "walks", 1.7), (1, B, "quickly runs", 0.4)):
+            cols = engine.word_positions(prompt, word)
+            hook.cross.append((row, cols, [scale] * padded, [0.0] * padded, lambda i: True))
+            if spread == "auto":
+                hook.spread.append((row, cols, scale - 1.0))
+        err = nmse(out, reference_run(model, [A, B], frames, steps, x, hook))
+        print(f"spread {spread}: nmse {err:.3e}")
+        assert err <= 1e-8, spread
+        outs[spread] = out
+    assert nmse(outs["auto"], outs[False]) > 1e-6  # the spread did something
+    # Spread acts on the whole take: asking for it with a window is an error, naming the knob.
+    with pytest.raises(Exception, match="spread acts on the whole take"):
+        gen(
+            engine,
+            [A, B],
+            frames,
+            [{"type": "emphasize", "word": "walks", "scale": 2, "frames": [0, 9], "spread": True}],
+        )
+    # Over a window, "auto" scales only the columns.
+    windowed = [{"type": "emphasize", "word": "walks", "scale": 2.0, "frames": [0, 16]}]
+    off = [{**windowed[0], "spread": False}]
+    assert np.array_equal(gen(engine, [A, B], frames, windowed, x=x), gen(engine, [A, B], frames, off, x=x))
 
 
 def test_isolating_erase_changes_only_the_text_of_its_row(engine, small_model_file):

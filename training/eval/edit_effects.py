@@ -44,9 +44,9 @@ EMPHASIS_CASES = [
     ("a person raises both hands", "raises", ARMS),
     ("a person raises the right hand", "raises", RIGHT_ARM),
     ("a person runs forward", "runs", LEGS),
+    ("a person waves the right hand", "waves", RIGHT_ARM),
     ("a person raises the left hand", "raises", LEFT_ARM),
     ("a person walks forward", "walks", LEGS),
-    ("a person waves the right hand", "waves", RIGHT_ARM),
 ]
 # Erasing names the whole phrase of the action: on this data "both hands" alone already means
 # raising or waving them, and "forward" alone means walking, so erasing only the verb leaves the
@@ -195,7 +195,8 @@ class EditEffects:
 
     # -- each edit --------------------------------------------------------------------------------
     def emphasis(self, prompt, word, group, weights=(-0.5, -0.25, 0.0, 0.25, 0.5), knob="weight") -> dict:
-        """knob "weight": p + w (the released additive form); "scale": p * (1 + 2w) on the same range."""
+        """knob "weight": p + w (the released additive form); "scale": p * (1 + 2w) on the same range,
+        with the engine's default spread into the other tokens (what the add-on's slider runs)."""
         table = []
         for seed in self.seeds:
             row = []

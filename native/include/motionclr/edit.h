@@ -116,7 +116,15 @@ struct Edit {
   // bidirectional encoder (MiniLM, the default model's) spreads a verb over every token, and
   // zeroing only the word's own columns then leaves most of the action in place. The released
   // CLIP encoder is causal and gets no such mask.
-  bool isolate = false;  // make(): true for erase
+  bool isolate = false;  // make(): true for erase and ground
+  // emphasize (clean): the scale also acts on what the word put into the prompt's other tokens.
+  // Their text embeddings c move to c + (scale - 1) * (c - c_hidden), c_hidden being the same
+  // embeddings with the word hidden from them (as `isolate` does). Scaling only the word's own
+  // columns leaves that share alone, and on the default model it carries most of the action
+  // (docs/editing.md). The text is one per row, so this needs an emphasis over the whole take:
+  // -1 (auto, the default) turns it on exactly then; 1 asks for it (an error with frames, steps
+  // or layers); 0 turns it off.
+  int spread = -1;
 
   std::vector<float> curve;  // ground: per-frame factor over the clip (resampled to its length)
   float inside = 1.0f;       // ground without a curve: the factor inside `frames` (make(): 4) ...

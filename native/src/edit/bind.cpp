@@ -208,6 +208,19 @@ std::unique_ptr<AttentionController> clean_reweight(const Ctx& c, const Edit& e,
   return ctl;
 }
 
+// Whether an emphasis spreads its scale into the other tokens (Edit::spread): only over the
+// whole take, since the text is one per row for every frame, step and layer.
+bool spreads(const Edit& e, const std::string& at) {
+  if (e.kind != EditKind::Emphasize || e.spread == 0) return false;
+  const bool whole = !e.frames.set && e.steps.begin == 0 && e.steps.end < 0 &&
+                     e.layers.begin == 0 && e.layers.end < 0;
+  if (e.spread == 1 && !whole)
+    fail(at,
+         "spread acts on the whole take: it cannot have frames, a window, steps or layers "
+         "(set \"spread\": false to scale only the word's columns there)");
+  return whole;
+}
+
 std::unique_ptr<AttentionController> clean_replace(const Ctx& c, const Edit& e,
                                                    const std::string& at) {
   const std::vector<int> rows = paired_rows(e, c.run, at, false);
@@ -512,6 +525,9 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
             if (e.anchor >= 0) add_anchors(*bound, reweight, e, run);
             if (e.isolate)
               for (const auto& t : reweight.targets) bound->hide_tokens(t.row, t.columns);
+            if (spreads(e, at) && e.scale != 1.0f)
+              for (const auto& t : reweight.targets)
+                bound->add_spread({t.row, t.columns, e.scale - 1.0f});
           }
           break;
         case EditKind::Replace:

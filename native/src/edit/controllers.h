@@ -152,7 +152,8 @@ class BoundPlan : public AttentionController {
     chain_.on_probs(ctx, probs);
   }
   bool empty() const {
-    return owned_.empty() && noise_moves_.empty() && anchors_.empty() && hidden_.empty();
+    return owned_.empty() && noise_moves_.empty() && anchors_.empty() && hidden_.empty() &&
+           spreads_.empty();
   }
   size_t size() const { return owned_.size(); }
   void add(std::unique_ptr<AttentionController> c);
@@ -188,10 +189,21 @@ class BoundPlan : public AttentionController {
   void hide_tokens(int row, const std::vector<int>& positions);
   std::vector<int> hidden_tokens(int row) const;
 
+  // Spread emphasis: prompt `row`'s condition tokens other than `positions` move by
+  // amount * (c - c'), c' being the tokens encoded with `positions` hidden as well.
+  struct Spread {
+    int row = 0;
+    std::vector<int> positions;
+    float amount = 0.0f;
+  };
+  void add_spread(Spread s) { spreads_.push_back(std::move(s)); }
+  const std::vector<Spread>& spreads() const { return spreads_; }
+
  private:
   std::vector<NoiseMove> noise_moves_;
   std::vector<Anchor> anchors_;
   std::vector<std::pair<int, int>> hidden_;  // (row, token position)
+  std::vector<Spread> spreads_;
   std::vector<std::unique_ptr<AttentionController>> owned_;
   ControllerChain chain_;
 };

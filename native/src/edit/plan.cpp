@@ -249,6 +249,13 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
       if (e.anchor < 0) fail(where, "the anchor is a prompt index (>= 0)");
     } else if (cross && key == "isolate") {
       e.isolate = get_bool(v, where);
+    } else if (kind == EditKind::Emphasize && key == "spread") {
+      if (v.is_string() && v.get<std::string>() == "auto")
+        e.spread = -1;
+      else if (v.is_boolean())
+        e.spread = v.get<bool>() ? 1 : 0;
+      else
+        fail(where, "expected true, false or \"auto\", got " + show(v));
     } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "feather") {
       e.feather = get_number(v, where);
       if (!(e.feather >= 0.0)) fail(where, "feather is a number of frames (>= 0)");
@@ -416,6 +423,7 @@ json clean_json(const Edit& e) {
     j["weight"] = e.weight;
     j["isolate"] = e.isolate;
   }
+  if (k == EditKind::Emphasize) j["spread"] = e.spread < 0 ? json("auto") : json(e.spread == 1);
   if (k == EditKind::Emphasize || k == EditKind::Erase) {
     j["scale"] = e.scale;
     if (e.anchor >= 0) {

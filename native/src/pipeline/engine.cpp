@@ -302,9 +302,25 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     if (edits->empty()) edits.reset();  // nothing can change: keep the fused, hook-free path
   }
   for (int r = 0; r < rows; ++r) {
+    const text::Encoding& enc = encodings[static_cast<size_t>(r)];
     const std::vector<int> hidden = edits ? edits->hidden_tokens(r) : std::vector<int>{};
-    cond[static_cast<size_t>(r)] = model.encode_text(
-        impl_->encode(encodings[static_cast<size_t>(r)], &pool, hidden), &pool, hidden);
+    Mat& c = cond[static_cast<size_t>(r)];
+    c = model.encode_text(impl_->encode(enc, &pool, hidden), &pool, hidden);
+    if (!edits) continue;
+    // Spread emphasis: move the other tokens along what the word contributes to them.
+    const Mat base = c;
+    for (const auto& sp : edits->spreads()) {
+      if (sp.row != r) continue;
+      std::vector<int> more = hidden;
+      more.insert(more.end(), sp.positions.begin(), sp.positions.end());
+      const Mat without = model.encode_text(impl_->encode(enc, &pool, more), &pool, more);
+      for (Eigen::Index t = 0; t < c.rows(); ++t) {
+        if (std::find(sp.positions.begin(), sp.positions.end(), static_cast<int>(t)) !=
+            sp.positions.end())
+          continue;
+        c.row(t) += sp.amount * (base.row(t) - without.row(t));
+      }
+    }
   }
 
   // x_T: standard normal, drawn row by row, frame by frame (the same layout the reference uses).
