@@ -23,7 +23,8 @@ class MOTIONCLR_PG_word(bpy.types.PropertyGroup):
     text: bpy.props.StringProperty(name="Word")
     emphasis: bpy.props.FloatProperty(
         name="Emphasis",
-        description="Scales this word's attention by 1 + 2 x value: -0.5 removes the word, +0.5 doubles it",
+        description="Scales this word's attention, and its share in the other words, by 1 + 2 x value: "
+        "-0.5 removes the word, +0.5 doubles it",
         default=0.0, min=-0.5, soft_max=0.5, max=2.0, step=5,
     )  # fmt: skip
     erase: bpy.props.BoolProperty(name="Erase", description="Remove this word's action in the frame range")
