@@ -39,7 +39,7 @@ OFFICIAL_DEFAULTS = {
 }
 CLEAN_DEFAULTS = {
     "style": {"reference": 0, "steps": [0, 5], "unconditional": False},
-    "shift": {"reference": 0, "steps": [0, 4], "ratio": 0.5, "unconditional": False},
+    "shift": {"reference": 0, "steps": [0, 4], "ratio": 0.5, "unconditional": False, "cross": True},
     "variations": {
         "example": 0,
         "steps": [5, 6],
@@ -202,6 +202,8 @@ class ReferenceEdits:
 
     # -- q/k/v: style, then variations, then shift (each type in list order) --------------------
     def qkv_hook(self, kind, layer, q, k, v, rows):
+        if kind == "cross":
+            return self._shift_cross_queries(layer, q, k, v, rows)
         if kind != "self":
             return None
         q, k, v = q.clone(), k.clone(), v.clone()
@@ -306,6 +308,23 @@ class ReferenceEdits:
         for dst, src, _ in self._pairs(e):
             for x in (q, k, v):
                 x[dst] = x[src].clone()[perm]
+
+    def _shift_cross_queries(self, layer, q, k, v, rows):
+        """Clean shift with "cross": the edited row's cross-attention queries are the reference's,
+        moved like its self-attention. Cross-attention runs on the conditional rows only: q[i] is
+        batch row rows[i], and prompt p's conditional row is batch row p."""
+        shifts = [e for e in self.edits if e["type"] == "shift" and e.get("cross")]
+        shifts = [e for e in shifts if self.mode == "clean" and self._clean_open(e, layer)]
+        if not shifts:
+            return None
+        q = q.clone()
+        where = {int(r): i for i, r in enumerate(rows.tolist())}
+        for e in shifts:
+            perm = torch.tensor(self.shift_permutation(e, q.shape[1]))
+            for dst, src, _ in self._pairs(e):
+                if dst in where and src in where:
+                    q[where[dst]] = q[where[src]].clone()[perm]
+        return q, k, v
 
     # -- probabilities: released reweighting, erasing and manipulation ---------------------------
     def probs_hook(self, kind, layer, probs, rows):

@@ -119,7 +119,12 @@ TEST(EditPlan, ParsesEveryKindAndRoundTrips) {
   EXPECT_FALSE(p.edits[3].by_ratio);
   EXPECT_DOUBLE_EQ(p.edits[3].offset, -12.0);
   EXPECT_FALSE(p.edits[3].move_noise);
-  EXPECT_TRUE(EditPlan::from_json(R"([{"type": "shift"}])").edits[0].move_noise);  // the default
+  EXPECT_TRUE(EditPlan::from_json(R"([{"type": "shift"}])").edits[0].move_noise);   // the default
+  EXPECT_TRUE(EditPlan::from_json(R"([{"type": "shift"}])").edits[0].shift_cross);  // clean: on
+  EXPECT_FALSE(EditPlan::from_json(R"([{"type": "shift", "cross": false}])").edits[0].shift_cross);
+  EXPECT_FALSE(EditPlan::from_json(R"({"mode": "official", "edits": [{"type": "time_shift"}]})")
+                   .edits[0]
+                   .shift_cross);
   EXPECT_TRUE(p.edits[4].chunk_in_clip_frames);
   EXPECT_EQ(p.edits[4].steps.begin, 5);
   EXPECT_EQ(p.edits[4].steps.end, 6);

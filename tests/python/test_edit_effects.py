@@ -81,10 +81,10 @@ def test_variations_differ_from_each_other_yet_stay_close_to_their_example(effec
 
 def test_shifting_moves_the_action_by_the_requested_frames(effects):
     # Shift by a quarter of the 120-frame clip over the whole schedule (steps [0, 10)), with the
-    # reference's noise moved along (the clean default): a raised right hand (a held pose, read
-    # from its distance from a standing take) and a kick. The other shift cases are reported in
-    # docs/editing.md.
-    for prompt, group, measure in (edit_effects.SHIFT_CASES[1], edit_effects.SHIFT_CASES[3]):
+    # reference's noise and cross-attention queries moved along (the clean default): raised hands
+    # (held poses, read from their distance from a standing take) and a kick. The bow, which does
+    # not follow yet, is reported in docs/editing.md.
+    for prompt, group, measure in [c for c in edit_effects.SHIFT_CASES if c[0] != "a person bows"]:
         r = effects.shift(prompt, group, measure, ratio=0.25, steps=(0, 10))
         print(prompt, "lags", r["lags"], "wanted", r["wanted_lag"])
         assert max(r["errors_of_length"]) <= 0.10, r  # within 10 % of the length, every seed

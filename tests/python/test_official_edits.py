@@ -282,6 +282,7 @@ CLEAN = [
     ),
     ("shift window", 50, [{"type": "shift", "offset": 9, "window": [0.25, 0.6], "rows": [1, 2]}]),
     ("shift segment to end", 47, [{"type": "shift", "offset": 5, "frames": [30, None]}]),
+    ("shift self-attention only", 40, [{"type": "shift", "ratio": 0.25, "cross": False}]),
     ("variations", 120, [{"type": "variations"}]),
     ("variations chunk 7", 77, [{"type": "variations", "chunk": 7, "steps": [0, 3], "unconditional": True}]),
     (
@@ -307,3 +308,14 @@ def test_clean_qkv_edit_matches_the_reference(engine, small_model_file, encoder,
         engine, small_model_file, encoder, [A, B, C], frames, 6, plan, seed=31, capture_steps=(0, 5), label=label
     )
     assert effect > EFFECT
+
+
+def test_clean_shift_moves_the_cross_attention_queries_too(engine, small_model_file, encoder):
+    # The default ("cross": true) and the self-attention-only shift both match the reference (the
+    # cases above) and differ from each other: the moved cross-attention queries change the take.
+    runs = {}
+    for cross in (True, False):
+        plan = [{"type": "shift", "ratio": 0.25, "cross": cross}]
+        runs[cross] = engine.generate([A, B], frames=40, steps=6, seed=31, edits=plan, threads=2)["normalized"]
+    assert float(np.abs(runs[True][1] - runs[False][1]).max()) > 1e-6
+    assert np.array_equal(runs[True][0], runs[False][0])  # the reference row is not edited

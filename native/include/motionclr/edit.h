@@ -140,6 +140,9 @@ struct Edit {
   // moved; false ("own") keeps the row's own noise, as the released code does. Without the
   // moved noise a small model's timing follows its own noise and the shift barely shows.
   bool move_noise = true;
+  // shift (clean): the edited row's cross-attention queries also become the reference's, moved
+  // the same way, so the words act where the moved motion is (what the text says happens when).
+  bool shift_cross = false;  // make(): true in clean mode
 
   // variations: chunked shuffling of the example's queries.
   int chunk = 20;  // chunk length in frames of each layer (or of the clip, below)

@@ -256,6 +256,7 @@ std::unique_ptr<AttentionController> clean_shift(const Ctx& c, const Edit& e,
   ctl->gate = clean_gate(e, e.steps, c.run);
   ctl->padded = c.run.padded;
   ctl->offset = e.by_ratio ? e.ratio * c.run.frames : e.offset;
+  ctl->cross = e.shift_cross;
   if (e.frames.set) {
     const double unit = e.frames.fraction ? c.run.frames : 1.0;
     ctl->segment = true;

@@ -104,6 +104,7 @@ class Shift : public AttentionController {
   double ratio = 0.0;    // official: p1 = floor(T * ratio)
   double offset = 0.0;   // clean: canvas frames, positive = later
   bool segment = false;  // clean: move [seg_begin, seg_end) instead of the whole canvas
+  bool cross = false;    // clean: also move the cross-attention queries (Edit::shift_cross)
   double seg_begin = 0.0, seg_end = 0.0;
   int padded = 0;
 

@@ -61,6 +61,10 @@ Edit Edit::make(EditKind kind, EditMode mode) {
       e.by_ratio = true;
       e.ratio = 0.5;
       e.official.steps_end = 4;
+      // The words act where the moved motion is: without it a repeated raise whose period is
+      // close to the offset stayed in place, and the timing of held poses drifted
+      // (docs/editing.md, measured).
+      e.shift_cross = mode == EditMode::Clean;
       break;
     case EditKind::Variations:
       e.steps = {5, 6};
@@ -283,6 +287,8 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
       has_offset = true;
       e.by_ratio = false;
       e.offset = get_number(v, where);
+    } else if (kind == EditKind::Shift && key == "cross") {
+      e.shift_cross = get_bool(v, where);
     } else if (kind == EditKind::Shift && key == "noise") {
       const std::string n = v.is_string() ? v.get<std::string>() : "";
       if (n != "moved" && n != "own")
@@ -444,6 +450,7 @@ json clean_json(const Edit& e) {
       j["offset"] = e.offset;
     }
     j["noise"] = e.move_noise ? "moved" : "own";
+    j["cross"] = e.shift_cross;
   }
   if (k == EditKind::Variations) {
     j["chunk"] = e.chunk;

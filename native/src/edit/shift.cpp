@@ -16,7 +16,8 @@ int mod(long long a, int n) { return static_cast<int>(((a % n) + n) % n); }
 }  // namespace
 
 unsigned Shift::hooks(const AttentionContext& ctx) {
-  return ctx.kind == AttentionKind::Self && gate.open(ctx) ? kHookQKV : kHookNone;
+  const bool kind = ctx.kind == AttentionKind::Self || (cross && ctx.kind == AttentionKind::Cross);
+  return kind && gate.open(ctx) ? kHookQKV : kHookNone;
 }
 
 std::vector<int> Shift::permutation(int t) const {
@@ -55,10 +56,12 @@ std::vector<int> Shift::permutation(int t) const {
 }
 
 void Shift::on_qkv(const AttentionContext& ctx, const AttentionQKV& qkv) {
-  if (ctx.kind != AttentionKind::Self || !gate.open(ctx)) return;
+  if (!(hooks(ctx) & kHookQKV)) return;
   const std::vector<int> perm = permutation(ctx.tq);
+  // Cross-attention: only the queries are frames (keys and values are the row's own words).
+  const int kinds = ctx.kind == AttentionKind::Self ? 3 : 1;
   for (const RowPair& p : rows.resolve(ctx)) {
-    for (int which = 0; which < 3; ++which) {
+    for (int which = 0; which < kinds; ++which) {
       AttnMap src = which == 0 ? qkv.q(p.src) : which == 1 ? qkv.k(p.src) : qkv.v(p.src);
       AttnMap dst = which == 0 ? qkv.q(p.dst) : which == 1 ? qkv.k(p.dst) : qkv.v(p.dst);
       const AttnMatrix copy = src;  // the reference may be the edited row itself
