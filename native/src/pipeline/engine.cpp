@@ -4,8 +4,10 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <functional>
 #include <map>
 #include <numeric>
 #include <sstream>
@@ -41,6 +43,54 @@ Tokens to_tokens(const text::Encoding& enc) {
     t.words.push_back({w.text, w.char_begin, w.char_end, w.token_begin, w.token_end});
   }
   return t;
+}
+
+// Spread emphasis (Edit::spread): row `row`'s condition tokens other than the emphasised word's
+// move along what the word contributes to them, c + amount * (c - c_without_word).
+// `encode(hidden)` encodes the row's prompt with those token positions hidden.
+void spread_emphasis(Mat& cond, int row, const edit::BoundPlan& edits,
+                     const std::vector<int>& hidden,
+                     const std::function<Mat(const std::vector<int>&)>& encode) {
+  const Mat base = cond;
+  for (const auto& sp : edits.spreads()) {
+    if (sp.row != row) continue;
+    std::vector<int> more = hidden;
+    more.insert(more.end(), sp.positions.begin(), sp.positions.end());
+    const Mat without = encode(more);
+    for (Eigen::Index t = 0; t < cond.rows(); ++t) {
+      if (std::find(sp.positions.begin(), sp.positions.end(), static_cast<int>(t)) !=
+          sp.positions.end())
+        continue;
+      cond.row(t) += sp.amount * (base.row(t) - without.row(t));
+    }
+  }
+}
+
+// The output post-processing of every row's joints (spec 4.3). An anchored row stands on its
+// anchor's floor where it keeps the anchor's take (those frames then come out joint for joint as
+// the anchor's) and on its own floor where it regenerates, blended through the feather.
+void place_on_floors(std::vector<Mat>& joints, const edit::BoundPlan* edits, int frames,
+                     bool smooth) {
+  std::vector<float> floors(joints.size());
+  for (size_t r = 0; r < joints.size(); ++r) floors[r] = motion::floor_height(joints[r]);
+  for (size_t r = 0; r < joints.size(); ++r) {
+    Mat& j = joints[r];
+    const int root = edits ? edits->anchor_root(static_cast<int>(r)) : -1;
+    if (root < 0) {
+      motion::postprocess_joints(j, smooth);
+      continue;
+    }
+    const std::vector<float> kept = edits->anchored_share(static_cast<int>(r), frames);
+    std::vector<uint8_t> regenerated(kept.size());
+    for (size_t f = 0; f < kept.size(); ++f) regenerated[f] = kept[f] < 1.0f;
+    const float anchor_floor = floors[static_cast<size_t>(root)];
+    float own_floor = motion::floor_height(j, regenerated);
+    if (!std::isfinite(own_floor)) own_floor = anchor_floor;  // it regenerates no frame
+    std::vector<float> floor_y(kept.size());
+    for (size_t f = 0; f < kept.size(); ++f)
+      floor_y[f] = kept[f] * anchor_floor + (1.0f - kept[f]) * own_floor;
+    motion::postprocess_joints_on(j, floor_y, smooth);
+  }
 }
 
 }  // namespace
@@ -306,21 +356,10 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     const std::vector<int> hidden = edits ? edits->hidden_tokens(r) : std::vector<int>{};
     Mat& c = cond[static_cast<size_t>(r)];
     c = model.encode_text(impl_->encode(enc, &pool, hidden), &pool, hidden);
-    if (!edits) continue;
-    // Spread emphasis: move the other tokens along what the word contributes to them.
-    const Mat base = c;
-    for (const auto& sp : edits->spreads()) {
-      if (sp.row != r) continue;
-      std::vector<int> more = hidden;
-      more.insert(more.end(), sp.positions.begin(), sp.positions.end());
-      const Mat without = model.encode_text(impl_->encode(enc, &pool, more), &pool, more);
-      for (Eigen::Index t = 0; t < c.rows(); ++t) {
-        if (std::find(sp.positions.begin(), sp.positions.end(), static_cast<int>(t)) !=
-            sp.positions.end())
-          continue;
-        c.row(t) += sp.amount * (base.row(t) - without.row(t));
-      }
-    }
+    if (edits)
+      spread_emphasis(c, r, *edits, hidden, [&](const std::vector<int>& h) {
+        return model.encode_text(impl_->encode(enc, &pool, h), &pool, h);
+      });
   }
 
   // x_T: standard normal, drawn row by row, frame by frame (the same layout the reference uses).
@@ -418,29 +457,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     }
     joints[static_cast<size_t>(r)] = motion::recover_from_ric(row.features);
   }
-  // An anchored row stands on its anchor's floor where it keeps the anchor's take (those frames
-  // then come out joint for joint as the anchor's) and on its own floor where it regenerates.
-  std::vector<float> floors(static_cast<size_t>(rows));
-  for (int r = 0; r < rows; ++r)
-    floors[static_cast<size_t>(r)] = motion::floor_height(joints[static_cast<size_t>(r)]);
-  for (int r = 0; r < rows; ++r) {
-    Mat& j = joints[static_cast<size_t>(r)];
-    const int root = edits ? edits->anchor_root(r) : -1;
-    if (root < 0) {
-      motion::postprocess_joints(j, req.smooth);
-      continue;
-    }
-    const std::vector<float> kept = edits->anchored_share(r, frames);
-    std::vector<uint8_t> regenerated(kept.size());
-    for (size_t f = 0; f < kept.size(); ++f) regenerated[f] = kept[f] < 1.0f;
-    const float anchor_floor = floors[static_cast<size_t>(root)];
-    float own_floor = motion::floor_height(j, regenerated);
-    if (!std::isfinite(own_floor)) own_floor = anchor_floor;  // it regenerates no frame
-    std::vector<float> floor_y(kept.size());
-    for (size_t f = 0; f < kept.size(); ++f)
-      floor_y[f] = kept[f] * anchor_floor + (1.0f - kept[f]) * own_floor;
-    motion::postprocess_joints_on(j, floor_y, req.smooth);
-  }
+  place_on_floors(joints, edits.get(), frames, req.smooth);
   for (int r = 0; r < rows; ++r)
     result.rows[static_cast<size_t>(r)].joints = joints[static_cast<size_t>(r)];
   if (req.capture_attention) result.attention = capture.records();
