@@ -107,8 +107,8 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
     edited = len(prompts) - 1
     new_words = tokenize(new_prompt)["words"] if replaced else words
 
-    def ref(c):  # the word's index in the edited row's own word list
-        return _index_at(new_words, starts[c.index]) if replaced else c.index
+    def ref(i):  # word i of the prompt, as an index into the edited row's own word list
+        return _index_at(new_words, starts[i]) if replaced else i
 
     def span(c):  # the word indices an erase or a grounding of c acts on, in the prompt's words
         return range(*phrase_span(words, c.index)) if c.phrase else range(c.index, c.index + 1)
@@ -122,8 +122,7 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
                 continue
             extra = {} if (kind, tuple(frames)) in seen else once
             seen.update({(kind, i, tuple(frames)), (kind, tuple(frames))})
-            word = _index_at(new_words, starts[i]) if replaced else i
-            edits.append({"type": kind, "word": word, "frames": frames, "rows": [edited], **extra})
+            edits.append({"type": kind, "word": ref(i), "frames": frames, "rows": [edited], **extra})
 
     for c in replaced:
         edits.append({"type": "replace", "reference": 0, "rows": [edited], "word": c.replace})
@@ -137,7 +136,7 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
             # monotonically over -0.5..+0.5 for more verbs than the released additive p + w does
             # (docs/editing.md, "Measured effects").
             scale = max(0.0, 1.0 + 2.0 * c.emphasis)
-            edits.append({"type": "emphasize", "word": ref(c), "scale": scale, "rows": [edited]})
+            edits.append({"type": "emphasize", "word": ref(c.index), "scale": scale, "rows": [edited]})
         if c.ground:
             per_word("ground", c, _window(c.ground_range, frames))
         if c.erase:

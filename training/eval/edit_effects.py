@@ -122,6 +122,11 @@ def _body_frame(joints: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rest_pose(neutral: np.ndarray, group) -> np.ndarray:
+    """The neutral (standing) take's mean pose of the group's joints, in the body frame."""
+    return _body_frame(neutral)[:, list(group)].mean(0)
+
+
 def posture(joints: np.ndarray, group=ALL, neutral: np.ndarray | None = None) -> np.ndarray:
     """Per-frame distance (m, summed over the group) of the group's joints from a rest pose in the
     body frame, smoothed. For actions that are a held pose (raising hands, bowing) speed only marks
@@ -131,7 +136,7 @@ def posture(joints: np.ndarray, group=ALL, neutral: np.ndarray | None = None) ->
     given, else the take's own median pose. The median needs no other take, but a pose held for
     most of the take becomes the median itself, and the frames of standing then read as active."""
     body = _body_frame(joints)[:, list(group)]
-    rest = _body_frame(neutral)[:, list(group)].mean(0) if neutral is not None else np.median(body, axis=0)
+    rest = _rest_pose(neutral, group) if neutral is not None else np.median(body, axis=0)
     return _smooth(np.linalg.norm(body - rest, axis=-1).sum(-1))
 
 
@@ -147,7 +152,7 @@ def curve(joints: np.ndarray, group=ALL, measure: str = "speed", neutral: np.nda
 def pose_amount(joints: np.ndarray, neutral: np.ndarray, group=ALL, frames: slice = slice(None)) -> float:
     """Mean distance (m per joint) of the group's joints from the neutral take's mean pose, in the
     body frame, over `frames`: how much of a held pose (hands up, bent over) is there."""
-    rest = _body_frame(neutral)[:, list(group)].mean(0)
+    rest = _rest_pose(neutral, group)
     return float(np.linalg.norm(_body_frame(joints)[frames][:, list(group)] - rest, axis=-1).mean())
 
 

@@ -16,8 +16,8 @@ int mod(long long a, int n) { return static_cast<int>(((a % n) + n) % n); }
 }  // namespace
 
 unsigned Shift::hooks(const AttentionContext& ctx) {
-  const bool kind = ctx.kind == AttentionKind::Self || (cross && ctx.kind == AttentionKind::Cross);
-  return kind && gate.open(ctx) ? kHookQKV : kHookNone;
+  const bool moves = ctx.kind == AttentionKind::Self || (cross && ctx.kind == AttentionKind::Cross);
+  return moves && gate.open(ctx) ? kHookQKV : kHookNone;
 }
 
 std::vector<int> Shift::permutation(int t) const {

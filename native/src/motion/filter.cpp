@@ -65,11 +65,26 @@ Mat smooth_over_time(const Mat& x, double sigma, double truncate) {
 }
 
 namespace {
+
 void check_joint_columns(const Mat& joints) {
   if (joints.cols() % 3 != 0)
     throw Error("place_on_floor: joints need 3 columns per joint, got " +
                 std::to_string(joints.cols()));
 }
+
+// Lowers frame t's Y coordinates by floor_y(t).
+template <class FloorOf>
+void lower(Mat& joints, FloorOf floor_y) {
+  for (Eigen::Index t = 0; t < joints.rows(); ++t) {
+    const float y = floor_y(t);
+    for (Eigen::Index c = 1; c < joints.cols(); c += 3) joints(t, c) -= y;
+  }
+}
+
+void smooth_if(Mat& joints, bool smooth, double sigma) {
+  if (smooth && joints.rows() > 1) joints = smooth_over_time(joints, sigma);
+}
+
 }  // namespace
 
 float floor_height(const Mat& joints, const std::vector<uint8_t>& frames) {
@@ -91,14 +106,12 @@ float floor_height(const Mat& joints, const std::vector<uint8_t>& frames) {
 
 void place_on_floor(Mat& joints) {
   const float lo = floor_height(joints);
-  if (joints.size() == 0 || !std::isfinite(lo)) return;
-  for (Eigen::Index t = 0; t < joints.rows(); ++t)
-    for (Eigen::Index c = 1; c < joints.cols(); c += 3) joints(t, c) -= lo;
+  if (std::isfinite(lo)) lower(joints, [lo](Eigen::Index) { return lo; });  // else: no frames
 }
 
 void postprocess_joints(Mat& joints, bool smooth, double sigma) {
   place_on_floor(joints);
-  if (smooth && joints.rows() > 1) joints = smooth_over_time(joints, sigma);
+  smooth_if(joints, smooth, sigma);
 }
 
 void postprocess_joints_on(Mat& joints, const std::vector<float>& floor_y, bool smooth,
@@ -107,12 +120,10 @@ void postprocess_joints_on(Mat& joints, const std::vector<float>& floor_y, bool 
   if (floor_y.size() != static_cast<size_t>(joints.rows()))
     throw Error("place_on_floor: " + std::to_string(floor_y.size()) + " floor heights for " +
                 std::to_string(joints.rows()) + " frames");
-  for (Eigen::Index t = 0; t < joints.rows(); ++t) {
-    const float y = floor_y[static_cast<size_t>(t)];
+  for (float y : floor_y)
     if (!std::isfinite(y)) throw Error("place_on_floor: a floor height is not finite");
-    for (Eigen::Index c = 1; c < joints.cols(); c += 3) joints(t, c) -= y;
-  }
-  if (smooth && joints.rows() > 1) joints = smooth_over_time(joints, sigma);
+  lower(joints, [&](Eigen::Index t) { return floor_y[static_cast<size_t>(t)]; });
+  smooth_if(joints, smooth, sigma);
 }
 
 }  // namespace motionclr::motion
