@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import itertools
 import json
 import math
 import os
@@ -139,6 +140,16 @@ def main(argv=None) -> int:
     max_frames = int(tc.get("max_frames", mcfg.max_frames))
     data = make_dataset(cfg["data"], "train", max_frames)
     text = CaptionFeatures(data.captions(), mcfg.text_encoder, mcfg.max_tokens, pathlib.Path(".cache/text"))
+    weights = data.sampling_weights(cfg["data"].get("balance"))
+    if weights is not None and rank == 0:
+        shares = sorted(data.group_shares.items(), key=lambda kv: -kv[1])
+        print("sampling shares: " + ", ".join(f"{g} {s:.3f}" for g, s in shares), flush=True)
+
+    cumulative = list(itertools.accumulate(weights)) if weights is not None else None
+    population = range(len(data))
+
+    def pick() -> int:
+        return rng.choices(population, cum_weights=cumulative)[0] if cumulative else rng.randrange(len(data))
 
     model = MotionCLR(mcfg).to(device)
     ema = copy.deepcopy(model).eval().requires_grad_(False)
@@ -226,7 +237,7 @@ def main(argv=None) -> int:
     multiple = 2**mcfg.levels
     model.train()
     while step < steps_total:
-        samples = [data.sample(rng.randrange(len(data)), rng) for _ in range(batch)]
+        samples = [data.sample(pick(), rng) for _ in range(batch)]
         # Length-sorted micro-batches, each padded only to its own longest clip: attention cost
         # grows with T^2, so this is several times cheaper than padding everything to 196.
         samples.sort(key=lambda s: s[2])

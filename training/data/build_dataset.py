@@ -29,7 +29,7 @@ from training.data import captions as cap
 from training.data import skeleton
 from training.data.bvh import parse_bvh, world_positions
 
-VERSION = "bn-v1"  # bump when the processing changes, so caches rebuild
+VERSION = "bn-v2"  # bump when the processing changes, so caches rebuild
 SOURCE_FPS, TARGET_FPS = 30.0, 20
 MIN_FRAMES, MAX_FRAMES = 40, 196
 VAL_FRACTION = 0.1
@@ -127,7 +127,7 @@ def split_takes(clips: list, seed: int = 0) -> dict:
     return split
 
 
-def blend_concat(parts: list) -> tuple[np.ndarray, list]:
+def blend_concat(parts: list, transition: int = TRANSITION) -> tuple[np.ndarray, list]:
     """Joins feature sequences with a linear cross-fade; returns features and segment ranges.
 
     The 263-d features are local (velocities and root-relative positions), so concatenation keeps
@@ -136,7 +136,7 @@ def blend_concat(parts: list) -> tuple[np.ndarray, list]:
     out = parts[0].copy()
     ranges = [[0, len(out)]]
     for p in parts[1:]:
-        k = min(TRANSITION, len(out) // 4, len(p) // 4)
+        k = min(transition, len(out) // 4, len(p) // 4)
         w = np.linspace(0, 1, k + 2)[1:-1, None] if k else np.zeros((0, 1))
         mixed = (1 - w) * out[len(out) - k :] + w * p[:k]
         mixed[:, 259:] = np.round(mixed[:, 259:])
@@ -147,20 +147,67 @@ def blend_concat(parts: list) -> tuple[np.ndarray, list]:
     return out, ranges
 
 
-def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 3000, seed: int = 0) -> pathlib.Path:
+RARE_TAKES = 3  # contents with fewer takes are cut into windows, split by time into train/val
+WINDOW, WINDOW_STRIDE = 100, 20  # frames (5 s, 1 s) of the windows cut from rare long takes
+RARE_VAL_SHARE = 0.25  # the last quarter of a rare take's frames is its validation part
+QUIET_SPEED = 0.3  # m/s: every joint slower than this counts as standing still
+QUIET_MIN = 24  # frames of stillness needed to make a "stand" clip
+STAND_FRAMES = (60, 140)  # stand clips are extended to this many frames by playing back and forth
+LOCOMOTION = ("walk", "run", "dash", "walk-back", "walk-left", "walk-right", "walk-turn-left", "walk-turn-right")
+
+
+def quiet_runs(joints: np.ndarray, min_len: int = QUIET_MIN) -> list:
+    """[start, end) frame ranges where every joint moves slower than QUIET_SPEED."""
+    speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(-1) * TARGET_FPS
+    quiet = np.concatenate([speed < QUIET_SPEED, [False]])
+    runs, start = [], None
+    for i, q in enumerate(quiet):
+        if q and start is None:
+            start = i
+        elif not q and start is not None:
+            if i - start >= min_len:
+                runs.append((start, i))
+            start = None
+    return runs
+
+
+def ping_pong(joints: np.ndarray, frames: int) -> np.ndarray:
+    """Extends a still segment to `frames` by playing it forward and back (no jump at the turns)."""
+    cycle = np.concatenate([joints, joints[-2:0:-1]]) if len(joints) > 2 else joints
+    reps = int(np.ceil(frames / len(cycle)))
+    return np.concatenate([cycle] * reps)[:frames]
+
+
+def windows(length: int, size: int, stride: int) -> list:
+    if length <= size:
+        return [(0, length)]
+    starts = list(range(0, length - size + 1, stride))
+    if starts[-1] != length - size:
+        starts.append(length - size)
+    return [(a, a + size) for a in starts]
+
+
+def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 3000, seed: int = 0,
+          n_stops: int = 900) -> pathlib.Path:  # fmt: skip
     from tqdm import tqdm
+
+    from training.data import describe
 
     datasets = locate_datasets(source, out_root)
     clips = list_clips(datasets)
     key = hashlib.sha1(
-        (VERSION + "|" + str(n_compositions) + "|" + str(seed) + "|" + "|".join(c["take"] for c in clips)).encode()
-    ).hexdigest()[:12]
+        (VERSION + "|" + str(n_compositions) + "|" + str(n_stops) + "|" + str(seed) + "|"
+         + "|".join(c["take"] for c in clips)).encode()
+    ).hexdigest()[:12]  # fmt: skip
     out = out_root / f"{VERSION}-{key}"
     if (out / "index.json").exists():
         print(f"dataset up to date: {out}")
         return out
     out.mkdir(parents=True, exist_ok=True)
     split = split_takes(clips, seed)
+    takes_per_content = {}
+    for c in clips:
+        takes_per_content[c["content"]] = takes_per_content.get(c["content"], 0) + 1
     rng = random.Random(seed)
     items, chunks, offset = [], [], 0
 
@@ -170,27 +217,65 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
         chunks.append(features.astype(np.float32))
         offset += len(features)
 
-    singles = []
+    # Pass 1: features and measured facts of every single motion (takes, windows, stands).
+    pending = []  # (features, fields without captions, facts)
     for clip in tqdm(clips, desc="clips", unit="clip", file=sys.stdout):
         joints = resample(bandai_to_smpl(parse_bvh(clip["path"])), SOURCE_FPS, TARGET_FPS)
         if len(joints) < MIN_FRAMES + 1:
             continue
+        rare = takes_per_content[clip["content"]] < RARE_TAKES
         for mirrored in (False, True):
             j = skeleton.mirror_joints(joints) if mirrored else joints
-            feats = skeleton.joints_to_features(j)
             content = cap.mirror_content(clip["content"]) if mirrored else clip["content"]
-            texts = cap.clip_captions(content, clip["style"], rng)
-            item_id = clip["take"] + ("_M" if mirrored else "")
-            add(feats, id=item_id, take=clip["take"], split=split[clip["take"]], content=content,
-                style=clip["style"], mirrored=mirrored, captions=texts,
-                segments=[{"start": 0, "end": len(feats), "content": content}])  # fmt: skip
-            singles.append((len(items) - 1, feats))
+            base_id = clip["take"] + ("_M" if mirrored else "")
+            common = {"take": clip["take"], "style": clip["style"], "mirrored": mirrored}
+            if rare:
+                # One long take of kicks or punches: windows, each with its own facts (which foot
+                # kicks), the last quarter kept for validation.
+                cut = int(len(j) * (1 - RARE_VAL_SHARE))
+                for part, (lo, hi) in (("train", (0, cut)), ("val", (cut, len(j)))):
+                    for a, b in windows(hi - lo, WINDOW, WINDOW_STRIDE):
+                        if b - a < MIN_FRAMES + 1:
+                            continue
+                        feats = skeleton.joints_to_features(j[lo + a : lo + b])
+                        facts = describe.describe(skeleton.features_to_joints(feats), content)
+                        pending.append((feats, dict(common, id=f"{base_id}_w{lo + a:04d}", split=part,
+                                                    content=content, group=content), facts))  # fmt: skip
+            else:
+                feats = skeleton.joints_to_features(j)
+                facts = describe.describe(skeleton.features_to_joints(feats), content)
+                pending.append((feats, dict(common, id=base_id, split=split[clip["take"]], content=content,
+                                            group=content), facts))  # fmt: skip
+            # Standing still: the quiet stretches before and after a gesture.
+            for k, (a, b) in enumerate(quiet_runs(j)):
+                n = rng.randint(*STAND_FRAMES)
+                part = split[clip["take"]] if not rare else ("val" if a >= len(j) * (1 - RARE_VAL_SHARE) else "train")
+                feats = skeleton.joints_to_features(ping_pong(j[a:b], n + 1))
+                pending.append((feats, dict(common, id=f"{base_id}_s{k}", split=part, content="stand",
+                                            group="stand"), {"speed": 0.0}))  # fmt: skip
+
+    # Pace: clearly slower or faster than the content's median speed (locomotion only).
+    speeds = {}
+    for _, fields, facts in pending:
+        if fields["content"] in LOCOMOTION:
+            speeds.setdefault(fields["content"], []).append(facts["speed"])
+    median = {c: float(np.median(v)) for c, v in speeds.items()}
+    singles = []
+    for feats, fields, facts in pending:
+        if fields["content"] in median:
+            ratio = facts["speed"] / median[fields["content"]]
+            facts["pace"] = "slow" if ratio < 0.75 else "fast" if ratio > 1.3 else None
+        count = 12 if fields["group"] != "stand" else 8
+        texts = cap.clip_captions(fields["content"], fields["style"], rng, count=count, facts=facts)
+        add(feats, **fields, captions=texts, facts=facts,
+            segments=[{"start": 0, "end": len(feats), "content": fields["content"]}])  # fmt: skip
+        singles.append((len(items) - 1, feats))
 
     # Compositions: two or three short clips of one style, within one split.
     pool = {}
     for idx, feats in singles:
         it = items[idx]
-        if MIN_FRAMES <= len(feats) <= 90:
+        if MIN_FRAMES <= len(feats) <= 90 and it["content"] != "stand":
             pool.setdefault((it["split"], it["style"]), []).append((idx, feats))
     keys = sorted(k for k, v in pool.items() if len(v) >= 3)
     val_share = VAL_FRACTION
@@ -211,9 +296,40 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
         feats, ranges = blend_concat([f for _, f in chosen])
         contents = [items[i]["content"] for i, _ in chosen]
         add(feats, id=f"comp{n:05d}", take="+".join(items[i]["id"] for i, _ in chosen), split=want_split,
-            content="+".join(contents), style=k[1], mirrored=False,
-            captions=cap.composition_captions(contents, k[1], rng),
+            content="+".join(contents), style=k[1], mirrored=False, group="composition",
+            captions=cap.composition_captions(contents, k[1], rng, facts=[items[i]["facts"] for i, _ in chosen]),
             segments=[{"start": a, "end": b, "content": c} for (a, b), c in zip(ranges, contents)])  # fmt: skip
+
+    # Stops and starts: a locomotion crop of a few steps, then standing (or standing, then going).
+    moving = {}
+    stands = {}
+    for idx, feats in singles:
+        it = items[idx]
+        if it["content"] in LOCOMOTION:
+            moving.setdefault(it["split"], []).append((idx, feats))
+        elif it["content"] == "stand":
+            stands.setdefault(it["split"], []).append((idx, feats))
+    for n in tqdm(range(n_stops), desc="stops", unit="motion", file=sys.stdout):
+        want_split = "val" if n < n_stops * val_share else "train"
+        if not moving.get(want_split) or not stands.get(want_split):
+            continue
+        i_move, f_move = rng.choice(moving[want_split])
+        i_stand, f_stand = rng.choice(stands[want_split])
+        length = rng.randint(30, min(90, len(f_move) - 1))
+        a = rng.randint(1, len(f_move) - length)
+        crop = f_move[a : a + length]
+        still = f_stand[: rng.randint(40, min(len(f_stand), 80))]
+        starts = rng.random() < 0.3
+        parts = [still, crop] if starts else [crop, still]
+        feats, ranges = blend_concat(parts, transition=12)
+        content = items[i_move]["content"]
+        steps = describe.foot_strikes(skeleton.features_to_joints(crop))
+        style = items[i_move]["style"]
+        seg_contents = ["stand", content] if starts else [content, "stand"]
+        add(feats, id=f"stop{n:05d}", take=items[i_move]["id"] + "+" + items[i_stand]["id"], split=want_split,
+            content="+".join(seg_contents), style=style, mirrored=False, group="stop", facts={"steps": steps},
+            captions=cap.stop_captions(content, steps, style, rng, starts=starts),
+            segments=[{"start": a, "end": b, "content": c} for (a, b), c in zip(ranges, seg_contents)])  # fmt: skip
 
     features = np.concatenate(chunks)
     train_rows = np.concatenate(
@@ -225,7 +341,10 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
     np.save(out / "std.npy", std)
     (out / "index.json").write_text(json.dumps({"version": VERSION, "fps": TARGET_FPS, "items": items}, indent=0))
     n_train = sum(it["split"] == "train" for it in items)
-    print(f"wrote {out}: {len(items)} motions ({n_train} train), {len(features)} frames")
+    groups = {}
+    for it in items:
+        groups[it["group"]] = groups.get(it["group"], 0) + 1
+    print(f"wrote {out}: {len(items)} motions ({n_train} train), {len(features)} frames; per group: {groups}")
     return out
 
 
@@ -234,9 +353,10 @@ def main() -> None:
     parser.add_argument("--source", type=pathlib.Path, default=default_source())
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(".cache/dataset"))
     parser.add_argument("--compositions", type=int, default=3000)
+    parser.add_argument("--stops", type=int, default=900, help="locomotion-then-stand motions")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    build(args.source, args.out, args.compositions, args.seed)
+    build(args.source, args.out, args.compositions, args.seed, args.stops)
 
 
 if __name__ == "__main__":

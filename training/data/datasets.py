@@ -31,6 +31,35 @@ class MotionTextDataset:
     def captions(self) -> list:
         return sorted({c for _, caps in self.motions for c in caps})
 
+    def sampling_weights(self, balance: dict | None) -> list | None:
+        """Per-motion sampling probabilities that balance the groups (None: uniform over motions).
+
+        With hundreds of walks and raised hands beside a few windows of one kick take, uniform
+        sampling shows the model a kick once in hundreds of steps. `balance` gives each group a
+        share proportional to (its size ** power), so rare groups are seen far more often than
+        their count and large ones a little less; groups listed in `fixed` get that fixed share
+        of the batch instead (compositions, stops). Every motion of a group is equally likely.
+        """
+        groups = getattr(self, "groups", None)
+        if not balance or groups is None:
+            return None
+        power = float(balance.get("power", 0.25))
+        fixed = {k: float(v) for k, v in balance.get("fixed", {}).items()}
+        unknown = set(balance) - {"power", "fixed"}
+        if unknown:
+            raise ValueError(f"unknown data.balance keys {sorted(unknown)}: expected 'power' and 'fixed'")
+        sizes = {}
+        for g in groups:
+            sizes[g] = sizes.get(g, 0) + 1
+        free = 1.0 - sum(share for g, share in fixed.items() if g in sizes)
+        if free <= 0:
+            raise ValueError("data.balance.fixed shares leave nothing for the other groups")
+        raw = {g: n**power for g, n in sizes.items() if g not in fixed}
+        total = sum(raw.values())
+        share = {g: free * r / total for g, r in raw.items()} | {g: fixed[g] for g in sizes if g in fixed}
+        self.group_shares = share
+        return [share[g] / sizes[g] for g in groups]
+
     def sample(self, index: int, rng: random.Random) -> tuple:
         feats, caps = self.motions[index]
         # Frame 0 of a HumanML3D-format clip is an outlier: its root rotation is forced to the
@@ -60,6 +89,9 @@ class BandaiDataset(MotionTextDataset):
             motions.append((features[it["start"] : it["start"] + it["length"]], it["captions"]))
             self.items.append(it)
         super().__init__(motions, np.load(root / "mean.npy"), np.load(root / "std.npy"), max_frames)
+        # Sampling groups (content for single motions; "composition", "stop"), after the length filter.
+        kept = [it for it in self.items if it["length"] >= 40]
+        self.groups = [it.get("group", it["content"]) for it in kept]
 
 
 class HumanML3DDataset(MotionTextDataset):
