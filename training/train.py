@@ -70,12 +70,17 @@ class CaptionFeatures:
         if encoder_name != "minilm":
             raise ValueError(f"caption feature cache supports the minilm encoder, not {encoder_name!r}")
         enc = MiniLMEncoder(max_tokens=max_tokens)
+        # Encoding tens of thousands of captions is a one-off: use every core for it, then give
+        # the trainer back its thread setting.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(max(threads, os.cpu_count() or 1))
         chunks = []
         with torch.no_grad():
             for i in range(0, len(captions), 256):
                 feats, _ = enc.encode(captions[i : i + 256])
                 chunks.append(feats.half())
         self.features = torch.cat(chunks)
+        torch.set_num_threads(threads)
         cache_dir.mkdir(parents=True, exist_ok=True)
         torch.save(self.features, path)
 

@@ -150,16 +150,21 @@ def blend_concat(parts: list, transition: int = TRANSITION) -> tuple[np.ndarray,
 RARE_TAKES = 3  # contents with fewer takes are cut into windows, split by time into train/val
 WINDOW, WINDOW_STRIDE = 100, 20  # frames (5 s, 1 s) of the windows cut from rare long takes
 RARE_VAL_SHARE = 0.25  # the last quarter of a rare take's frames is its validation part
-QUIET_SPEED = 0.3  # m/s: every joint slower than this counts as standing still
-QUIET_MIN = 24  # frames of stillness needed to make a "stand" clip
+QUIET_SPEED = 0.35  # m/s: every joint slower than this counts as standing still
+QUIET_MIN = 16  # frames of stillness needed to make a "stand" clip
 STAND_FRAMES = (60, 140)  # stand clips are extended to this many frames by playing back and forth
 LOCOMOTION = ("walk", "run", "dash", "walk-back", "walk-left", "walk-right", "walk-turn-left", "walk-turn-right")
 
 
 def quiet_runs(joints: np.ndarray, min_len: int = QUIET_MIN) -> list:
-    """[start, end) frame ranges where every joint moves slower than QUIET_SPEED."""
+    """[start, end) frame ranges of standing still: every joint slower than QUIET_SPEED, both arms
+    down and the body upright. Stillness alone is not enough: a raise holds the arms up and a bow
+    holds the torso down for a second or more, and "stands still" must not teach either pose."""
     speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(-1) * TARGET_FPS
-    quiet = np.concatenate([speed < QUIET_SPEED, [False]])
+    arms_down = np.maximum(joints[:, 20, 1] - joints[:, 16, 1], joints[:, 21, 1] - joints[:, 17, 1]) < -0.3
+    head = joints[:, 15, 1] - joints[:, 0, 1]
+    upright = head > head.max() - 0.08
+    quiet = np.concatenate([(speed < QUIET_SPEED) & arms_down[1:] & upright[1:], [False]])
     runs, start = [], None
     for i, q in enumerate(quiet):
         if q and start is None:

@@ -108,11 +108,17 @@ def head_drop(joints: np.ndarray) -> float:
     return float(rel[0] - rel.min())
 
 
-def lateral_reversals(joints: np.ndarray, wrist: int, min_swing: float = 0.04) -> int:
-    """Direction changes of a wrist's side-to-side motion (body frame), swings of >= min_swing m."""
+def lateral_reversals(joints: np.ndarray, wrist: int, min_swing: float = 0.04, axis: str = "lateral") -> int:
+    """Direction changes of a wrist's motion relative to the neck along one body axis ("lateral":
+    side to side, the usual wave; "vertical" or "forward" for waves that pump or flap), counting
+    swings of >= min_swing metres."""
     f = facing(joints)
-    left = np.stack([f[:, 1], -f[:, 0]], axis=-1)
-    x = ((joints[:, wrist, [0, 2]] - joints[:, NECK, [0, 2]]) * left).sum(-1)
+    rel = joints[:, wrist] - joints[:, NECK]
+    if axis == "vertical":
+        x = rel[:, 1]
+    else:
+        direction = np.stack([f[:, 1], -f[:, 0]], axis=-1) if axis == "lateral" else f
+        x = (rel[:, [0, 2]] * direction).sum(-1)
     # Hysteresis: count a reversal when the wrist has travelled min_swing back from its extreme.
     count, direction, extreme = 0, 0, x[0]
     for v in x[1:]:
