@@ -93,7 +93,7 @@ def prepare(context, *, prompt, seconds, seed, steps=10, sampler="dpmpp", guidan
     """Checks the request and returns a Pending whose job is ready to run (sync or threaded)."""
     settings = context.scene.motionclr
     if not prompt.strip():
-        raise ValueError("the prompt is empty: describe the motion, e.g. 'a person jumps forward'")
+        raise ValueError("the prompt is empty: describe the motion, e.g. 'a person walks forward'")
     frames = takes.frames_for_seconds(seconds)
     if arm is None:
         arm = takes.target_armature(context, create_preview=False)

@@ -75,7 +75,9 @@ def measures(joints: np.ndarray) -> dict:
         "reach_r": reach_r,
         "limb_speed": float(limb_speed.mean()),
         "wrist_peak": float(wrist_speed.max()),
-        "early_speed": float(speed[: int(len(speed) * 0.5)].mean()),
+        # Fastest second before the final 0.75 s: a stop must have been going somewhere first.
+        "moving_speed": float(np.convolve(speed[:-tail], np.ones(D.FPS) / D.FPS, "valid").max())
+        if len(speed) > tail + D.FPS else 0.0,
         "tail_speed": float(speed[-tail:].mean()),
     }
 
@@ -123,7 +125,7 @@ def stand(m, side=None):
 
 
 def stop(m, side=None):
-    return m["early_speed"] > 0.4 and m["tail_speed"] < 0.3
+    return m["moving_speed"] > 0.35 and m["tail_speed"] < 0.3
 
 
 def bow(m, side=None):
@@ -189,9 +191,9 @@ SENTENCES = [
     ("walk", "walk", None, "someone walking straight"),
     ("walk", "walk", None, "The man strolls ahead casually."),
     ("walk", "walk", None, "a human walks forward in a straight line for a while"),
-    ("run", "run", None, "A person is jogging forward."),
+    ("run", "run", None, "A person is jogging forward at an easy pace."),
     ("run", "run", None, "someone runs forward quickly"),
-    ("run", "run", None, "The woman runs ahead."),
+    ("run", "run", None, "The woman runs ahead down the road."),
     ("dash", "run", None, "A man sprints forward as fast as he can."),
     ("dash", "run", None, "a person dashing ahead"),
     ("walk-back", "backward", None, "A human walking backwards."),
@@ -204,7 +206,7 @@ SENTENCES = [
     ("walk-turn-left", "turn", "left", "A person walks forward and then turns left."),
     ("walk-turn-left", "turn", "left", "someone walking while turning to the left"),
     ("walk-turn-right", "turn", "right", "A person walks and makes a turn to the right."),
-    ("walk-turn-right", "turn", "right", "the man walks forward, turning right"),
+    ("walk-turn-right", "turn", "right", "the man walks ahead and curves off to the right"),
     ("stand", "stand", None, "a person stands still"),
     ("stand", "stand", None, "Somebody is standing in one place without moving."),
     ("stand", "stand", None, "The figure stands and waits."),
@@ -233,20 +235,20 @@ SENTENCES = [
     ("slash", "slash", None, "A person swings a sword at an enemy."),
     ("slash", "slash", None, "someone slashing with a blade"),
     ("dance-short", "dance", None, "A person dances happily."),
-    ("dance-short", "dance", None, "someone is dancing"),
+    ("dance-short", "dance", None, "someone is dancing to a song"),
     ("wave-both-hands", "wave", "both", "A person waves both arms above their head."),
-    ("wave-both-hands", "wave", "both", "someone waving with both hands"),
+    ("wave-both-hands", "wave", "both", "someone waving at a friend with both hands"),
     ("wave-left-hand", "wave", "left", "A person waves their left hand."),
-    ("wave-left-hand", "wave", "left", "the man waves hello with his left hand"),
+    ("wave-left-hand", "wave", "left", "the man says hello by waving his left hand"),
     ("wave-right-hand", "wave", "right", "A woman waves with her right hand."),
-    ("wave-right-hand", "wave", "right", "someone waving the right arm"),
-    ("raise-up-both-hands", "raise_hand", "both", "A person raises both hands."),
+    ("wave-right-hand", "wave", "right", "someone waving the right arm in the air"),
+    ("raise-up-both-hands", "raise_hand", "both", "A person puts both of their hands up."),
     ("raise-up-both-hands", "raise_and_lower", "both", "A person raises both hands and moves them back down."),
     ("raise-up-both-hands", "raise_hand", "both", "the person lifts their hands up over their head"),
-    ("raise-up-left-hand", "raise_hand", "left", "A person raises their left hand."),
-    ("raise-up-left-hand", "raise_hand", "left", "someone lifting the left arm up"),
+    ("raise-up-left-hand", "raise_hand", "left", "A person raises their left hand to ask a question."),
+    ("raise-up-left-hand", "raise_hand", "left", "someone lifting up the left arm"),
     ("raise-up-left-hand", "raise_and_lower", "left", "A man lifts his left arm and then lowers it."),
-    ("raise-up-right-hand", "raise_hand", "right", "A person raises their right hand."),
+    ("raise-up-right-hand", "raise_hand", "right", "A person raises their right hand high."),
     ("raise-up-right-hand", "raise_hand", "right", "someone puts up the right hand"),
     ("raise-up-right-hand", "raise_and_lower", "right", "A woman raises her right arm and lowers it again."),
 ]  # fmt: skip

@@ -1,0 +1,85 @@
+"""Caption set bn-v2 (training/data/captions.py), the measured facts it states
+(training/data/describe.py) and the group-balanced sampling of the trainer."""
+
+import random
+import re
+
+import numpy as np
+import pytest
+
+from training.data import captions as cap
+from training.data import describe, skeleton
+from training.data.datasets import MotionTextDataset
+
+
+def test_every_phrase_has_an_ing_form():
+    for content, phrases in cap.CONTENT_PHRASES.items():
+        for p in phrases:
+            ing = cap.ing_form(p.replace("{side}", "left"))
+            assert ing.split()[0].endswith("ing"), (content, p, ing)
+    assert cap.ing_form("raises both arms and lowers them again") == "raising both arms and lowering them again"
+    assert cap.ing_form("walks, then stands still") == "walking, then stands still"
+
+
+def test_captions_are_deterministic_distinct_and_varied():
+    a = cap.clip_captions("walk-back", "normal", random.Random(5), count=12)
+    b = cap.clip_captions("walk-back", "normal", random.Random(5), count=12)
+    assert a == b and len(set(a)) == len(a) == 12
+    # Several sentence forms: full sentences, "is -ing", fragments without a full stop.
+    assert any(c.endswith(".") for c in a) and any(not c.endswith(".") for c in a)
+    assert any(re.search(r"\b\w+ing\b", c) for c in a)
+
+
+def test_side_phrases_follow_the_measured_side():
+    rng = random.Random(0)
+    with_side = cap.clip_captions("kick", "normal", rng, count=40, facts={"side": "left"})
+    assert any("left" in c for c in with_side) and not any("right" in c for c in with_side)
+    assert not any("{side}" in c for c in with_side)
+    without = cap.clip_captions("kick", "normal", rng, count=20)
+    assert not any("left" in c or "right" in c for c in without)
+
+
+def test_stop_captions_state_the_counted_steps():
+    caps = cap.stop_captions("walk", 4, "normal", random.Random(2), count=12)
+    assert len(set(caps)) == len(caps) > 6
+    assert any("four" in c or " 4 " in c for c in caps)
+    assert all(re.search(r"stop|stands still|standing still", c) for c in caps)
+    starts = cap.stop_captions("run", 6, "normal", random.Random(2), count=6, starts=True)
+    assert all(re.search(r"stand|wait", c.lower()) for c in starts)
+
+
+def _kick_joints(left: bool) -> np.ndarray:
+    """A standing body (HumanML3D rest offsets) that lifts one foot 0.5 m in the middle."""
+    pose = np.zeros((22, 3))
+    for j, p in enumerate(skeleton.PARENTS):
+        parent = pose[p] if p >= 0 else np.array([0.0, 0.95, 0.0])
+        pose[j] = parent + skeleton.RAW_OFFSETS[j] * skeleton.TARGET_BONE_LENGTHS[j]
+    joints = np.repeat(pose[None], 40, axis=0)
+    lift = 0.5 * np.sin(np.linspace(0, np.pi, 40))
+    for j in (4, 7, 10) if left else (5, 8, 11):
+        joints[:, j, 1] += lift * (1.0 if j != 4 and j != 5 else 0.5)
+    return joints
+
+
+def test_kicking_side_is_measured_and_swaps_on_the_mirror():
+    left = _kick_joints(left=True)
+    assert describe.describe(left, "kick")["side"] == "left"
+    assert describe.describe(skeleton.mirror_joints(left), "kick")["side"] == "right"
+    assert describe.describe(_kick_joints(left=False), "kick")["side"] == "right"
+
+
+def test_group_balanced_sampling_weights():
+    motions = [(np.zeros((50, 263), np.float32), ["x"])] * 110
+    data = MotionTextDataset(motions, np.zeros(263), np.ones(263), 196)
+    data.groups = ["walk"] * 100 + ["kick"] * 4 + ["composition"] * 6
+    w = data.sampling_weights({"power": 0.25, "fixed": {"composition": 0.2}})
+    assert abs(sum(w) - 1.0) < 1e-9
+    share = data.group_shares
+    assert abs(share["composition"] - 0.2) < 1e-12
+    # Share proportional to size ** 0.25: the 4 kicks get (4/100)**0.25 = 0.45 of the walks' share,
+    # about 7 times their uniform share (0.247 against 4/110).
+    assert abs(share["kick"] / share["walk"] - (4 / 100) ** 0.25) < 1e-9
+    assert share["kick"] > 5 * 4 / 110
+    assert data.sampling_weights(None) is None
+    with pytest.raises(ValueError, match="unknown data.balance keys"):
+        data.sampling_weights({"powr": 0.5})
