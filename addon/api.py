@@ -10,7 +10,7 @@ import time
 
 import bpy
 
-from . import edit_plan, engine_host, native, prefs, reference_motion, takes
+from . import edit_plan, engine_host, native, prefs, reference_motion, scene_time, takes
 
 # The prompt of a style row whose motion is a real clip (an action): the network still reads a text.
 STYLE_MOTION_PROMPT = "a person moves."
@@ -79,7 +79,10 @@ class Pending:
             self.timings["keyframe"] += timing.get("keyframe", 0.0)
             self.timings["assign"] += max(0.0, total - timing.get("retarget", 0.0) - timing.get("keyframe", 0.0))
             made.append((take, report))
-        takes.fit_scene_range(scene, frame_start, joints.shape[1])
+        clip_frames = joints.shape[1]
+        takes.fit_scene_range(
+            scene, frame_start, scene_time.scene_frame_count(clip_frames, scene_time.scene_fps(scene))
+        )
         return made
 
 
@@ -143,16 +146,26 @@ def active_take(context):
     return None
 
 
-def word_controls(settings, take):
-    """The panel's word rows as edit_plan.WordControl values, scene frames turned into clip frames."""
+def word_controls(settings, take, scene=None):
+    """The panel's word rows as edit_plan.WordControl values: their scene-frame ranges become clip
+    frames here, at the rate the take was keyed at (scene_time.py). A range outside the take is
+    refused in scene frames and seconds."""
+    scene = scene or bpy.context.scene
+    fps = takes.take_fps(take, scene)
+
+    def window(on, first, last, what):
+        if not on:
+            return (0, -1)
+        return scene_time.clip_window(first, last, take.frame_start, take.frames, fps, what=what)
+
     out = []
     for w in settings.words:
         out.append(
             edit_plan.WordControl(
                 w.index, w.text, emphasis=w.emphasis, erase=w.erase,
-                erase_range=(w.erase_start - take.frame_start, w.erase_end - take.frame_start + 1),
+                erase_range=window(w.erase, w.erase_start, w.erase_end, f"'{w.text}' erase"),
                 replace=w.replace, ground=w.ground,
-                ground_range=(w.ground_start - take.frame_start, w.ground_end - take.frame_start + 1),
+                ground_range=window(w.ground, w.ground_start, w.ground_end, f"'{w.text}' ground"),
                 phrase=w.phrase,
             )
         )  # fmt: skip
@@ -192,7 +205,12 @@ def prepare_edits(context, on_progress=None, model=""):
         style_prompt = style.prompt
     shift = int(round(s.shift_seconds * takes.FPS))
     prompts, plan, row = edit_plan.build(
-        take.prompt, take.frames, word_controls(s, take), engine.tokenize, shift_frames=shift, style_prompt=style_prompt
+        take.prompt,
+        take.frames,
+        word_controls(s, take, context.scene),
+        engine.tokenize,
+        shift_frames=shift,
+        style_prompt=style_prompt,
     )
     if not plan["edits"]:
         raise ValueError("no edits set: change a word's emphasis, erase, replace or ground it, or set a shift or style")

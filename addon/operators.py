@@ -250,6 +250,7 @@ class MOTIONCLR_OT_apply_take(bpy.types.Operator):
         meta.update(preset=preset, frame_start=context.scene.frame_start, row=take.row)
         meta["prompts"] = json.loads(take.prompts_json) if take.prompts_json else [take.prompt]
         takes.add_take(context.scene, arm, action, joints, meta, kind=take.kind, source_take=take.name)
+        takes.fit_scene_range(context.scene, context.scene.frame_start, report["frames"])
         self.report({"INFO"}, f"MotionCLR: applied to '{arm.name}' with preset {preset}")
         return {"FINISHED"}
 
@@ -292,13 +293,14 @@ class MOTIONCLR_OT_words_from_take(bpy.types.Operator):
         except (FileNotFoundError, ImportError, ValueError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        fill_words(s, take, engine.tokenize(take.prompt)["words"])
+        fill_words(s, take, engine.tokenize(take.prompt)["words"], context.scene)
         return {"FINISHED"}
 
 
-def fill_words(settings, take, words):
+def fill_words(settings, take, words, scene=None):
     settings.words.clear()
-    end = take.frame_start + take.frames - 1
+    # Ranges are scene frames: the whole take by default, however many frames it spans at its rate.
+    end = take.frame_start + takes.take_scene_frames(take, scene or bpy.context.scene) - 1
     for i, w in enumerate(words):
         item = settings.words.add()
         item.index = i

@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Quaternion
 
-from . import compat, native, rig_presets
+from . import compat, native, rig_presets, rigify_controls, scene_time
 
 ROOT_MODES = ("full", "in_place", "vertical")
 ROOT_TARGETS = ("auto", "hips", "object")
@@ -61,6 +61,14 @@ def read_rig(arm_obj):
     }
 
 
+def topology(arm_obj):
+    """bone name -> (parent name, head, tail) in armature space, for rig_presets' chain fill."""
+    return {
+        b.name: (b.parent.name if b.parent else None, tuple(b.head_local), tuple(b.tail_local))
+        for b in arm_obj.data.bones
+    }
+
+
 def _check_joints(joints):
     j = np.asarray(joints, dtype=np.float32)
     if j.ndim != 3 or j.shape[1:] != (22, 3):
@@ -76,7 +84,7 @@ def resolve_bone_map(arm_obj, bone_map=None, presets=None):
     """(bone_map, preset name, confidence): detection when bone_map is None; RigError if unusable."""
     names = [b.name for b in arm_obj.data.bones]
     if bone_map is None:
-        det = rig_presets.detect(names, presets)
+        det = rig_presets.detect(names, presets, topology=topology(arm_obj))
         bone_map, preset, confidence = dict(det.bone_map), det.preset, det.confidence
         if det.missing:
             presets = presets or rig_presets.load_presets()
@@ -132,6 +140,16 @@ def _axis_angle_curves(quats):
     return np.column_stack([angle, axis])
 
 
+def rotation_values(pose_bone, quats):
+    """(property, [T, k] values) of quaternions [T, 4] in the pose bone's own rotation mode."""
+    mode = pose_bone.rotation_mode
+    if mode == "QUATERNION":
+        return "rotation_quaternion", quats
+    if mode == "AXIS_ANGLE":
+        return "rotation_axis_angle", _axis_angle_curves(quats)
+    return "rotation_euler", _euler_curves(quats, mode)
+
+
 def _root_target(arm_obj, rig, bone_map, root_target):
     if root_target not in ROOT_TARGETS:
         raise ValueError(f"root_target must be one of {', '.join(ROOT_TARGETS)}, got {root_target!r}")
@@ -161,31 +179,48 @@ def build_action(
     scene_fps=None,
     presets=None,
 ):
-    """Retargets joints [T, 22, 3] (HumanML3D) onto arm_obj; returns (new Action, report dict).
+    """Retargets joints [T, 22, 3] (HumanML3D, `fps` frames per second) onto arm_obj; returns
+    (new Action, report dict).
 
-    Keys land at frame_start + t * scene_fps / fps (scene_fps: the scene's rate by default).
-    Nothing in the file changes when this raises (RigError for the rig, ValueError for inputs).
+    The motion is resampled to scene_fps (the scene's rate by default) and keyed on the whole
+    scene frames frame_start, frame_start + 1, ... (scene_time.py), so what the artist sees is
+    scene time at any frame rate. Nothing in the file changes when this raises (RigError for the
+    rig, ValueError for inputs).
     """
     t0 = time.perf_counter()
     if root_mode not in ROOT_MODES:
         raise ValueError(f"root_mode must be one of {', '.join(ROOT_MODES)}, got {root_mode!r}")
     if not (fps > 0):
         raise ValueError(f"fps must be positive, got {fps}")
-    joints = _check_joints(joints)
-    rig = read_rig(arm_obj)
-    bone_map, preset, confidence = resolve_bone_map(arm_obj, bone_map, presets)
-    target = _root_target(arm_obj, rig, bone_map, root_target)
+    clip = _check_joints(joints)
+    if scene_fps is None:
+        scene_fps = scene_time.scene_fps(bpy.context.scene)
+    if not (scene_fps > 0):
+        raise ValueError(f"scene_fps must be positive, got {scene_fps}")
+    joints = np.ascontiguousarray(scene_time.resample(clip, scene_fps, engine_fps=fps), dtype=np.float32)
     mc = native.load()
+    # A generated Rigify rig is solved on its ORG- bones and keyed on its controls (its DEF- bones
+    # follow constraints, so keys on them would change nothing).
+    rigify = rigify_controls.applies(arm_obj, bone_map)
+    if rigify is not None:
+        rig = rigify_controls.virtual_rig(arm_obj, rigify, list(mc.JOINT_NAMES), list(mc.PARENTS))
+        bone_map, preset, confidence = dict(rigify.org_map), "rigify", 1.0
+    else:
+        rig = read_rig(arm_obj)
+        bone_map, preset, confidence = resolve_bone_map(arm_obj, bone_map, presets)
+    target = _root_target(arm_obj, rig, bone_map, root_target)
     try:
         res = mc.retarget(
             joints,
             rig,
             bone_map,
-            fps=float(fps),
+            fps=float(scene_fps),
             root_mode=root_mode,
             root_target="object" if target == "object" else "hips",
             scale_root_by_hip_height=scale_root_by_hip_height,
             foot_lock=foot_lock,
+            # The contact blend lasts 4 frames at 20 fps (0.2 s) at every scene rate.
+            blend_frames=max(1, int(round(4 * scene_fps / 20.0))),
         )
     except mc.Error as exc:
         raise RigError(f"armature {arm_obj.name!r}: {exc}") from exc
@@ -193,26 +228,19 @@ def build_action(
 
     # Every value is computed before the first data-block is created.
     t1 = time.perf_counter()
-    if scene_fps is None:
-        scene = bpy.context.scene
-        scene_fps = scene.render.fps / scene.render.fps_base
     n = joints.shape[0]
-    frames = frame_start + np.arange(n) * (scene_fps / fps)
+    frames = frame_start + np.arange(n, dtype=np.float64)
     rot = res["rotations"]
     loc = res["locations"]
-    curves = []  # (data_path, index, group, values)
-    for b, name in enumerate(rig["names"]):
+    curves = []  # (data_path, index, group, values: one per frame, or one for a constant)
+    if rigify is not None:
+        curves = rigify_controls.fcurves(arm_obj, rigify, rig, res, rotation_values, bpy.utils.escape_identifier)
+    for b, name in enumerate(rig["names"] if rigify is None else ()):
         if not res["animated"][b]:
             continue
         pb = arm_obj.pose.bones[name]
         path = f'pose.bones["{bpy.utils.escape_identifier(name)}"]'
-        mode = pb.rotation_mode
-        if mode == "QUATERNION":
-            values, prop = rot[:, b, :], "rotation_quaternion"
-        elif mode == "AXIS_ANGLE":
-            values, prop = _axis_angle_curves(rot[:, b, :]), "rotation_axis_angle"
-        else:
-            values, prop = _euler_curves(rot[:, b, :], mode), "rotation_euler"
+        prop, values = rotation_values(pb, rot[:, b, :])
         for i in range(values.shape[1]):
             curves.append((f"{path}.{prop}", i, name, values[:, i]))
         if res["located"][b]:
@@ -229,7 +257,7 @@ def build_action(
     action = compat.new_action(action_name)
     for data_path, index, group, values in curves:
         fc = compat.fcurve_new(action, data_path, index, group, id_for_slot=arm_obj)
-        compat.write_fcurve_bulk(fc, frames, values)
+        compat.write_fcurve_bulk(fc, frames[: len(values)], values)
     t_keyframe = time.perf_counter() - t1
 
     report = {
@@ -242,9 +270,14 @@ def build_action(
         "foot_skate_after": res["foot_skate_after"],
         "foot_lock_applied": bool(res["foot_lock_applied"]),
         "timings_s": {"retarget": t_retarget, "native": res["seconds"], "keyframe": t_keyframe},
-        "frames": n,
+        "frames": n,  # scene frames keyed, frame_start .. frame_start + frames - 1
+        "clip_frames": clip.shape[0],
+        "scene_fps": scene_fps,
         "frame_start": frame_start,
-        "frame_step": scene_fps / fps,
+        "frame_step": 1.0,
+        "rest_deviation": res.get("rest_deviation", 0.0),
+        # What was keyed when the rig is a generated Rigify rig (None otherwise).
+        "rigify": rigify_controls.keyed_summary(rigify) if rigify is not None else None,
         "root_target": target,
         "root_mode": root_mode,
         "hip_scale": res["hip_scale"],

@@ -48,6 +48,18 @@ class PresetError(ValueError):
     """A preset file that cannot be used; the message names the file and the problem."""
 
 
+# A joint that continues its parent joint's chain, so a bone of the rig can stand for it when the
+# names do not say so: the wrist is the bone hanging off the forearm ("Palm.L", "Bone.012").
+CHAIN_PARENT = {
+    "left_elbow": "left_shoulder", "right_elbow": "right_shoulder",
+    "left_wrist": "left_elbow", "right_wrist": "right_elbow",
+    "left_knee": "left_hip", "right_knee": "right_hip",
+    "left_ankle": "left_knee", "right_ankle": "right_knee",
+    "left_foot": "left_ankle", "right_foot": "right_ankle",
+    "head": "neck",
+}  # fmt: skip
+
+
 @dataclass
 class Detection:
     preset: str
@@ -55,6 +67,7 @@ class Detection:
     bone_map: dict = field(default_factory=dict)  # joint -> bone name
     missing: list = field(default_factory=list)  # required joints without a bone
     prefix: str = ""
+    inferred: list = field(default_factory=list)  # joints whose bone came from the topology
 
 
 def rigs_dirs():
@@ -164,8 +177,57 @@ def missing_joints(bone_map):
     return miss
 
 
-def detect(bone_names, presets=None):
-    """Best preset for these bone names -> Detection (confidence 0..1, missing required joints)."""
+def _dist(a, b):
+    return sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5
+
+
+def _chain_child(bone, topology, used):
+    """The unused child of `bone` that continues it: the one starting nearest its tail (a connected
+    child starts on it), the one with more bones below it on a tie (a hand carries fingers)."""
+    _, bone_head, tail = topology[bone]
+    reach = 0.25 * _dist(bone_head, tail)  # further from the tail it is a side branch (a heel)
+    best, best_key = None, None
+    for name, (parent, head, _tail) in topology.items():
+        if parent != bone or name in used:
+            continue
+        gap = _dist(head, tail)
+        if gap > reach:
+            continue
+        below = sum(1 for other in topology.values() if other[0] == name)
+        key = (round(gap, 6), -below)
+        if best_key is None or key < best_key:
+            best, best_key = name, key
+    return best
+
+
+def fill_from_topology(bone_map, topology):
+    """(bone_map with chain ends found by the hierarchy, joints filled that way).
+
+    topology: bone name -> (parent name or None, head xyz, tail xyz), in armature space. A joint of
+    CHAIN_PARENT without a bone takes the child bone that continues its parent joint's bone, so a
+    rig whose hands are "Palm.L" or whose arms end in unnamed bones still gets its wrists."""
+    out = dict(bone_map)
+    filled = []
+    used = set(out.values())
+    for joint in JOINT_NAMES:  # parents before children: a filled elbow can give the wrist
+        parent_joint = CHAIN_PARENT.get(joint)
+        if joint in out or parent_joint is None or parent_joint not in out:
+            continue
+        if out[parent_joint] not in topology:
+            continue
+        child = _chain_child(out[parent_joint], topology, used)
+        if child is not None:
+            out[joint] = child
+            used.add(child)
+            filled.append(joint)
+    return out, filled
+
+
+def detect(bone_names, presets=None, topology=None):
+    """Best preset for these bone names -> Detection (confidence 0..1, missing required joints).
+
+    With topology (see fill_from_topology) chain ends the names missed are taken from the
+    hierarchy; Detection.inferred lists them."""
     bone_names = list(bone_names)
     presets = load_presets() if presets is None else presets
     best = Detection(preset="", confidence=0.0, bone_map={}, missing=list(REQUIRED_JOINTS))
@@ -185,6 +247,9 @@ def detect(bone_names, presets=None):
             if key > best_key:
                 best_key = key
                 best = Detection(name, score, mapping, missing_joints(mapping), prefix)
+    if topology and best.preset:
+        best.bone_map, best.inferred = fill_from_topology(best.bone_map, topology)
+        best.missing = missing_joints(best.bone_map)
     return best
 
 

@@ -13,7 +13,7 @@ import json
 import bpy
 import numpy as np
 
-from . import compat, paths, preview_rig, retarget_apply, rig_presets
+from . import compat, paths, preview_rig, retarget_apply, rig_presets, scene_time
 from .props import FPS, MAX_SECONDS, MIN_SECONDS
 
 TAKE_TAG = "motionclr_take"  # custom property on our actions: the prompt they came from
@@ -41,13 +41,35 @@ def action_name(prompt, seed, suffix=""):
 # --- targets and bone maps ---------------------------------------------------------------------
 
 
-def selected_armature(context):
-    obj = context.active_object
-    if obj is not None and obj.type == "ARMATURE" and obj.select_get():
+def armature_of(obj):
+    """The armature that poses obj: obj itself, the armature it is parented to, or the object of its
+    first Armature modifier (an artist selects the character's mesh more often than its rig)."""
+    if obj is None:
+        return None
+    if obj.type == "ARMATURE":
         return obj
+    parent = obj.parent
+    while parent is not None:
+        if parent.type == "ARMATURE":
+            return parent
+        parent = parent.parent
+    for mod in getattr(obj, "modifiers", ()):
+        if mod.type == "ARMATURE" and mod.object is not None and mod.object.type == "ARMATURE":
+            return mod.object
+    return None
+
+
+def selected_armature(context):
+    """The armature of the active object when it is selected, else of the first selected object."""
+    obj = context.active_object
+    if obj is not None and obj.select_get():
+        arm = armature_of(obj)
+        if arm is not None:
+            return arm
     for obj in context.selected_objects:
-        if obj.type == "ARMATURE":
-            return obj
+        arm = armature_of(obj)
+        if arm is not None:
+            return arm
     return None
 
 
@@ -86,7 +108,7 @@ def bone_map_for(settings, arm):
         if preset is None:
             raise retarget_apply.RigError(f"rig preset '{chosen}' does not exist")
         presets = {chosen: preset}  # detection restricted to the chosen preset (its prefixes included)
-    detection = rig_presets.detect(bone_names, presets)
+    detection = rig_presets.detect(bone_names, presets, topology=retarget_apply.topology(arm))
     bone_map = dict(detection.bone_map)
     if settings is not None:
         for o in settings.bone_overrides:
@@ -194,12 +216,27 @@ def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take=""):
     take.preset = meta.get("preset", "")
     take.frame_start = meta.get("frame_start", 1)
     store_joints(take, joints)
+    # The rate the take was keyed at: its word ranges are scene frames of that rate even if the
+    # scene's rate changes later (Blender does not move keys when it does).
+    take["scene_fps"] = float(meta.get("scene_fps") or scene_time.scene_fps(scene))
     settings.active_take = len(settings.takes) - 1
     return take
 
 
-def fit_scene_range(scene, frame_start, frames):
-    end = frame_start + frames - 1
+def take_fps(take, scene):
+    """The scene rate a take was keyed at (the scene's own rate for takes made before it was kept)."""
+    fps = take.get("scene_fps")
+    return float(fps) if fps else scene_time.scene_fps(scene)
+
+
+def take_scene_frames(take, scene):
+    """How many scene frames the take's keys cover (frame_start .. frame_start + n - 1)."""
+    return scene_time.scene_frame_count(take.frames, take_fps(take, scene))
+
+
+def fit_scene_range(scene, frame_start, scene_frames):
+    """Extends the scene's end so the whole take plays (never shortens it)."""
+    end = frame_start + scene_frames - 1
     if scene.frame_end < end:
         scene.frame_end = end
 

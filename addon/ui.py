@@ -72,7 +72,7 @@ class MOTIONCLR_PT_takes(_Panel, bpy.types.Panel):
         col.scale_y = 0.8
         col.label(text=f"“{take.prompt}”")
         col.label(
-            text=f"seed {take.seed}, {take.frames} frames, {take.sampler} × {take.steps}, guidance {take.guidance:g}"
+            text=f"seed {take.seed}, {take.frames / takes.FPS:g} s, {take.sampler} × {take.steps}, guidance {take.guidance:g}"
         )
         if take.armature is not None:
             col.label(text=f"on {take.armature.name} ({take.preset})")

@@ -173,6 +173,7 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
   out["foot_skate_before"] = r.foot_skate_before;
   out["foot_skate_after"] = r.foot_skate_after;
   out["foot_lock_applied"] = r.foot_lock_applied;
+  out["rest_deviation"] = r.rest_deviation;
   out["contacts"] = bools(r.contacts, {T, 2});
   out["joints_world"] = array(r.joints_world, {T, 22, 3});
   out["source_world"] = array(r.source_world, {T, 22, 3});
@@ -193,7 +194,8 @@ void bind_retarget(py::module_& m) {
         "connected, inherit_rotation, object_matrix [4,4]} and a bone map {joint name: bone name}. "
         "Returns a dict "
         "(rotations [T,B,4] wxyz, locations [T,B,3], animated/located [B], object_offset [T,3], "
-        "the resolved bone_map, hip_scale, foot_skate_source/before/after, contacts, "
+        "the resolved bone_map, hip_scale, foot_skate_source/before/after, rest_deviation (the "
+        "largest rest-rotation noise corrected), contacts, "
         "joints_world, source_world, seconds).");
   m.def(
       "resolve_bone_map",

@@ -545,4 +545,38 @@ TEST(Retarget, MissingRequiredBonesAreNamed) {
                motionclr::Error);
 }
 
+TEST(Retarget, ImporterNoiseInRestMatricesIsCorrectedAndShearIsRefused) {
+  // glTF imports at object scale 100 carry rest rotations that are orthonormal only to ~3e-4.
+  const rt::Rig clean = build_rig(humanoid(0.3, 1.0, 1.0, 0.4));
+  rt::Rig noisy = clean;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> noise(-3e-4, 3e-4);
+  for (auto& b : noisy.bones) {
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) b.rest(r, c) += noise(rng);
+  }
+  const auto src = random_motion(20, 3, 1.0);
+  const auto map = map_by_name(clean, humanoid_names(true, 3));
+  const rt::Result a = rt::retarget(src, clean, map, no_lock());
+  const rt::Result b = rt::retarget(src, noisy, map, no_lock());
+  EXPECT_GT(b.rest_deviation, 1e-4);
+  EXPECT_LT(b.rest_deviation, 2e-3);
+  EXPECT_LT(a.rest_deviation, 1e-12);
+  double worst = 0;
+  for (size_t i = 0; i < a.joints_world.size(); ++i)
+    worst = std::max(worst, std::fabs(a.joints_world[i] - b.joints_world[i]));
+  EXPECT_LT(worst, 2e-3);  // metres: the corrected rests are within the noise of the clean ones
+  // A real shear (5 % between two axes) is refused, naming the bone and the deviation.
+  rt::Rig sheared = clean;
+  sheared.bones[5].rest(0, 1) += 0.05;
+  try {
+    rt::retarget(src, sheared, map, no_lock());
+    FAIL() << "expected an error";
+  } catch (const motionclr::Error& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find(sheared.bones[5].name), std::string::npos) << msg;
+    EXPECT_NE(msg.find("off orthonormal by 0.0"), std::string::npos) << msg;
+  }
+}
+
 }  // namespace

@@ -90,6 +90,9 @@ struct Result {
   double source_floor = 0.0;  // metres (HumanML3D Y)
   double target_floor = 0.0;  // world Z
   double foot_skate_source = 0, foot_skate_before = 0, foot_skate_after = 0;
+  // The largest rest-matrix deviation from a rotation (max |R^T R - I| entry) that was corrected
+  // as importer noise; rests further off than 5e-3 are refused with an Error naming the bone.
+  double rest_deviation = 0;
   bool foot_lock_applied = false;
   std::vector<char> contacts;        // [frames, 2] left, right
   std::vector<double> joints_world;  // [frames, 22, 3] target FK of the mapped joints (world)
@@ -97,6 +100,7 @@ struct Result {
 };
 
 // Validates the rig and the map (throws Error naming the problem), then solves every frame.
+// Rest rotations off orthonormal by float noise (up to 5e-3) are orthonormalised first.
 // joints: [frames, 66] (22 x xyz, HumanML3D: metres, Y up, facing +Z at frame 0).
 Result retarget(const RowMat& joints, const Rig& rig, const BoneMap& map, const Options& opt);
 

@@ -49,6 +49,17 @@ struct Prepared {
   std::vector<char> animated;          // rotation keyed (mapped or between mapped bones)
 };
 
+// Rest matrices within this distance of a rotation (max |R^T R - I| entry) are orthonormalised;
+// importers leave about 3e-4 of float noise (glTF at object scale 100), a real shear is far more.
+constexpr double kRestTolerance = 5e-3;
+
+double rest_deviation(const Eigen::Matrix3d& r);
+// A copy of the rig with every rest rotation made exactly orthonormal; throws Error naming a bone
+// whose rest is sheared, scaled or mirrored (with its measured deviation), or a broken hierarchy.
+// max_corrected receives the largest deviation that was corrected.
+Rig conditioned_rig(const Rig& rig, double* max_corrected = nullptr);
+
+// `rig` must already be conditioned (conditioned_rig).
 Prepared prepare(const Rig& rig, const BoneMap& map);
 
 }  // namespace motionclr::retarget

@@ -81,11 +81,14 @@ double source_leg_length(const RowMat& j) {
 
 }  // namespace
 
-Result retarget(const RowMat& joints, const Rig& rig, const BoneMap& map, const Options& opt) {
+Result retarget(const RowMat& joints, const Rig& rig_in, const BoneMap& map, const Options& opt) {
   if (joints.cols() != kJoints * 3) throw Error("joints must have 66 columns (22 joints x xyz)");
   if (joints.rows() < 1) throw Error("joints need at least one frame");
   if (!joints.allFinite()) throw Error("joints contain NaN or infinite values");
   if (!(opt.fps > 0.0)) throw Error("fps must be positive");
+  // Every rest below is an exact rotation: importer float noise is corrected here, once.
+  double rest_noise = 0.0;
+  const Rig rig = conditioned_rig(rig_in, &rest_noise);
   const Prepared p = prepare(rig, map);
   const int T = static_cast<int>(joints.rows());
   const int nb = static_cast<int>(rig.bones.size());
@@ -111,6 +114,7 @@ Result retarget(const RowMat& joints, const Rig& rig, const BoneMap& map, const 
   r.bones = nb;
   r.bone_map = p.map;
   r.root_bone = p.map[kPelvis];
+  r.rest_deviation = rest_noise;
 
   // ---- placement: floors, hip-height scale, facing ----
   r.source_floor = estimate_floor(joints);

@@ -1,6 +1,7 @@
 // Rig validation, bone-map resolution (chains filled by arc length) and the mapped-joint tree.
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <string>
 
 #include "motion/skeleton.h"
@@ -30,10 +31,37 @@ constexpr std::array<int, 13> kRequired = {kPelvis, kLHip,   kRHip,      kLKnee,
 
 Vector3d head(const Rig& rig, int b) { return rig.bones[b].rest.block<3, 1>(0, 3); }
 
-void validate_rig(const Rig& rig) {
-  if (rig.bones.empty()) throw Error("the armature has no bones");
+std::string fixed(double v, int digits) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.*g", digits, v);
+  return buf;
+}
+
+// The rest matrix with its axes made exactly orthonormal. The bone axis (Y, head -> tail) is kept
+// as it is, because it is the one axis the rig's geometry fixes; Z is made perpendicular to it and
+// X completes the right-handed frame.
+Eigen::Matrix3d orthonormalised(const Eigen::Matrix3d& r) {
+  const Vector3d y = r.col(1).normalized();
+  const Vector3d z = (r.col(2) - r.col(2).dot(y) * y).normalized();
+  Eigen::Matrix3d out;
+  out.col(0) = y.cross(z);
+  out.col(1) = y;
+  out.col(2) = z;
+  return out;
+}
+
+}  // namespace
+
+double rest_deviation(const Eigen::Matrix3d& r) {
+  return (r.transpose() * r - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+}
+
+Rig conditioned_rig(const Rig& in, double* max_corrected) {
+  if (in.bones.empty()) throw Error("the armature has no bones");
+  Rig rig = in;
+  double worst = 0.0;
   for (size_t b = 0; b < rig.bones.size(); ++b) {
-    const RigBone& bone = rig.bones[b];
+    RigBone& bone = rig.bones[b];
     if (bone.parent >= static_cast<int>(b) || bone.parent < -1) {
       throw Error("bone \"" + bone.name + "\" has parent index " + std::to_string(bone.parent) +
                   "; parents must come before their children");
@@ -42,15 +70,29 @@ void validate_rig(const Rig& rig) {
       throw Error("bone \"" + bone.name + "\" has a non-finite rest matrix");
     }
     const Eigen::Matrix3d r = bone.rest.block<3, 3>(0, 0);
-    if (!(r.transpose() * r).isApprox(Eigen::Matrix3d::Identity(), 1e-5)) {
-      throw Error("bone \"" + bone.name + "\" has a rest matrix that is not a rotation");
+    const double dev = rest_deviation(r);
+    if (dev > kRestTolerance) {
+      throw Error("bone \"" + bone.name +
+                  "\" has a rest matrix that is not a rotation: its axes are off orthonormal by " +
+                  fixed(dev, 3) + " (sheared or scaled; up to " + fixed(kRestTolerance, 3) +
+                  " is importer noise and is corrected)");
     }
+    if (r.determinant() < 0.0) {
+      throw Error("bone \"" + bone.name + "\" has a mirrored rest matrix (determinant " +
+                  fixed(r.determinant(), 3) + ")");
+    }
+    bone.rest.block<3, 3>(0, 0) = orthonormalised(r);
+    worst = std::max(worst, dev);
   }
   const Eigen::Matrix3d m = rig.object_matrix.block<3, 3>(0, 0);
   if (!rig.object_matrix.allFinite() || !(std::fabs(m.determinant()) > 1e-12)) {
     throw Error("the armature object's matrix is singular (zero scale?)");
   }
+  if (max_corrected != nullptr) *max_corrected = worst;
+  return rig;
 }
+
+namespace {
 
 bool is_ancestor(const Rig& rig, int ancestor, int b) {
   for (int p = rig.bones[b].parent; p >= 0; p = rig.bones[p].parent) {
@@ -171,8 +213,8 @@ void fill_collar(const Rig& rig, BoneMap& map, std::vector<char>& used, int coll
 
 }  // namespace
 
-BoneMap resolve_map(const Rig& rig, const BoneMap& in) {
-  validate_rig(rig);
+BoneMap resolve_map(const Rig& rig_in, const BoneMap& in) {
+  const Rig rig = conditioned_rig(rig_in);
   BoneMap map = in;
   std::vector<char> used(rig.bones.size(), 0);
   for (int j = 0; j < kJoints; ++j) {
