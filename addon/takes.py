@@ -13,11 +13,14 @@ import json
 import bpy
 import numpy as np
 
-from . import compat, paths, preview_rig, retarget_apply, rig_presets, scene_time
+from . import compat, paths, preview_rig, retarget_apply, rig_presets, rigify_controls, scene_time
 from .props import FPS, MAX_SECONDS, MIN_SECONDS
 
 TAKE_TAG = "motionclr_take"  # custom property on our actions: the prompt they came from
 ORIGINAL_TAG = "motionclr_original_action"  # custom property on a rig: its action before any take
+# Custom property on a Rigify rig: its IK/FK and follow switch values before any take (JSON). A take
+# keys them; an action of the user's that does not key them would otherwise inherit the take's.
+SWITCHES_TAG = "motionclr_original_switches"
 PREVIEW_NAME = "MotionCLR Preview"
 
 
@@ -122,6 +125,8 @@ def bone_map_for(settings, arm):
             f"rig '{arm.name}' has no bone for the joints: {', '.join(missing)} "
             f"(best preset: {detection.preset or 'none'}; map them under Rig > Bone overrides)"
         )
+    if rigify_controls.applies(arm, bone_map) is not None:
+        return bone_map, "rigify"  # keyed on the FK controls (retarget_apply)
     return bone_map, detection.preset
 
 
@@ -150,8 +155,24 @@ def _is_take_action(action):
     return action is not None and action.get(TAKE_TAG) is not None
 
 
+def _remember_switches(arm):
+    """Records a Rigify rig's switch values once, before the first take keys them."""
+    plan = rigify_controls.plan_for(arm)
+    if plan is None or arm.get(SWITCHES_TAG):
+        return
+    arm[SWITCHES_TAG] = json.dumps([[b, p, float(arm.pose.bones[b][p])] for b, p, _ in plan.switches])
+
+
+def _restore_switches(arm):
+    for bone, prop, value in json.loads(arm.get(SWITCHES_TAG) or "[]"):
+        pb = arm.pose.bones.get(bone)
+        if pb is not None and prop in pb:
+            pb[prop] = value
+
+
 def preserve_original(arm):
     """Keeps the rig's current, non-take action alive and remembers it (once)."""
+    _remember_switches(arm)
     anim = arm.animation_data
     current = anim.action if anim is not None else None
     if current is None or _is_take_action(current):
@@ -177,6 +198,7 @@ def restore_original(arm):
         compat.assign_action(arm, action)
     else:
         arm.animation_data.action = None
+    _restore_switches(arm)  # an action that keys them overrides these values when it plays
     return action
 
 

@@ -11,6 +11,9 @@ from addon_case import AddonTestCase, submodule
 class EditsTest(AddonTestCase):
     def setUp(self):
         super().setUp()
+        # At 20 fps a scene frame is a clip frame, so the ranges below read as the plan's frames
+        # (other rates: test_scene_time.py).
+        bpy.context.scene.render.fps = 20
         s = self.settings
         s.prompt, s.seconds, s.seed, s.steps = "a person walks forward and waves.", 3.0, 4, 4
         self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})

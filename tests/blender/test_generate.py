@@ -23,7 +23,10 @@ class GenerateTest(AddonTestCase):
         self.assertEqual(take.action.name, "a person jumps forward [seed 3]")
         fcurves = list(submodule("compat").fcurves_of(take.action, arm))
         self.assertGreater(len(fcurves), 0)
-        self.assertTrue(all(len(fc.keyframe_points) == 40 for fc in fcurves))
+        # 40 clip frames (2 s) keyed on whole frames of the factory scene's 24 fps (scene_time.py).
+        keys = submodule("scene_time").scene_frame_count(40, 24.0)
+        self.assertEqual(keys, 47)
+        self.assertTrue(all(len(fc.keyframe_points) == keys for fc in fcurves))
         # The stored joints are the engine's output for that request.
         engine = submodule("engine_host").engine_for(submodule("prefs").resolved_model_path())
         direct = engine.generate("a person jumps forward", frames=40, seed=3, steps=4)["joints"][0]

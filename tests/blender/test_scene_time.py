@@ -1,0 +1,108 @@
+"""Issue 15 item 1: every frame the artist sees is scene time, at any scene frame rate.
+
+A take is resampled to the scene's rate and keyed on whole scene frames; the scene's end follows
+it; word ranges are scene frames turned into clip frames at one boundary (scene_time.py); range
+errors speak in scene frames and seconds. Checked at 24, 30 and 60 fps and 23.976 (24 / 1.001 via
+fps_base), on the evaluated pose.
+"""
+
+import json
+import math
+
+import bpy
+import numpy as np
+import rig_builders
+from addon_case import AddonTestCase, submodule
+from test_retarget import JOINTS, EvaluatedPose, angle_deg, motions, to_blender
+
+RATES = ((24, 1.0), (30, 1.0), (60, 1.0), (24, 1.001))
+
+
+def set_rate(scene, fps, base):
+    """Sets the scene's rate and returns it as Blender holds it (fps_base is a float32)."""
+    scene.render.fps, scene.render.fps_base = fps, base
+    return scene.render.fps / scene.render.fps_base
+
+
+class RetargetAtSceneRates(AddonTestCase):
+    def test_keys_on_whole_scene_frames_follow_the_clip_in_time(self):
+        retarget_apply, compat = submodule("retarget_apply"), submodule("compat")
+        scene_time = submodule("scene_time")
+        joints = motions()["wave"]  # 120 clip frames = 6 s
+        worst_all = 0.0
+        for fps, base in RATES:
+            bpy.ops.wm.read_homefile(use_factory_startup=True)
+            rate = set_rate(bpy.context.scene, fps, base)
+            obj = rig_builders.smpl_tpose()
+            action, report = retarget_apply.build_action(obj, joints, foot_lock=False)
+            compat.assign_action(obj, action)
+            n = scene_time.scene_frame_count(len(joints), rate)
+            self.assertEqual(report["frames"], n)
+            self.assertEqual(n, math.floor(119 / 20 * rate + 1e-6) + 1)
+            for fc in compat.fcurves_of(action, obj):
+                xs = [k.co[0] for k in fc.keyframe_points]
+                self.assertEqual(len(xs), n, fc.data_path)
+                self.assertEqual(xs, [float(1 + k) for k in range(n)], f"{fc.data_path} at {rate:g} fps")
+            # The evaluated pose at scene frame f is the clip at time (f - 1) / rate: the wrist and
+            # elbow directions match the source interpolated there.
+            src = to_blender(np.asarray(joints, dtype=np.float64))
+            yaw = math.radians(report["facing_yaw_deg"])
+            rz = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+            bm = report["bone_map"]
+            worst = 0.0
+            for f in range(1, n + 1, max(1, n // 12)):
+                u = (f - 1) / rate * 20.0
+                i0 = min(int(math.floor(u + 1e-9)), len(joints) - 1)
+                w = u - i0
+                i1 = min(i0 + 1, len(joints) - 1)
+                at = (1 - w) * src[i0] + w * src[i1]
+                pose = EvaluatedPose(obj, f)
+                for a, b in (("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee")):
+                    got = pose.head(bm[b]) - pose.head(bm[a])
+                    want = rz @ (at[JOINTS.index(b)] - at[JOINTS.index(a)])
+                    worst = max(worst, angle_deg(got, want))
+            worst_all = max(worst_all, worst)
+            self.assertLess(worst, 0.01, f"{rate:g} fps")
+        print(f"  scene rates {[round(f / b, 3) for f, b in RATES]}: max direction error {worst_all:.5f} deg")
+
+
+class GenerateAtSceneRates(AddonTestCase):
+    def _generate(self, seconds=3.0):
+        s = self.settings
+        s.prompt, s.seconds, s.seed, s.steps = "a person walks forward and waves.", seconds, 4, 3
+        self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+        return s.takes[len(s.takes) - 1]
+
+    def test_take_scene_end_and_word_ranges_in_scene_frames(self):
+        scene_time = submodule("scene_time")
+        for fps, base in RATES:
+            bpy.ops.wm.read_homefile(use_factory_startup=True)
+            scene = bpy.context.scene
+            rate = set_rate(scene, fps, base)
+            scene.frame_start, scene.frame_end = 1, 100
+            take = self._generate()
+            n = scene_time.scene_frame_count(60, rate)
+            arm = take.armature
+            for fc in submodule("compat").fcurves_of(take.action, arm):
+                self.assertTrue(all(k.co[0] == int(k.co[0]) for k in fc.keyframe_points), fc.data_path)
+            self.assertEqual(scene.frame_end, max(100, n))  # extended for the retimed take
+            self.assertAlmostEqual(take["scene_fps"], rate)
+            self.assertEqual(bpy.ops.motionclr.words_from_take(), {"FINISHED"})
+            waves = next(w for w in self.settings.words if w.text == "waves")
+            self.assertEqual((waves.erase_start, waves.erase_end), (1, n))  # the whole take, scene frames
+            # Erase 1.5-3 s, typed in this scene's frames: clip frames [30, 60) whatever the rate.
+            waves.erase, waves.erase_start, waves.erase_end = True, 1 + round(1.5 * rate), round(3.0 * rate)
+            self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+            plan = json.loads(self.settings.takes[1].edit_plan)
+            self.assertEqual(plan["edits"][0]["frames"], [30, 60], f"{rate:g} fps")
+            # A range past the take is refused in scene frames and seconds, changing nothing.
+            waves.erase_start, waves.erase_end = n + 20, n + 80
+            before = len(self.settings.takes)
+            with self.assertRaises(RuntimeError) as ctx:
+                bpy.ops.motionclr.apply_edits()
+            msg = str(ctx.exception)
+            self.assertIn(f"frames {n + 20}-{n + 80}", msg)
+            self.assertIn(" s", msg)
+            self.assertIn(f"{rate:g} fps", msg)
+            self.assertNotIn("empty frame range", msg)
+            self.assertEqual(len(self.settings.takes), before)
