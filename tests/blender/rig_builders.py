@@ -251,3 +251,52 @@ def remove_bones(obj, names):
     for n in names:
         obj.data.edit_bones.remove(obj.data.edit_bones[n])
     bpy.ops.object.mode_set(mode="OBJECT")
+
+
+QUATERNIUS_NAMES = {
+    "pelvis": "Hips", "spine1": "Abdomen", "spine2": "Torso", "spine3": "Chest", "neck": "Neck",
+    "head": "Head", "collar": "Shoulder.{S}", "upper_arm": "UpperArm.{S}", "forearm": "LowerArm.{S}",
+    "hand": "Palm.{S}", "thigh": "UpperLeg.{S}", "shin": "LowerLeg.{S}", "foot": "Foot.{S}", "toe": "Toes.{S}",
+}  # fmt: skip
+
+
+def gltf_like(name="Quaternius", scale=100.0, unnamed_hands=False):
+    """A CC0 glTF character as Blender's importer leaves it: a Root bone, Quaternius names (hands
+    "Palm.L/R", or unnamed "Bone.NNN" when unnamed_hands), two finger bones per hand, armature
+    space Y up in 1/scale units, the object rotated 90 degrees about X and scaled by `scale`."""
+    layout = humanoid_layout(arm_drop_deg=35.0, leg_k=0.92, arm_k=0.95, spine_bones=3)
+    to_y_up = Matrix.Rotation(-math.pi / 2, 3, "X")
+
+    def conv(v):
+        return (to_y_up @ v) / scale
+
+    bones = _bones_from_layout(layout, QUATERNIUS_NAMES, to_armature=conv)
+    renamed = {}
+    if unnamed_hands:
+        renamed = {"Palm.L": "Bone.012", "Palm.R": "Bone.017"}
+        bones = [(renamed.get(n, n), renamed.get(p, p), h, t) for n, p, h, t in bones]
+    out = [("Root", None, conv(Vector((0, 0, 0))), conv(Vector((0, 0.2, 0))))]
+    for n, p, h, t in bones:
+        out.append((n, p or "Root", h, t))
+    for side in ("L", "R"):
+        hand = renamed.get(f"Palm.{side}", f"Palm.{side}")
+        head, tail = next((h, t) for n, _p, h, t in out if n == hand)
+        d = tail - head
+        for k, finger in enumerate(("Index", "Pinky")):
+            base = tail + Vector((0, 0, (k - 0.5) * 0.02 / scale))
+            out.append((f"{finger}1.{side}" if not unnamed_hands else f"Bone.{20 + 2 * k + (side == 'R')}",
+                        hand, base, base + d * 0.5))  # fmt: skip
+    return make_armature(name, out, rolls_seed=8, rotation=(math.pi / 2, 0, 0), scale=scale)
+
+
+def mesh_bound_to(arm_obj, name="Body", parent=True):
+    """A small mesh deformed by arm_obj (Armature modifier), parented to it when `parent`."""
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([(0, 0, 0), (0.1, 0, 0), (0, 0.1, 0)], [], [(0, 1, 2)])
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    if parent:
+        obj.parent = arm_obj
+    mod = obj.modifiers.new("Armature", "ARMATURE")
+    mod.object = arm_obj
+    return obj

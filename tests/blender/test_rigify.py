@@ -116,7 +116,9 @@ class RigifyTest(AddonTestCase):
         self.assertIsNone(bpy.data.objects.get("MotionCLR Preview"))
         bpy.context.scene.frame_set(5)
         self.assertEqual(rig.pose.bones["thigh_parent.R"]["IK_FK"], 1.0)
-        self.assertEqual([tuple(k.co) for k in compat.fcurves_of(own, rig)[0].keyframe_points], [(1.0, 0.0), (20.0, 0.25)])
+        self.assertEqual(
+            [tuple(k.co) for k in compat.fcurves_of(own, rig)[0].keyframe_points], [(1.0, 0.0), (20.0, 0.25)]
+        )
         self.assertIn(["thigh_parent.R", "IK_FK", 0.0], json.loads(rig[takes.SWITCHES_TAG]))
         self.assertEqual(bpy.ops.motionclr.restore_original(), {"FINISHED"})
         self.assertEqual(rig.animation_data.action, own)

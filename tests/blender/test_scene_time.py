@@ -57,7 +57,11 @@ class RetargetAtSceneRates(AddonTestCase):
                 i1 = min(i0 + 1, len(joints) - 1)
                 at = (1 - w) * src[i0] + w * src[i1]
                 pose = EvaluatedPose(obj, f)
-                for a, b in (("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee")):
+                for a, b in (
+                    ("right_shoulder", "right_elbow"),
+                    ("right_elbow", "right_wrist"),
+                    ("left_hip", "left_knee"),
+                ):
                     got = pose.head(bm[b]) - pose.head(bm[a])
                     want = rz @ (at[JOINTS.index(b)] - at[JOINTS.index(a)])
                     worst = max(worst, angle_deg(got, want))
