@@ -61,7 +61,10 @@ class CliTest(AddonTestCase):
         self.assertEqual(arm.animation_data.action, s.takes[0].action)
         self.assertEqual(s.takes[0].prompt, "a person jumps")
         fcurves = list(submodule("compat").fcurves_of(s.takes[0].action, arm))
-        self.assertTrue(fcurves and all(len(fc.keyframe_points) == 40 for fc in fcurves))
+        # 40 clip frames keyed on whole frames of the scene's rate (scene_time.py).
+        scene = bpy.context.scene
+        keys = submodule("scene_time").scene_frame_count(40, scene.render.fps / scene.render.fps_base)
+        self.assertTrue(fcurves and all(len(fc.keyframe_points) == keys for fc in fcurves))
 
     def test_edit_plan_changes_the_take(self):
         plan = {"edits": [{"type": "emphasize", "word": "jumps", "weight": 0.4}]}

@@ -16,6 +16,8 @@ from addon_case import AddonTestCase, submodule
 from test_retarget import JOINTS, EvaluatedPose, angle_deg, motions, to_blender
 
 RATES = ((24, 1.0), (30, 1.0), (60, 1.0), (24, 1.001))
+# Every rate the issue names, and a custom fps_base (48 / 2 = 24 fps, 100 / 4 = 25 fps).
+ALL_RATES = RATES + ((25, 1.0), (30, 1.001), (50, 1.0), (60, 1.001), (120, 1.0), (48, 2.0), (100, 4.0))
 
 
 def set_rate(scene, fps, base):
@@ -30,7 +32,7 @@ class RetargetAtSceneRates(AddonTestCase):
         scene_time = submodule("scene_time")
         joints = motions()["wave"]  # 120 clip frames = 6 s
         worst_all = 0.0
-        for fps, base in RATES:
+        for fps, base in ALL_RATES:
             bpy.ops.wm.read_homefile(use_factory_startup=True)
             rate = set_rate(bpy.context.scene, fps, base)
             obj = rig_builders.smpl_tpose()
@@ -67,7 +69,20 @@ class RetargetAtSceneRates(AddonTestCase):
                     worst = max(worst, angle_deg(got, want))
             worst_all = max(worst_all, worst)
             self.assertLess(worst, 0.01, f"{rate:g} fps")
-        print(f"  scene rates {[round(f / b, 3) for f, b in RATES]}: max direction error {worst_all:.5f} deg")
+        print(f"  scene rates {[round(f / b, 3) for f, b in ALL_RATES]}: max direction error {worst_all:.5f} deg")
+
+    def test_clip_and_scene_frames_convert_at_every_rate(self):
+        scene_time = submodule("scene_time")
+        clip = np.arange(120, dtype=np.float64)[:, None] / 20.0  # each sample = its own time (s)
+        for fps, base in ALL_RATES:
+            rate = fps / base
+            n = scene_time.scene_frame_count(120, rate)
+            self.assertEqual(n, math.floor(5.95 * rate + 1e-6) + 1)
+            got = scene_time.resample(clip, rate)
+            np.testing.assert_allclose(got[:, 0], np.arange(n) / rate, atol=1e-9)  # scene frame k = k / rate s
+            # 3-6 s typed in scene frames is clip frames [60, 120) at every rate.
+            first, last = 1 + round(3 * rate), round(6 * rate)
+            self.assertEqual(scene_time.clip_window(first, last, 1, 120, rate), (60, 120), f"{rate:g} fps")
 
 
 class GenerateAtSceneRates(AddonTestCase):

@@ -137,13 +137,14 @@ class OverridesTest(AddonTestCase):
 
     def test_bone_override_then_user_preset(self):
         arm = demo_character.build()
-        arm.data.bones["mixamorig:LeftForeArm"].name = "elbow_custom_L"
+        # The upper arm: a renamed forearm or hand would be found from the arm chain (rig_presets).
+        arm.data.bones["mixamorig:LeftArm"].name = "arm_custom_L"
         _settings(self.settings)
         with self.assertRaises(RuntimeError) as ctx:
             bpy.ops.motionclr.generate()
-        self.assertIn("left_elbow", str(ctx.exception))
+        self.assertIn("left_shoulder", str(ctx.exception))
         o = self.settings.bone_overrides.add()
-        o.joint, o.bone = "left_elbow", "elbow_custom_L"
+        o.joint, o.bone = "left_shoulder", "arm_custom_L"
         self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
         self.assertEqual(self.settings.takes[0].armature, arm)
         # Saved as a user preset, the map is detected next time without the override.
@@ -152,7 +153,7 @@ class OverridesTest(AddonTestCase):
         self.settings.bone_overrides.clear()
         bone_map, preset = submodule("takes").bone_map_for(self.settings, arm)
         self.assertEqual(preset, self.PRESET)
-        self.assertEqual(bone_map["left_elbow"], "elbow_custom_L")
+        self.assertEqual(bone_map["left_shoulder"], "arm_custom_L")
         self.assertIn(self.PRESET, [item[0] for item in submodule("props")._preset_items(self.settings, bpy.context)])
         # A bad override is refused by name, before any work.
         o = self.settings.bone_overrides.add()
