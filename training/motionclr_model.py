@@ -233,6 +233,8 @@ class ResidualCLRAttentionLayer(nn.Module):
         self.cross_attention = CrossAttention(dim, cfg.text_latent_dim, cfg.num_heads, cfg.dropout)
 
     def forward(self, x, text, cond_indices):  # x: [B, C, T]
+        if self.training and torch.is_grad_enabled():
+            return self._forward_training(x, text, cond_indices)
         if cond_indices.numel() == 0:
             return x  # the official code skips the whole sub-layer, self-attention included
         h = x.permute(0, 2, 1)
@@ -242,6 +244,28 @@ class ResidualCLRAttentionLayer(nn.Module):
         hc = hc + self.cross_attention(hc, text[cond_indices], cond_indices)
         h = h.clone()
         h[cond_indices] = hc
+        return h.permute(0, 2, 1)
+
+
+    def _forward_training(self, x, text, cond_indices):
+        """The same function as forward, with every parameter in the autograd graph.
+
+        Unconditional rows skip cross-attention, and a micro-batch of only unconditional rows
+        skips the whole sub-layer; under DistributedDataParallel those skipped parameters would
+        get no gradient on one rank while another rank reduces them, which DDP rejects. Here the
+        skipped parts are computed and added with weight zero: the outputs are those of forward
+        (x + 0 * y == x for finite y), the gradients of the skipped parts are zero, and DDP sees
+        every parameter take part, so it runs without find_unused_parameters.
+        """
+        h = x.permute(0, 2, 1)
+        rows = torch.arange(h.shape[0], device=h.device)
+        keep = torch.zeros(h.shape[0], 1, 1, device=h.device, dtype=h.dtype)
+        keep[cond_indices] = 1.0
+        if cond_indices.numel() == 0:
+            unused = self.self_attention(h, rows).sum() + self.cross_attention(h, text, rows).sum()
+            return x + 0.0 * unused
+        h = h + self.self_attention(h, rows)
+        h = h + keep * self.cross_attention(h, text, rows)
         return h.permute(0, 2, 1)
 
 

@@ -35,7 +35,7 @@ def run_width(base_dim: int, args) -> dict:
     config.write_text(json.dumps(cfg, indent=2))
     model = folder / "model.safetensors"
     if not model.exists():
-        train.main(["--config", str(config), "--run", str(folder), "--threads", "1",
+        train.main(["--config", str(config), "--run-dir", str(folder), "--threads", "1",
                     "--max-cpu-minutes", str(args.cpu_minutes), "--export", str(model)])  # fmt: skip
     steps = len((folder / "loss.log").read_text().splitlines())
     from training.export import load_exported

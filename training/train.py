@@ -1,7 +1,7 @@
 """Trainer for the reference MotionCLR (spec section 6, scaled to the data and the hardware).
 
-    python -m training.train --config training/configs/default.json --run runs/default
-    torchrun --nproc_per_node=N -m training.train --config ... --run ...   (several GPUs)
+    python -m training.train --config training/configs/default.json --run-dir runs/default
+    torchrun --standalone --nproc_per_node=N -m training.train --config ... --run-dir ...   (several GPUs)
 
 AdamW, EMA, gradient clipping, per-sample condition dropout, masked x0 loss, resumable
 checkpoints (runs/<name>/ckpt.pt, written every few minutes and at the end), a progress bar with
@@ -12,6 +12,7 @@ The frozen text encoder runs once over every caption of the split; its features 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import itertools
 import json
@@ -82,7 +83,9 @@ class CaptionFeatures:
         self.features = torch.cat(chunks)
         torch.set_num_threads(threads)
         cache_dir.mkdir(parents=True, exist_ok=True)
-        torch.save(self.features, path)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        torch.save(self.features, tmp)
+        os.replace(tmp, path)  # another process reading the cache never sees half a file
 
     def lookup(self, captions: list) -> torch.Tensor:
         return self.features[[self.index[c] for c in captions]].float()
@@ -105,11 +108,19 @@ def masked_mse(pred, target, lengths):
     return ((per_frame * mask).sum(1) / mask.sum(1)).mean()
 
 
-def main(argv=None) -> int:
+# The trainer's options. None may be a prefix of one of torchrun's (argparse abbreviates, and
+# torchrun parses the whole command line: "--run" used to be read as its --run-path); a test checks.
+def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", type=pathlib.Path, required=True)
-    parser.add_argument("--run", type=pathlib.Path, required=True, help="run folder (checkpoints, log)")
-    parser.add_argument("--max-steps", type=int, default=None, help="override train.steps")
+    parser.add_argument("--run-dir", type=pathlib.Path, required=True, help="run folder (checkpoints, log)")
+    parser.add_argument("--max-steps", type=int, default=None, help="override train.steps (the schedule's length)")
+    parser.add_argument(
+        "--until-step",
+        type=int,
+        default=None,
+        help="stop and save after this step, keeping the schedule of train.steps (for runs in several sittings)",
+    )
     parser.add_argument("--max-minutes", type=float, default=None, help="stop cleanly after this wall time")
     parser.add_argument(
         "--max-cpu-minutes",
@@ -125,8 +136,47 @@ def main(argv=None) -> int:
         default=None,
         help="start from exported weights (e.g. models/motionclr-default.safetensors) when the run has no checkpoint",
     )
-    args = parser.parse_args(argv)
+    return parser
 
+
+def step_seed(seed: int, step: int, part: int) -> int:
+    """A seed for one part of one step, the same on every rank and for every world size."""
+    return (seed * 1_000_003 + step) * 1_009 + part
+
+
+def global_batch(data, pick, seed: int, step: int, batch: int, chunks: int) -> tuple[list, list]:
+    """The step's whole batch (every rank draws the same) and its length-sorted micro-batches.
+
+    Everything random about a step (which motions, their crops and captions, then per micro-batch
+    the timesteps, the noise and the condition dropout) comes from generators seeded by the step,
+    so a run does not depend on how many processes share it: rank r trains micro-batches r, r+W,
+    r+2W, ... of the same global partition. This is the sharding (DistributedSampler with
+    set_epoch does the same job for epoch-based loaders; these runs sample by step), it lets a
+    checkpoint resume with another world size, and a 2-process run matches a 1-process one.
+    """
+    pick_rng = random.Random(step_seed(seed, step, 0))
+    samples = [data.sample(pick(pick_rng), random.Random(step_seed(seed, step, 1 + k))) for k in range(batch)]
+    # Length-sorted micro-batches, each padded only to its own longest clip: attention cost
+    # grows with T^2, so this is several times cheaper than padding everything to 196.
+    order = sorted(range(batch), key=lambda k: samples[k][2])
+    return samples, [list(c) for c in np.array_split(np.array(order), chunks)]
+
+
+def check_ranks_agree(model: torch.nn.Module, world: int, rank: int) -> None:
+    """Every rank must hold the same weights after the same steps (DDP averages the gradients and
+    the optimiser is deterministic): compares a float64 checksum of every parameter tensor."""
+    sums = torch.stack([p.detach().double().sum() for p in model.parameters()]).cpu()
+    gathered = [torch.zeros_like(sums) for _ in range(world)]
+    dist.all_gather(gathered, sums)
+    worst = max(float((g - gathered[0]).abs().max()) for g in gathered)
+    if rank == 0:
+        print(f"weights agree across {world} ranks: max checksum difference {worst:.3g}", flush=True)
+    if worst != 0.0:
+        raise RuntimeError(f"ranks hold different weights (checksum difference {worst:.3g})")
+
+
+def main(argv=None) -> int:
+    args = make_parser().parse_args(argv)
     cfg = load_config(args.config)
     tc = cfg["train"]
     distributed = "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1
@@ -137,23 +187,32 @@ def main(argv=None) -> int:
     device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if torch.cuda.is_available() else "cpu")
     if args.threads:
         torch.set_num_threads(args.threads)
-    seed = int(tc.get("seed", 0)) + rank
-    torch.manual_seed(seed)
-    rng = random.Random(seed)
+    seed = int(tc.get("seed", 0))
+    torch.manual_seed(seed)  # the same initial weights on every rank (DDP also broadcasts rank 0's)
 
     mcfg = MotionCLRConfig.from_dict(cfg["model"])
     max_frames = int(tc.get("max_frames", mcfg.max_frames))
-    data = make_dataset(cfg["data"], "train", max_frames)
-    text = CaptionFeatures(data.captions(), mcfg.text_encoder, mcfg.max_tokens, pathlib.Path(".cache/text"))
+
+    def rank0_first(make):
+        """Rank 0 builds shared caches (dataset, caption features) before the others read them."""
+        if rank == 0:
+            out = make()
+        if distributed:
+            dist.barrier()
+        return make() if rank != 0 else out
+
+    data = rank0_first(lambda: make_dataset(cfg["data"], "train", max_frames))
+    text = rank0_first(
+        lambda: CaptionFeatures(data.captions(), mcfg.text_encoder, mcfg.max_tokens, pathlib.Path(".cache/text"))
+    )
     weights = data.sampling_weights(cfg["data"].get("balance"))
     if weights is not None and rank == 0:
         shares = sorted(data.group_shares.items(), key=lambda kv: -kv[1])
         print("sampling shares: " + ", ".join(f"{g} {s:.3f}" for g, s in shares), flush=True)
-
     cumulative = list(itertools.accumulate(weights)) if weights is not None else None
     population = range(len(data))
 
-    def pick() -> int:
+    def pick(rng: random.Random) -> int:
         return rng.choices(population, cum_weights=cumulative)[0] if cumulative else rng.randrange(len(data))
 
     model = MotionCLR(mcfg).to(device)
@@ -163,10 +222,14 @@ def main(argv=None) -> int:
     )
     steps_total = int(args.max_steps or tc.get("steps", 20000))
     warmup = int(tc.get("warmup", 500))
-    batch = int(tc.get("batch_size", 64)) // world
+    batch = int(tc.get("batch_size", 64))  # the global batch, whatever the number of processes
     ema_decay = float(tc.get("ema_decay", 0.999))
     clip = float(tc.get("grad_clip", 1.0))
-    micro = int(tc.get("micro_batches", 4))
+    micro = min(int(tc.get("micro_batches", 4)), batch)
+    if micro % world:
+        micro = world * math.ceil(micro / world)  # every rank must run as many micro-batches
+    if micro > batch:
+        raise ValueError(f"train.batch_size {batch} is too small for {world} processes")
     acp = diffusion.alphas_cumprod()
     # Optional geometric losses on the recovered joints (training/geometric_loss.py): weights 0
     # leave the plain feature loss of the reference recipe.
@@ -182,8 +245,8 @@ def main(argv=None) -> int:
         return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * p))
 
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_at)
-    args.run.mkdir(parents=True, exist_ok=True)
-    ckpt_path = args.run / "ckpt.pt"
+    args.run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = args.run_dir / "ckpt.pt"
     step = 0
     if ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
@@ -192,9 +255,8 @@ def main(argv=None) -> int:
         opt.load_state_dict(ck["opt"])
         sched.load_state_dict(ck["sched"])
         step = ck["step"]
-        rng.setstate(ck["py_rng"])
-        torch.set_rng_state(ck["torch_rng"])
-        print(f"resumed {ckpt_path} at step {step}", flush=True)
+        if rank == 0:
+            print(f"resumed {ckpt_path} at step {step} (saved by {ck.get('world', 1)} processes)", flush=True)
     elif args.init_from:
         # Sessions lose runs/ but keep the committed model: continue from its (EMA) weights.
         from training.export import load_exported
@@ -205,8 +267,12 @@ def main(argv=None) -> int:
         step = int(init_meta.get("train_steps", 0))
         for _ in range(step):
             sched.step()
-        print(f"initialised from {args.init_from} at step {step}", flush=True)
+        if rank == 0:
+            print(f"initialised from {args.init_from} at step {step}", flush=True)
 
+    # Every parameter takes part in every step (the attention layers keep unconditional rows in
+    # the graph with zero weight in training, training/motionclr_model.py), so DDP needs no
+    # find_unused_parameters.
     train_model = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
     meta = {
         "license": "CC BY-NC 4.0 (weights trained on the Bandai-Namco-Research-Motiondataset, CC BY-NC 4.0)",
@@ -224,8 +290,7 @@ def main(argv=None) -> int:
             {
                 "model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
                 "sched": sched.state_dict(), "step": step, "config": json.loads(mcfg.to_json()),
-                "mean": data.mean, "std": data.std, "py_rng": rng.getstate(),
-                "torch_rng": torch.get_rng_state(), "metadata": meta, "train_config": cfg,
+                "mean": data.mean, "std": data.std, "world": world, "metadata": meta, "train_config": cfg,
             },
             tmp,
         )  # fmt: skip
@@ -238,31 +303,49 @@ def main(argv=None) -> int:
     start = time.time()
     cpu_start = time.process_time()
     last_save = time.time()
-    log = open(args.run / "loss.log", "a") if rank == 0 else None
+    log = open(args.run_dir / "loss.log", "a") if rank == 0 else None
     multiple = 2**mcfg.levels
     model.train()
-    while step < steps_total:
-        samples = [data.sample(pick(), rng) for _ in range(batch)]
-        # Length-sorted micro-batches, each padded only to its own longest clip: attention cost
-        # grows with T^2, so this is several times cheaper than padding everything to 196.
-        samples.sort(key=lambda s: s[2])
+
+    def agree(flag: bool) -> bool:
+        """True when any rank says so: all ranks stop (or save) at the same step, or they deadlock."""
+        if not distributed:
+            return flag
+        t = torch.tensor([1.0 if flag else 0.0], device=device)
+        dist.all_reduce(t, op=dist.ReduceOp.MAX)
+        return bool(t.item() > 0)
+
+    last_step = min(steps_total, args.until_step) if args.until_step is not None else steps_total
+    while step < last_step:
+        samples, chunks = global_batch(data, pick, seed, step, batch, micro)
+        mine = list(range(rank, len(chunks), world))
         opt.zero_grad(set_to_none=True)
-        loss_sum = 0.0
-        for chunk in np.array_split(np.arange(len(samples)), min(micro, len(samples))):
+        loss_sum = torch.zeros((), device=device)
+        for n, c in enumerate(mine):
+            chunk = chunks[c]
             caps, x0, lengths = collate([samples[i] for i in chunk], multiple)
             x0 = x0.to(device)
             tokens = text.lookup(caps).to(device)
-            t = torch.randint(0, diffusion.NUM_TRAIN_TIMESTEPS, (x0.shape[0],), device=device)
-            xt = diffusion.add_noise(x0, torch.randn_like(x0), t, acp)
-            pred = train_model(xt, t, tokens)
-            loss = masked_mse(pred, x0, lengths)
-            if foot_w or vel_w:
-                geo = geometric_losses(pred, x0, lengths, mean_t, std_t)
-                loss = loss + foot_w * geo["foot"] + vel_w * geo["velocity"]
-            loss = loss * (len(chunk) / len(samples))
-            loss.backward()
-            loss_sum += loss.item()
-        loss = torch.tensor(loss_sum)
+            gen = torch.Generator().manual_seed(step_seed(seed, step, 100_000 + c))
+            t = torch.randint(0, diffusion.NUM_TRAIN_TIMESTEPS, (x0.shape[0],), generator=gen).to(device)
+            noise = torch.randn(x0.shape, generator=gen).to(device)
+            xt = diffusion.add_noise(x0, noise, t, acp)
+            torch.manual_seed(step_seed(seed, step, 200_000 + c))  # the condition dropout draw
+            # Gradients are all-reduced once per step, after the last micro-batch (no_sync).
+            sync = not distributed or n == len(mine) - 1
+            with train_model.no_sync() if not sync else contextlib.nullcontext():
+                pred = train_model(xt, t, tokens)
+                loss = masked_mse(pred, x0, lengths)
+                if foot_w or vel_w:
+                    geo = geometric_losses(pred, x0, lengths, mean_t, std_t)
+                    loss = loss + foot_w * geo["foot"] + vel_w * geo["velocity"]
+                # Weighted by the micro-batch's share of the global batch; DDP averages the
+                # ranks' gradients, so each rank's part is scaled by the world size.
+                share = len(chunk) / batch
+                (loss * share * world).backward()
+            loss_sum += loss.detach() * share
+        if distributed:
+            dist.all_reduce(loss_sum)
         torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
         opt.step()
         sched.step()
@@ -271,29 +354,35 @@ def main(argv=None) -> int:
             d = min(ema_decay, (1 + step) / (10 + step))  # short warm-up of the average
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 pe.mul_(d).add_(pm.detach(), alpha=1 - d)
+        loss_value = float(loss_sum.item())
         if rank == 0:
             bar.update(1)
-            bar.set_postfix(loss=f"{loss.item():.4f}", lr=f"{sched.get_last_lr()[0]:.2e}", refresh=False)
-            log.write(f"{step}\t{loss.item():.5f}\t{time.time() - start:.1f}\n")
+            bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}", refresh=False)
+            log.write(f"{step}\t{loss_value:.5f}\t{time.time() - start:.1f}\n")
             if step % 50 == 0:
                 log.flush()
-        if time.time() - last_save > float(tc.get("save_minutes", 5)) * 60:
+        if agree(rank == 0 and time.time() - last_save > float(tc.get("save_minutes", 5)) * 60):
             save()
             last_save = time.time()
-        if args.max_minutes and time.time() - start > args.max_minutes * 60:
-            print(f"\nstopping after {args.max_minutes} minutes at step {step}", flush=True)
-            break
-        if args.max_cpu_minutes and time.process_time() - cpu_start > args.max_cpu_minutes * 60:
-            print(f"\nstopping after {args.max_cpu_minutes} CPU minutes at step {step}", flush=True)
+        out_of_time = bool(args.max_minutes and time.time() - start > args.max_minutes * 60)
+        out_of_cpu = bool(args.max_cpu_minutes and time.process_time() - cpu_start > args.max_cpu_minutes * 60)
+        if (args.max_minutes or args.max_cpu_minutes) and agree(out_of_time or out_of_cpu):
+            if rank == 0:
+                print(f"\nstopping on the time budget at step {step}", flush=True)
             break
     save()
     bar.close()
+    if distributed:
+        check_ranks_agree(model, world, rank)
+    if log:
+        log.close()
     if rank == 0 and args.export:
         from training.export import export_model
 
         export_model(ema.cpu(), args.export, data.mean, data.std, "f16", meta | {"train_steps": step})
         print(f"exported {args.export}")
     if distributed:
+        dist.barrier()  # the checkpoint is complete before any rank exits
         dist.destroy_process_group()
     return 0
 

@@ -93,7 +93,7 @@ def test_two_step_training_run(built, tmp_path, monkeypatch):
     threads = torch.get_num_threads()
     run = tmp_path / "run"
     try:
-        assert train.main(["--config", str(config), "--run", str(run), "--max-steps", "2", "--threads", "1"]) == 0
+        assert train.main(["--config", str(config), "--run-dir", str(run), "--max-steps", "2", "--threads", "1"]) == 0
     finally:
         torch.set_num_threads(threads)  # training.train sets the process-wide count; restore it
     ckpt = torch.load(run / "ckpt.pt", map_location="cpu", weights_only=False)
