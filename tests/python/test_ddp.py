@@ -105,3 +105,24 @@ def test_two_processes_match_one_and_resume_across_world_sizes(workdir):
     assert _max_difference(one["ema"], moved["ema"]) < WEIGHT_TOLERANCE
     np.testing.assert_allclose(_losses(workdir, "one"), _losses(workdir, "two"), rtol=0, atol=2e-5)
     assert len(_losses(workdir, "two")) == 6  # rank 0 alone logs: one line per step
+
+
+def test_two_nodes_on_localhost_rendezvous_and_match(workdir):
+    """The multi-node command of docs/training.md, with two single-process "nodes" on this machine."""
+    import socket
+
+    with socket.socket() as sock:  # a free port for the c10d rendezvous
+        sock.bind(("localhost", 0))
+        port = sock.getsockname()[1]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes=2", "--nproc_per_node=1",
+           "--rdzv-backend=c10d", f"--rdzv-endpoint=localhost:{port}", "--rdzv-id=test-two-nodes",
+           "-m", "training.train", "--config", str(workdir / "tiny.json"), "--run-dir", str(workdir / "nodes"),
+           "--until-step", "2", "--threads", "1"]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    nodes = [subprocess.Popen(cmd, cwd=workdir, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True) for _ in range(2)]  # fmt: skip
+    outputs = [p.communicate(timeout=1800)[0] for p in nodes]
+    assert all(p.returncode == 0 for p in nodes), "\n".join(o[-2000:] for o in outputs)
+    assert any("weights agree across 2 ranks: max checksum difference 0" in o for o in outputs)
+    _train(workdir, "nodes-one", 2, 1)
+    assert _max_difference(_ckpt(workdir, "nodes")["model"], _ckpt(workdir, "nodes-one")["model"]) < WEIGHT_TOLERANCE
