@@ -29,7 +29,7 @@ from training.data import captions as cap
 from training.data import skeleton
 from training.data.bvh import parse_bvh, world_positions
 
-VERSION = "bn-v2"  # bump when the processing changes, so caches rebuild
+VERSION = "bn-v3"  # v3: captions longer than the text encoder's 30 word pieces are not written  # bump when the processing changes, so caches rebuild
 SOURCE_FPS, TARGET_FPS = 30.0, 20
 MIN_FRAMES, MAX_FRAMES = 40, 196
 VAL_FRACTION = 0.1
@@ -156,6 +156,18 @@ STAND_FRAMES = (60, 140)  # stand clips are extended to this many frames by play
 LOCOMOTION = ("walk", "run", "dash", "walk-back", "walk-left", "walk-right", "walk-turn-left", "walk-turn-right")
 
 
+def word_piece_counter():
+    """text -> number of MiniLM word pieces (the training text encoder's tokenizer), or None when
+    the tokenizer is not installed (captions then get the stricter word-count bound)."""
+    try:
+        from training.text_encoders import load_reference_tokenizer
+
+        tokenizer = load_reference_tokenizer()
+    except Exception:  # noqa: BLE001 - optional: the build works without transformers
+        return None
+    return lambda text: len(tokenizer(text, add_special_tokens=False)["input_ids"])
+
+
 def quiet_runs(joints: np.ndarray, min_len: int = QUIET_MIN) -> list:
     """[start, end) frame ranges of standing still: every joint slower than QUIET_SPEED, both arms
     down and the body upright. Stillness alone is not enough: a raise holds the arms up and a bow
@@ -198,6 +210,7 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
 
     from training.data import describe
 
+    cap.set_length_check(word_piece_counter())
     datasets = locate_datasets(source, out_root)
     clips = list_clips(datasets)
     key = hashlib.sha1(

@@ -1,4 +1,4 @@
-"""Natural-language captions for the Bandai-Namco content and style labels (caption set "bn-v2").
+"""Natural-language captions for the Bandai-Namco content and style labels (caption set "bn-v3": bn-v2 with captions bounded by the encoder).
 
 People describe one motion in many ways: "a person kicks", "somebody kicks something with his left
 foot", "a human performing a kick", "kicking with the right leg". A model trained on three
@@ -144,6 +144,26 @@ NUMBER_WORDS = ["zero", "one", "two", "three", "four", "five", "six", "seven", "
                 "eleven", "twelve"]  # fmt: skip
 
 
+# The text encoder reads at most 30 word pieces (32 positions with [CLS] and [SEP]); a longer
+# caption would be cut silently in training and rejected by the engine at generation time (a
+# three-part composition of long phrases reached 34). The builder installs a word-piece counter
+# (set_length_check); without one, captions are limited by words, which is stricter.
+MAX_PIECES = 30
+_pieces = None
+
+
+def set_length_check(count_pieces) -> None:
+    """Installs a function text -> number of word pieces (None restores the word-count bound)."""
+    global _pieces
+    _pieces = count_pieces
+
+
+def fits(text: str) -> bool:
+    if _pieces is not None:
+        return _pieces(text) <= MAX_PIECES
+    return len(re.findall(r"\w+|[^\w\s]", text)) <= MAX_PIECES * 3 // 4
+
+
 def content_phrases(content: str, facts: dict | None = None) -> list:
     """The content's verb phrases, with the measured side filled in (side phrases dropped if unknown)."""
     if content not in CONTENT_PHRASES:
@@ -212,7 +232,7 @@ def clip_captions(content: str, style: str, rng: random.Random, count: int = 6, 
     out = []
     for _ in range(count * 6):
         cap = _one_caption(content, style, facts, rng)
-        if cap not in out:
+        if cap not in out and fits(cap):
             out.append(cap)
         if len(out) == count:
             break
@@ -233,7 +253,7 @@ def composition_captions(contents: list, style: str, rng: random.Random, count: 
             body = f"{verbs[0]}, then {verbs[1]}, and then {verbs[2]}"
         adverb = rng.choice(adverbs) if rng.random() < 0.5 else ""
         cap = _sentence(rng.choice(SUBJECTS), body, adverb)
-        if cap not in out:
+        if cap not in out and fits(cap):
             out.append(cap)
         if len(out) == count:
             break
@@ -279,7 +299,7 @@ def stop_captions(content: str, steps: int, style: str, rng: random.Random, coun
             cap = f"{rng.choice(SUBJECTS)} {_ENDING_ING.sub(lambda m: VERB_ING[m.group(1)], ing_form(body))}"
         else:
             cap = _sentence(rng.choice(SUBJECTS), body, adverb)
-        if cap not in out:
+        if cap not in out and fits(cap):
             out.append(cap)
         if len(out) == count:
             break

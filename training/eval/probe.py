@@ -274,7 +274,9 @@ def _normal(text: str) -> str:
 
 
 def dataset_root() -> pathlib.Path | None:
-    found = sorted((REPO / ".cache" / "dataset").glob("bn-v2-*/index.json"))
+    from training.data.build_dataset import VERSION
+
+    found = sorted((REPO / ".cache" / "dataset").glob(f"{VERSION}-*/index.json"))
     return found[-1].parent if found else None
 
 
