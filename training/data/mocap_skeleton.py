@@ -123,8 +123,8 @@ def topology_map(motion: BvhMotion, rest: np.ndarray) -> dict:
     n = len(parents)
 
     # pelvis: the first joint (from the root down) with three or more branches
-    def long_branches(j):
-        return [b for b in (_main_chain(parents, rest, k) for k in _branches(parents, rest, j)) if len(b) >= 3]
+    def long_branches(j, min_len=3):
+        return [b for b in (_main_chain(parents, rest, k) for k in _branches(parents, rest, j)) if len(b) >= min_len]
 
     pelvis = next((j for j in range(n) if len(long_branches(j)) >= 3), None)
     if pelvis is None:
@@ -138,15 +138,16 @@ def topology_map(motion: BvhMotion, rest: np.ndarray) -> dict:
     spine = branches[int(np.argmax(spread))]
     legs = [b for b in branches if b is not spine]
     legs = sorted(legs, key=lambda b: -np.linalg.norm(rest[b[-1]] - rest[spine[-1]]))[:2]
-    up = rest[spine[-1]] - rest[pelvis]
-    up /= np.linalg.norm(up)
     # the chest: the first spine joint with three branches (neck and arms); the spine's main chain
     # may run on into an arm (a hand with fingers outweighs a head), so it is cut there
-    chest = next((j for j in spine[1:] if len(long_branches(j)) >= 3), None)
+    # (a neck with only a head below it is a two-joint branch)
+    chest = next((j for j in spine[1:] if len(long_branches(j, 2)) >= 3), None)
     if chest is None:
         raise SkeletonError("no spine joint with two arm branches")
     spine = spine[: spine.index(chest) + 1]
-    top = long_branches(chest)
+    up = rest[chest] - rest[pelvis]  # after the cut: the chain's end may have been a hand
+    up /= np.linalg.norm(up)
+    top = long_branches(chest, 2)
     neck_chain = max(top, key=lambda b: (rest[b[-1]] - rest[chest]) @ up)
     arms = [b for b in top if b is not neck_chain]
     arms = sorted(arms, key=lambda b: -np.linalg.norm(np.cross(rest[b[-1]] - rest[chest], up)))[:2]
@@ -180,10 +181,11 @@ def topology_map(motion: BvhMotion, rest: np.ndarray) -> dict:
             out[f"{prefix}_collar"] = upto[-4]
         out[f"{prefix}_shoulder"], out[f"{prefix}_elbow"], out[f"{prefix}_wrist"] = upto[-3:]
     out["spine3"] = chest
+    # the chain starts at the pelvis's child: [spine1, (spine2), ..., chest]
+    if len(spine) >= 2:
+        out["spine1"] = spine[0]
     if len(spine) >= 3:
-        out["spine1"] = spine[1]
-    if len(spine) >= 4:
-        out["spine2"] = spine[2]
+        out["spine2"] = spine[1]
     out["neck"] = neck_chain[0]
     if len(neck_chain) >= 2:
         out["head"] = neck_chain[1]
