@@ -46,7 +46,7 @@ def _write_bvh(path, unit=0.01, z_up=False, fps=60, seconds=3.0, names=None):
         pad = "  " * depth
         lines.append(f"{pad}{'ROOT' if depth == 0 else 'JOINT'} {n.get(name, name)}")
         lines.append(pad + "{")
-        lines.append(pad + "  OFFSET %.6f %.6f %.6f" % conv(info[name]))
+        lines.append(pad + "  OFFSET " + " ".join(f"{v:.6f}" for v in conv(info[name])))
         ch = "Xposition Yposition Zposition " if depth == 0 else ""
         lines.append(pad + f"  CHANNELS {6 if depth == 0 else 3} {ch}Zrotation Xrotation Yrotation")
         for k in kids.get(name, []):
