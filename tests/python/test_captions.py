@@ -83,3 +83,23 @@ def test_group_balanced_sampling_weights():
     assert data.sampling_weights(None) is None
     with pytest.raises(ValueError, match="unknown data.balance keys"):
         data.sampling_weights({"powr": 0.5})
+
+
+def test_captions_fit_the_text_encoder():
+    from training.data.build_dataset import word_piece_counter
+
+    count = word_piece_counter()
+    if count is None:
+        pytest.skip("transformers' MiniLM tokenizer is not installed")
+    cap.set_length_check(count)
+    try:
+        rng = random.Random(0)
+        long_ones = ["raise-up-left-hand", "raise-up-right-hand", "raise-up-both-hands"]
+        for _ in range(30):
+            for c in cap.composition_captions(long_ones, "not-confident", rng, count=4):
+                assert count(c) <= cap.MAX_PIECES, c
+    finally:
+        cap.set_length_check(None)
+    # Without a tokenizer the bound is in words and punctuation (22 for 30 pieces).
+    assert cap.fits("a person walks forward")
+    assert not cap.fits(" ".join(["walks"] * 23))
