@@ -10,7 +10,7 @@ import time
 
 import bpy
 
-from . import edit_plan, engine_host, native, prefs, reference_motion, scene_time, takes
+from . import edit_plan, engine_host, native, prefs, reference_motion, scene_time, take_labels, takes
 
 # The prompt of a style row whose motion is a real clip (an action): the network still reads a text.
 STYLE_MOTION_PROMPT = "a person moves."
@@ -31,6 +31,7 @@ class Pending:
         self.settings_snapshot = settings_snapshot
         self.timings = {}
         self.style_action = ""  # name of the action a style edit read its motion from
+        self.label = ""  # an edit's short label ("waves x1.4"); generated takes and variations make theirs
 
     def finish(self, context):
         """Writes the takes; returns them ([] when the run was cancelled). Raises on engine errors."""
@@ -54,14 +55,18 @@ class Pending:
         made = []
         self.timings = {"engine": job.seconds, "retarget": 0.0, "keyframe": 0.0, "assign": 0.0}
         for k, row in enumerate(self.out_rows):
-            suffix = f" v{k + 1}" if self.kind == "VARIATION" else (" edit" if self.kind == "EDIT" else "")
-            name = takes.action_name(meta["prompt"], meta["seed"], suffix)
+            label = self._label(k)
+            # The label leads the action's name, so a cut at Blender's 63 bytes only shortens the prompt.
+            what = (
+                f"{label} | {take_labels.short_prompt(meta['prompt'])}" if self.kind != "GENERATE" else meta["prompt"]
+            )
+            name = takes.action_name(what, meta["seed"])
             t0 = time.perf_counter()
             if self.kind == "VARIATION":
                 action, report = takes.retarget_apply.build_action(
                     arm, joints[row], fps=takes.FPS, bone_map=self.bone_map, frame_start=frame_start,
                     action_name=name, root_mode=self.settings_snapshot["root_mode"],
-                    foot_lock=self.settings_snapshot["foot_lock"],
+                    foot_lock=self.settings_snapshot["foot_lock"], start=self.settings_snapshot["start"],
                 )  # fmt: skip
                 action[takes.TAKE_TAG] = name
                 takes.push_to_nla(arm, action, frame_start, f"MotionCLR variation {k + 1}")
@@ -70,7 +75,9 @@ class Pending:
                     arm, joints[row], name, self.bone_map, settings, frame_start=frame_start
                 )
             meta["row"] = row
-            take = takes.add_take(scene, arm, action, joints[row], meta, kind=self.kind, source_take=self.source_take)
+            take = takes.add_take(
+                scene, arm, action, joints[row], meta, kind=self.kind, source_take=self.source_take, label=label
+            )
             if self.style_action:
                 take["style_action"] = self.style_action
             total = time.perf_counter() - t0
@@ -85,9 +92,16 @@ class Pending:
         )
         return made
 
+    def _label(self, k):
+        if self.kind == "VARIATION":
+            return take_labels.variation(k + 1)
+        if self.kind == "EDIT":
+            return self.label or "edit"
+        return take_labels.short_prompt(self.meta["prompt"])
+
 
 def _snapshot(settings):
-    return {"root_mode": settings.root_mode, "foot_lock": settings.foot_lock}
+    return {"root_mode": settings.root_mode, "foot_lock": settings.foot_lock, "start": settings.start}
 
 
 def prepare(context, *, prompt, seconds, seed, steps=10, sampler="dpmpp", guidance=None, edits=None, arm=None,
@@ -179,6 +193,21 @@ def _take_to_regenerate(context):
     return take
 
 
+def edit_label(settings, take, scene):
+    """The short label of the edit the word controls describe on `take` ("waves x1.4")."""
+    fps = takes.take_fps(take, scene)
+    style = ""
+    if settings.style_take:
+        _, other = takes.find_take(settings, settings.style_take)
+        style = (other.label or other.name) if other is not None else settings.style_take
+    elif settings.style_action is not None:
+        style = settings.style_action.name
+    parts = take_labels.edit_parts(
+        settings.words, settings.shift_seconds, style, to_seconds=lambda f: (f - take.frame_start) / fps
+    )
+    return take_labels.join_parts(parts)
+
+
 def _prepare_from_take(context, take, **kw):
     """prepare() with the take's own length, seed and sampling settings, onto its armature."""
     return prepare(
@@ -190,7 +219,9 @@ def _prepare_from_take(context, take, **kw):
 def prepare_edits(context, on_progress=None, model=""):
     """Regenerates the active take from its seed with the word controls, shift and style."""
     s = context.scene.motionclr
-    take = _take_to_regenerate(context)
+    # An edited take is edited again from its source, with the word settings as they stand: they
+    # are kept after Apply Edits so they can be tweaked and applied again.
+    take = takes.edit_base(s, _take_to_regenerate(context))
     engine = engine_host.engine_for(prefs.resolved_model_path(context, model))
     style_prompt = ""
     style_action = s.style_action
@@ -225,6 +256,7 @@ def prepare_edits(context, on_progress=None, model=""):
         on_progress=on_progress, reference_motions=references,
     )  # fmt: skip
     pending.style_action = style_action.name if style_action is not None else ""
+    pending.label = edit_label(s, take, context.scene)
     return pending
 
 

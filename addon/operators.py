@@ -11,7 +11,18 @@ import os
 
 import bpy
 
-from . import api, attention_view, engine_host, native, paths, retarget_apply, rig_presets, takes
+from . import (
+    api,
+    attention_view,
+    engine_host,
+    native,
+    paths,
+    progress_ui,
+    retarget_apply,
+    rig_presets,
+    take_labels,
+    takes,
+)
 
 _current = None  # the Pending generation of the running modal operator (one at a time)
 
@@ -75,7 +86,8 @@ class _GenerationOperator:
         status.progress = 0.0
         status.message = "Generating… (Esc cancels)"
         wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
+        self._throttle = progress_ui.Throttle()
+        self._timer = wm.event_timer_add(progress_ui.TIMER_SECONDS, window=context.window)
         wm.modal_handler_add(self)
         wm.progress_begin(0, 100)
         pending.job.start()
@@ -90,23 +102,28 @@ class _GenerationOperator:
         status.running = False
         status.message = ""
         _current = None
-        for area in context.screen.areas if context.screen else ():
-            area.tag_redraw()
+        progress_ui.redraw(context.screen)  # the progress bar goes; the take's keys redraw by themselves
 
     def modal(self, context, event):
         pending = _current
-        if event.type == "ESC" and event.value == "PRESS":
+        if event.type == "ESC" and event.value != "PRESS":
+            return {"RUNNING_MODAL"}  # Esc belongs to the run while it lasts
+        if event.type == "ESC":
             pending.job.cancel()
             _status(context).message = "Cancelling…"
-        if event.type != "TIMER":
-            return {"RUNNING_MODAL"} if event.type == "ESC" else {"PASS_THROUGH"}
-        fraction = pending.job.fraction
-        _status(context).progress = 100.0 * fraction
-        context.window_manager.progress_update(int(100 * fraction))
-        for area in context.screen.areas:
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
+            # Stop now, not at the next timer tick: the engine stops within a denoising layer.
+            pending.job.join(progress_ui.ESC_WAIT_SECONDS)
+            if not pending.job.finished:
+                progress_ui.redraw(context.screen)
+                return {"RUNNING_MODAL"}
+        elif event.type != "TIMER":
+            return {"PASS_THROUGH"}
         if not pending.job.finished:
+            fraction = pending.job.fraction
+            if self._throttle.changed(fraction):
+                _status(context).progress = 100.0 * fraction
+                context.window_manager.progress_update(int(100 * fraction))
+                progress_ui.redraw(context.screen)
             return {"RUNNING_MODAL"}
         self._end(context)
         return self._finish(context, pending)
@@ -239,8 +256,9 @@ class MOTIONCLR_OT_apply_take(bpy.types.Operator):
         try:
             bone_map, preset = takes.bone_map_for(s, arm)
             joints = takes.load_joints(take)
+            label = f"{take.label or take_labels.short_prompt(take.prompt)} on {arm.name}"
             action, report = takes.apply_joints(
-                arm, joints, takes.action_name(take.prompt, take.seed, f" {arm.name}"), bone_map, s,
+                arm, joints, takes.action_name(f"{label} | {take.prompt}", take.seed), bone_map, s,
                 frame_start=context.scene.frame_start,
             )  # fmt: skip
         except (ValueError, retarget_apply.RigError) as exc:
@@ -249,7 +267,7 @@ class MOTIONCLR_OT_apply_take(bpy.types.Operator):
         meta = {k: getattr(take, k) for k in ("prompt", "seed", "steps", "sampler", "guidance", "edit_plan")}
         meta.update(preset=preset, frame_start=context.scene.frame_start, row=take.row)
         meta["prompts"] = json.loads(take.prompts_json) if take.prompts_json else [take.prompt]
-        takes.add_take(context.scene, arm, action, joints, meta, kind=take.kind, source_take=take.name)
+        takes.add_take(context.scene, arm, action, joints, meta, kind=take.kind, source_take=take.name, label=label)
         takes.fit_scene_range(context.scene, context.scene.frame_start, report["frames"])
         self.report({"INFO"}, f"MotionCLR: applied to '{arm.name}' with preset {preset}")
         return {"FINISHED"}
@@ -282,7 +300,8 @@ class MOTIONCLR_OT_words_from_take(bpy.types.Operator):
 
     def execute(self, context):
         s = context.scene.motionclr
-        take = api.active_take(context)
+        # An edited take's words are its source's: edits always apply to the source (api.prepare_edits).
+        take = takes.edit_base(s, api.active_take(context))
         if take is None:
             self.report({"ERROR"}, "no take yet: generate one first")
             return {"CANCELLED"}

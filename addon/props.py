@@ -53,6 +53,9 @@ class MOTIONCLR_PG_take(bpy.types.PropertyGroup):
     float array, [frames, 22, 3] in HumanML3D coordinates) so it can be re-applied or exported."""
 
     prompt: bpy.props.StringProperty(name="Prompt")
+    # What the take is, in a few words ("waves x1.4", "variation 2"); the user may rename it. The
+    # take's name stays its action's name, which other settings refer to.
+    label: bpy.props.StringProperty(name="Label", description="A short name of this take (double-click to rename)")
     seed: bpy.props.IntProperty(name="Seed")
     frames: bpy.props.IntProperty(name="Frames")
     steps: bpy.props.IntProperty(name="Steps")
@@ -135,6 +138,14 @@ class MOTIONCLR_PG_settings(bpy.types.PropertyGroup):
         default="full",
     )
     foot_lock: bpy.props.BoolProperty(name="Foot lock", description="Pin feet while in contact", default=True)
+    start: bpy.props.EnumProperty(
+        name="Start",
+        items=(
+            ("rig", "Where the rig stands", "Start at the rig's place, the body turned to face where the rig faces"),
+            ("world", "World", "The motion's own coordinates: from the world origin, its forward along -Y"),
+        ),  # fmt: skip
+        default="rig",
+    )
 
 
 class MOTIONCLR_PG_status(bpy.types.PropertyGroup):

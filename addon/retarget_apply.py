@@ -17,6 +17,10 @@ from . import compat, native, rig_presets, rigify_controls, scene_time
 
 ROOT_MODES = ("full", "in_place", "vertical")
 ROOT_TARGETS = ("auto", "hips", "object")
+# "rig": the take starts where the rig stands, turned so the body's own frame-0 facing is the rig's
+# (generated clips start up to ~20 degrees off their +Z convention, so a walk would go diagonally);
+# "world": the clip's own coordinates (its origin on the world origin, +Z along world -Y).
+STARTS = ("rig", "world")
 
 
 class RigError(Exception):
@@ -174,6 +178,7 @@ def build_action(
     root_target="auto",
     foot_lock=True,
     scale_root_by_hip_height=True,
+    start="rig",
     frame_start=1,
     action_name="MotionCLR",
     scene_fps=None,
@@ -192,6 +197,8 @@ def build_action(
         raise ValueError(f"root_mode must be one of {', '.join(ROOT_MODES)}, got {root_mode!r}")
     if not (fps > 0):
         raise ValueError(f"fps must be positive, got {fps}")
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
     clip = _check_joints(joints)
     if scene_fps is None:
         scene_fps = scene_time.scene_fps(bpy.context.scene)
@@ -219,6 +226,7 @@ def build_action(
             root_target="object" if target == "object" else "hips",
             scale_root_by_hip_height=scale_root_by_hip_height,
             foot_lock=foot_lock,
+            start=start,
             # The contact blend lasts 4 frames at 20 fps (0.2 s) at every scene rate.
             blend_frames=max(1, int(round(4 * scene_fps / 20.0))),
         )
@@ -269,6 +277,9 @@ def build_action(
         "foot_skate_before": res["foot_skate_before"],
         "foot_skate_after": res["foot_skate_after"],
         "foot_lock_applied": bool(res["foot_lock_applied"]),
+        # How far locking turned the thighs and shins from the generated legs (degrees).
+        "leg_change_mean_deg": res["leg_change_mean_deg"],
+        "leg_change_max_deg": res["leg_change_max_deg"],
         "timings_s": {"retarget": t_retarget, "native": res["seconds"], "keyframe": t_keyframe},
         "frames": n,  # scene frames keyed, frame_start .. frame_start + frames - 1
         "clip_frames": clip.shape[0],
@@ -284,6 +295,9 @@ def build_action(
         "source_floor": res["source_floor"],
         "target_floor": res["target_floor"],
         "facing_yaw_deg": math.degrees(res["facing_yaw"]),
+        "start": start,
+        # The generated body's facing at its first frame, degrees off the clip's +Z.
+        "source_start_yaw_deg": math.degrees(res["source_start_yaw"]),
         "fcurves": len(curves),
         "joints_world": res["joints_world"],
         "source_world": res["source_world"],

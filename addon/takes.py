@@ -13,7 +13,7 @@ import json
 import bpy
 import numpy as np
 
-from . import compat, paths, preview_rig, retarget_apply, rig_presets, rigify_controls, scene_time
+from . import compat, paths, preview_rig, retarget_apply, rig_presets, rigify_controls, scene_time, take_labels
 from .props import FPS, MAX_SECONDS, MIN_SECONDS
 
 TAKE_TAG = "motionclr_take"  # custom property on our actions: the prompt they came from
@@ -211,6 +211,7 @@ def apply_joints(arm, joints, name, bone_map, settings=None, frame_start=1):
     if settings is not None:
         kwargs["root_mode"] = settings.root_mode
         kwargs["foot_lock"] = settings.foot_lock
+        kwargs["start"] = getattr(settings, "start", "rig")
     action, report = retarget_apply.build_action(arm, joints, **kwargs)
     action[TAKE_TAG] = name
     preserve_original(arm)
@@ -218,10 +219,12 @@ def apply_joints(arm, joints, name, bone_map, settings=None, frame_start=1):
     return action, report
 
 
-def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take=""):
+def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take="", label=""):
     settings = scene.motionclr
+    others = [t.label for t in settings.takes]
     take = settings.takes.add()
     take.name = action.name
+    take.label = take_labels.unique(label or take_labels.short_prompt(meta["prompt"]), others)
     take.prompt = meta["prompt"]
     take.seed = meta["seed"]
     take.steps = meta["steps"]
@@ -295,20 +298,56 @@ def reject_take(settings, index):
     arm = take.armature
     action = take.action
     if arm is not None and arm.animation_data is not None and arm.animation_data.action == action:
-        previous = None
-        for other in reversed(settings.takes[:index]):
-            if other.armature == arm and other.status != "REJECTED" and other.action is not None:
-                previous = other.action
-                break
+        previous = _previous_take(settings, index, arm)
         if previous is not None:
-            compat.assign_action(arm, previous)
+            compat.assign_action(arm, settings.takes[previous].action)
         else:
             restore_original(arm)
     if arm is not None and arm.animation_data is not None and action is not None:
         for track in list(arm.animation_data.nla_tracks):
             if any(s.action == action for s in track.strips):
                 arm.animation_data.nla_tracks.remove(track)
+    was_active = settings.active_take == index
+    previous = _previous_take(settings, index, arm)
     if action is not None:
         bpy.data.actions.remove(action)
     settings.takes.remove(index)
-    settings.active_take = min(settings.active_take, len(settings.takes) - 1)
+    if settings.active_take > index:
+        settings.active_take -= 1  # the same take stays selected
+    elif was_active or settings.active_take >= len(settings.takes):
+        # The list's active take becomes the one now playing, never a muted variation.
+        settings.active_take = previous if previous is not None else _nearest_playable(settings, index)
+
+
+def _playable(take):
+    """A take that may become the rig's action on rejection: a variation lives on a muted NLA track
+    (auditioned there), so making its action active would play what the user never chose."""
+    return take.status != "REJECTED" and take.action is not None and take.kind != "VARIATION"
+
+
+def _previous_take(settings, index, arm):
+    """Index of the latest playable take before `index` on the same rig (None: there is none)."""
+    for i in range(index - 1, -1, -1):
+        other = settings.takes[i]
+        if other.armature == arm and _playable(other):
+            return i
+    return None
+
+
+def _nearest_playable(settings, index):
+    """After removing take `index`: the nearest playable take at or before it, else after it, else -1."""
+    n = len(settings.takes)
+    for i in list(range(min(index, n) - 1, -1, -1)) + list(range(min(index, n), n)):
+        if _playable(settings.takes[i]):
+            return i
+    return -1
+
+
+def edit_base(settings, take):
+    """The take whose prompt and seed word edits apply to: an edited take's source (so the word
+    settings stay valid after Apply Edits, to be tweaked and applied again), else the take itself."""
+    if take is not None and take.kind == "EDIT" and take.source_take:
+        _, base = find_take(settings, take.source_take)
+        if base is not None:
+            return base
+    return take

@@ -1,10 +1,11 @@
 """The MotionCLR sidebar tab (3D Viewport > Sidebar > MotionCLR)."""
 
 import json
+import textwrap
 
 import bpy
 
-from . import paths, takes
+from . import paths, take_labels, takes
 from .edit_plan import phrase_span
 
 
@@ -12,9 +13,13 @@ class MOTIONCLR_UL_takes(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         icons = {"NEW": "DOT", "ACCEPTED": "CHECKMARK", "REJECTED": "X"}
         row = layout.row(align=True)
-        row.label(text=item.name, icon=icons.get(item.status, "DOT"))
-        if item.kind != "GENERATE":
-            row.label(text=item.kind.lower())
+        # The short label, renamable in place (double-click); the full prompt is in the details.
+        row.prop(item, "label", text="", emboss=False, icon=icons.get(item.status, "DOT"))
+
+
+def _label_of(settings, name):
+    _, take = takes.find_take(settings, name)
+    return (take.label or take.name) if take is not None else name
 
 
 class _Panel:
@@ -70,7 +75,15 @@ class MOTIONCLR_PT_takes(_Panel, bpy.types.Panel):
         row.operator("motionclr.take_reject", text="Reject", icon="X")
         col = layout.column(align=True)
         col.scale_y = 0.8
-        col.label(text=f"“{take.prompt}”")
+        col.prop(take, "label")
+        # The whole prompt, wrapped (a label row shows about 40 characters).
+        for line in textwrap.wrap(f"“{take.prompt}”", 40) or [""]:
+            col.label(text=line)
+        if take.kind != "GENERATE":
+            col.label(text=f"{take.kind.lower()} of {_label_of(s, take.source_take)}")
+        prompts = json.loads(take.prompts_json) if take.prompts_json else []
+        for line in take_labels.plan_lines(take.edit_plan, prompts):
+            col.label(text=line, icon="DOT")
         col.label(
             text=f"seed {take.seed}, {take.frames / takes.FPS:g} s, {take.sampler} × {take.steps}, guidance {take.guidance:g}"
         )
@@ -95,6 +108,7 @@ class MOTIONCLR_PT_rig(_Panel, bpy.types.Panel):
         layout.prop(s, "preset")
         layout.prop(s, "root_mode")
         layout.prop(s, "foot_lock")
+        layout.prop(s, "start")
         layout.label(text="Bone overrides:")
         arm = takes.selected_armature(context)
         for i, o in enumerate(s.bone_overrides):
@@ -127,7 +141,8 @@ class MOTIONCLR_PT_words(_Panel, bpy.types.Panel):
         take = s.takes[s.active_take] if 0 <= s.active_take < len(s.takes) else None
         if take is None:
             return
-        if s.words_take != take.name or not s.words:
+        # Edits apply to an edited take's source, so its word settings stay after Apply Edits.
+        if s.words_take != takes.edit_base(s, take).name or not s.words:
             layout.operator("motionclr.words_from_take", icon="FILE_REFRESH")
             return
         # The prompt's words as a row: a toggle (opens its controls) above its emphasis weight.

@@ -112,7 +112,8 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
              const py::dict& rig_dict, const py::dict& bone_map, double fps,
              const std::string& root_mode, const std::string& root_target,
              bool scale_root_by_hip_height, bool align_facing, bool foot_lock,
-             double contact_height, double contact_speed, int blend_frames) {
+             double contact_height, double contact_speed, int blend_frames,
+             const std::string& start, double lock_creep) {
   if (!(joints.ndim() == 3 && joints.shape(1) == 22 && joints.shape(2) == 3)) {
     throw Error("joints must have shape [T, 22, 3]");
   }
@@ -143,6 +144,16 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
   o.contact_height = contact_height;
   o.contact_speed = contact_speed;
   o.blend_frames = blend_frames;
+  o.lock_creep = lock_creep;
+  if (start == "rig") {
+    o.start = retarget::Start::Rig;
+  } else if (start == "world") {
+    o.start = retarget::Start::World;
+  } else if (start == "convention") {
+    o.start = retarget::Start::Convention;
+  } else {
+    throw Error("start must be \"rig\", \"world\" or \"convention\", got \"" + start + "\"");
+  }
   const RowMat src = Eigen::Map<const RowMat>(joints.data(), joints.shape(0), 66);
   retarget::Result r;
   double seconds = 0;
@@ -167,6 +178,9 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
   out["root_bone"] = rig.bones[r.root_bone].name;
   out["hip_scale"] = r.hip_scale;
   out["facing_yaw"] = r.facing_yaw;
+  out["source_start_yaw"] = r.source_start_yaw;
+  out["leg_change_mean_deg"] = r.leg_change_mean_deg;
+  out["leg_change_max_deg"] = r.leg_change_max_deg;
   out["source_floor"] = r.source_floor;
   out["target_floor"] = r.target_floor;
   out["foot_skate_source"] = r.foot_skate_source;
@@ -188,13 +202,15 @@ void bind_retarget(py::module_& m) {
         py::arg("fps") = 20.0, py::arg("root_mode") = "full", py::arg("root_target") = "hips",
         py::arg("scale_root_by_hip_height") = true, py::arg("align_facing") = true,
         py::arg("foot_lock") = true, py::arg("contact_height") = 0.05,
-        py::arg("contact_speed") = 0.045, py::arg("blend_frames") = 4,
+        py::arg("contact_speed") = 0.045, py::arg("blend_frames") = 4, py::arg("start") = "rig",
+        py::arg("lock_creep") = 0.0,
         "Joint positions [T, 22, 3] (HumanML3D) -> per-bone local rotations and root motion for "
         "an armature given as {names, parents, rest [B,4,4] (Bone.matrix_local), tails [B,3], "
         "connected, inherit_rotation, object_matrix [4,4]} and a bone map {joint name: bone name}. "
         "Returns a dict "
         "(rotations [T,B,4] wxyz, locations [T,B,3], animated/located [B], object_offset [T,3], "
-        "the resolved bone_map, hip_scale, foot_skate_source/before/after, rest_deviation (the "
+        "the resolved bone_map, hip_scale, facing_yaw, source_start_yaw, foot_skate_source/before/"
+        "after, leg_change_mean_deg/max_deg (how far locking turned the legs), rest_deviation (the "
         "largest rest-rotation noise corrected), contacts, "
         "joints_world, source_world, seconds).");
   m.def(

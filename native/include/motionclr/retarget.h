@@ -59,6 +59,12 @@ using BoneMap = std::array<int, kJoints>;
 
 enum class RootMode { Full, InPlace, Vertical };
 enum class RootTarget { Bone, Object };
+// Where the take starts. Convention: the clip's +Z (the HumanML3D frame-0 convention) is turned to
+// the rig's facing, the start pelvis put on the rig's. Rig: the body's own facing at frame 0
+// (hip and shoulder lines; generated clips start up to ~20 degrees off +Z) is turned to the
+// rig's facing, so a walk forward goes where the rig looks. World: the clip's own coordinates
+// (its origin on the world origin, +Z along world -Y), no turn.
+enum class Start { Convention, Rig, World };
 
 struct Options {
   double fps = 20.0;
@@ -66,10 +72,15 @@ struct Options {
   RootTarget root_target = RootTarget::Bone;
   bool scale_root_by_hip_height = true;
   bool align_facing = true;  // turn the motion to the rig's rest facing direction (about world Z)
-  bool foot_lock = true;     // applied in RootMode::Full only (in place, feet must slide)
+  Start start = Start::Convention;
+  // Applied in RootMode::Full only (in place, feet must slide). Locking scales the root path to
+  // the rig's leg length even when scale_root_by_hip_height is off: a stride that does not fit
+  // the legs could only be pinned by bending them.
+  bool foot_lock = true;
   double contact_height = 0.05;  // source metres above the floor
   double contact_speed = 0.045;  // source metres per frame at 20 fps (horizontal)
   int blend_frames = 4;          // smoothstep entry/exit of each pinned contact
+  double lock_creep = 0.0;       // a pinned foot may creep this far, source metres/frame at 20 fps
   double skate_height = 0.05;    // GMD foot-skate metric, source metres
   double skate_speed = 0.025;    // source metres per frame at 20 fps
 };
@@ -87,6 +98,7 @@ struct Result {
   int root_bone = -1;         // the bone mapped to the pelvis
   double hip_scale = 1.0;     // world units per source metre
   double facing_yaw = 0.0;    // radians about world Z applied to the source
+  double source_start_yaw = 0.0;  // the source body's facing at frame 0, radians from +Z (about Y)
   double source_floor = 0.0;  // metres (HumanML3D Y)
   double target_floor = 0.0;  // world Z
   double foot_skate_source = 0, foot_skate_before = 0, foot_skate_after = 0;
@@ -94,6 +106,9 @@ struct Result {
   // as importer noise; rests further off than 5e-3 are refused with an Error naming the bone.
   double rest_deviation = 0;
   bool foot_lock_applied = false;
+  // How far locking turned the thigh and shin directions from the generated legs (degrees):
+  // mean over all leg bones and frames, and the largest.
+  double leg_change_mean_deg = 0, leg_change_max_deg = 0;
   std::vector<char> contacts;        // [frames, 2] left, right
   std::vector<double> joints_world;  // [frames, 22, 3] target FK of the mapped joints (world)
   std::vector<double> source_world;  // [frames, 22, 3] the source placed in world (scaled)

@@ -1,11 +1,11 @@
-// Foot locking on the target rig. Every frame the ankle goal is the target's hip plus the
-// source's hip->ankle vector scaled by the leg ratio, raised or lowered so the toe is as high
-// above the floor as the source's toe (so the foot's path and clearance follow the source even
-// where the generated bone lengths drift from the rig's). Contacts come from the
-// source (toe low and slow); during a contact the goal is pinned to its mean over the contact,
-// entry and exit are blended with a smoothstep, and the hip and knee are re-solved with analytic
-// two-bone IK (pole from the original knee), so bone lengths stay exact and the foot keeps its
-// retargeted orientation.
+// Foot locking on the target rig, with the least change to the generated legs. Contacts come
+// from the source (toe low and slow). Outside contacts the legs are left exactly as retargeted.
+// During a contact the ankle is held on a pin path fitted to the retargeted ankle itself (its
+// mean, or a line creeping no faster than Options::lock_creep), entry and exit are blended with
+// a smoothstep, and the hip and knee are re-solved with analytic two-bone IK (pole from the
+// original knee), so bone lengths stay exact and the foot keeps its retargeted orientation. The
+// root path is already scaled to the rig's leg length (retarget.cpp), so the slide left for the
+// IK to absorb is only the source's own stance slide, not a stride mismatch.
 #include "retarget/foot_lock.h"
 
 #include <algorithm>
@@ -101,9 +101,14 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
   }
   rep.applied = true;
   const int blend = std::max(0, in.opt.blend_frames);
+  // The pinned foot may creep this far per frame (world units): a foot that the source slides
+  // steadily keeps a fraction of that slide instead of bending the leg by all of it.
+  const double creep = std::max(0.0, in.opt.lock_creep) * s * per_frame;
+  double dev_sum = 0, dev_max = 0;
+  long dev_n = 0;
   for (int k = 0; k < 2; ++k) {
     const Leg& leg = kLegs[k];
-    // Contact runs [begin, end] and their pins (mean retargeted ankle, world).
+    // Contact runs [begin, end].
     std::vector<std::array<int, 2>> runs;
     for (int t = 0; t < T; ++t) {
       if (!rep.contacts[size_t(t) * 2 + k]) continue;
@@ -113,24 +118,35 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
         runs.push_back({t, t});
       }
     }
-    // The unpinned goal of every frame (world).
+    // The unpinned goal of every frame is the retargeted ankle itself (world), so a leg outside
+    // a contact and its blends is exactly the generated motion (no re-aiming by the leg ratio:
+    // on other leg proportions that bent every frame of the leg).
     std::vector<Vector3d> free_goal(T);
-    for (int t = 0; t < T; ++t) {
-      const Vector3d d(in.joints(t, leg.ankle * 3) - in.joints(t, leg.hip * 3),
-                       in.joints(t, leg.ankle * 3 + 1) - in.joints(t, leg.hip * 3 + 1),
-                       in.joints(t, leg.ankle * 3 + 2) - in.joints(t, leg.hip * 3 + 2));
-      free_goal[t] = world(t, poses[t].pos[leg.hip]) + in.source_to_world * d;
-      // Height: the toe exactly as high above the rig's floor as the source's toe (scaled), so
-      // the foot clears the ground as the source does whatever the rig's foot shape.
-      const double toe_drop = (Ml * (poses[t].pos[leg.toe] - poses[t].pos[leg.ankle])).z();
-      free_goal[t].z() =
-          in.target_floor + s * (in.joints(t, leg.toe * 3 + 1) - in.source_floor) - toe_drop;
-    }
-    std::vector<Vector3d> pins;
+    for (int t = 0; t < T; ++t) free_goal[t] = world(t, poses[t].pos[leg.ankle]);
+    // Each contact's pin path: the straight line nearest (least squares) to the retargeted
+    // ankle over the contact, its horizontal speed capped at `creep` (0: a fixed point, the
+    // mean). Capping a least-squares slope's length is the exact optimum under that cap, so the
+    // pin stays as close to the generated ankle, and the leg as close to the generated leg, as
+    // the pin allows. Height is left to the motion (the metric and the eye judge sliding).
+    std::vector<Vector3d> pin_c, pin_v;
+    std::vector<double> pin_tm;
     for (const auto& ru : runs) {
-      Vector3d sum = Vector3d::Zero();
-      for (int t = ru[0]; t <= ru[1]; ++t) sum += free_goal[t];
-      pins.push_back(sum / double(ru[1] - ru[0] + 1));
+      const int n = ru[1] - ru[0] + 1;
+      const double tm = 0.5 * (ru[0] + ru[1]);
+      Vector3d c = Vector3d::Zero(), v = Vector3d::Zero();
+      for (int t = ru[0]; t <= ru[1]; ++t) c += free_goal[t];
+      c /= double(n);
+      double tt = 0;
+      for (int t = ru[0]; t <= ru[1]; ++t) {
+        v += (t - tm) * (free_goal[t] - c);
+        tt += (t - tm) * (t - tm);
+      }
+      v = tt > 0 ? Vector3d(v / tt) : Vector3d::Zero();
+      v.z() = 0;
+      if (v.norm() > creep) v *= creep / v.norm();
+      pin_c.push_back(c);
+      pin_v.push_back(v);
+      pin_tm.push_back(tm);
     }
     for (int t = 0; t < T; ++t) {
       double w = 0;
@@ -141,11 +157,14 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
         const double wq = 1.0 - smoothstep(double(d) / double(blend + 1));
         if (wq > w) {
           w = wq;
-          pin = pins[q];
+          const int tc = std::clamp(t, runs[q][0], runs[q][1]);  // blends hold the end's pin
+          pin = pin_c[q] + (tc - pin_tm[q]) * pin_v[q];
         }
       }
+      if (w <= 0.0) continue;  // outside every contact and blend: the leg is left as generated
       JointPose& jp = poses[t];
-      const Vector3d goal_w = free_goal[t] + w * (pin - free_goal[t]);
+      Vector3d goal_w = free_goal[t] + w * (pin - free_goal[t]);
+      goal_w.z() = free_goal[t].z();
       const Vector3d goal =
           Minv.block<3, 3>(0, 0) * (goal_w - Eigen::Map<const Vector3d>(&in.object_offset[t * 3])) +
           Minv.block<3, 1>(0, 3);
@@ -162,8 +181,21 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
       jp.pos[leg.ankle] =
           jp.pos[leg.knee] + jp.G[leg.knee] * (p.rest[leg.ankle] - p.rest[leg.knee]);
       jp.pos[leg.toe] = jp.pos[leg.ankle] + toe_off;
+      // How far the lock turned the thigh and the shin from the generated leg (degrees).
+      for (const auto& [a0, a1] :
+           {std::pair<Vector3d, Vector3d>{K - H, jp.pos[leg.knee] - H},
+            {A - K, jp.pos[leg.ankle] - jp.pos[leg.knee]}}) {
+        const double deg =
+            std::atan2(a0.cross(a1).norm(), a0.dot(a1)) * 180.0 / 3.14159265358979323846;
+        dev_sum += deg;
+        dev_max = std::max(dev_max, deg);
+      }
     }
   }
+  // Every leg bone of every frame counts (unchanged ones as 0): the mean over the take.
+  dev_n = 4L * T;
+  rep.leg_change_mean_deg = dev_n > 0 ? dev_sum / double(dev_n) : 0.0;
+  rep.leg_change_max_deg = dev_max;
   rep.skate_after = foot_skate_ratio(feet_world(), T, 2, in.target_floor, skate_h, skate_v);
   return rep;
 }

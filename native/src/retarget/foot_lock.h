@@ -22,14 +22,15 @@ struct FootLockInput {
   const Eigen::Matrix4d& object_matrix;
   const std::vector<double>& object_offset;  // [frames, 3] world
   double source_floor, target_floor, scale;
-  // Source difference vector (HumanML3D) -> world, scaled: scale * yaw * to_blender.
-  Eigen::Matrix3d source_to_world;
 };
 
 struct FootLockReport {
   bool applied = false;
   double skate_source = 0, skate_before = 0, skate_after = 0;
   std::vector<char> contacts;  // [frames, 2]
+  // Angle between the locked and the generated thigh / shin directions (degrees): the mean over
+  // every leg bone and frame, and the largest.
+  double leg_change_mean_deg = 0, leg_change_max_deg = 0;
 };
 
 // Updates the hip and knee rotations (and the knee, ankle and toe positions) of `poses` in place.

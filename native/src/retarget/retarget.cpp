@@ -135,7 +135,9 @@ Result retarget(const RowMat& joints, const Rig& rig_in, const BoneMap& map, con
         (Ml * (p.rest[knee] - p.rest[hip])).norm() + (Ml * (p.rest[ankle] - p.rest[knee])).norm();
   }
   target_leg /= 2.0;
-  r.hip_scale = opt.scale_root_by_hip_height
+  // Foot locking needs the stride fitted to the rig's legs first (Options::foot_lock).
+  const bool lock = opt.foot_lock && opt.root_mode == RootMode::Full;
+  r.hip_scale = opt.scale_root_by_hip_height || lock
                     ? std::max(1e-9, target_leg) / std::max(1e-6, source_leg_length(joints))
                     : world_scale;
   const double s = r.hip_scale;
@@ -145,15 +147,32 @@ Result retarget(const RowMat& joints, const Rig& rig_in, const BoneMap& map, con
   forward.z() = 0;
   if (forward.norm() < 1e-9) forward = -Vector3d::UnitY();  // lying rig: keep the default facing
   forward.normalize();
-  r.facing_yaw = opt.align_facing ? std::atan2(forward.x(), -forward.y()) : 0.0;
+  // The source body's facing at frame 0, measured like the rig's (Blender axes; 0 = +Z = -Y).
+  {
+    const Vector3d sl = to_blender(src(0, kLHip) - src(0, kRHip)).normalized() +
+                        to_blender(src(0, kLShoulder) - src(0, kRShoulder)).normalized();
+    Vector3d sf = sl.cross(Vector3d::UnitZ());
+    sf.z() = 0;
+    r.source_start_yaw = sf.norm() > 1e-9 ? std::atan2(sf.x(), -sf.y()) : 0.0;
+  }
+  const double rig_yaw = std::atan2(forward.x(), -forward.y());
+  if (!opt.align_facing || opt.start == Start::World) {
+    r.facing_yaw = 0.0;
+  } else if (opt.start == Start::Rig) {
+    r.facing_yaw = std::remainder(rig_yaw - r.source_start_yaw, 2.0 * M_PI);
+  } else {
+    r.facing_yaw = rig_yaw;
+  }
   if (std::fabs(r.facing_yaw) < 1e-9) r.facing_yaw = 0.0;
   const Matrix3d yaw = Eigen::AngleAxisd(r.facing_yaw, Vector3d::UnitZ()).toRotationMatrix();
   const Matrix3d to_arm_dir = Mli * yaw;  // Blender-world source direction -> armature space
   const Vector3d fwd_arm = (Mli * forward).normalized();
 
   const Vector3d p0 = to_blender(src(0, kPelvis));
-  const Vector3d base(p0.x(), p0.y(), r.source_floor);
-  const Vector3d anchor(pelvis_w.x(), pelvis_w.y(), floor);
+  // World: the clip's own origin on the world origin; otherwise its start pelvis on the rig's.
+  const bool world_start = opt.start == Start::World;
+  const Vector3d base(world_start ? 0.0 : p0.x(), world_start ? 0.0 : p0.y(), r.source_floor);
+  const Vector3d anchor(world_start ? 0.0 : pelvis_w.x(), world_start ? 0.0 : pelvis_w.y(), floor);
   r.source_world.resize(static_cast<size_t>(T) * kJoints * 3);
   for (int t = 0; t < T; ++t) {
     for (int j = 0; j < kJoints; ++j) {
@@ -277,22 +296,14 @@ Result retarget(const RowMat& joints, const Rig& rig_in, const BoneMap& map, con
   }
 
   // ---- foot locking on the target ----
-  Matrix3d to_blender_m;
-  to_blender_m << 1, 0, 0, 0, 0, -1, 0, 1, 0;
-  const FootLockInput fl{joints,
-                         p,
-                         opt,
-                         M,
-                         r.object_offset,
-                         r.source_floor,
-                         r.target_floor,
-                         s,
-                         s * yaw * to_blender_m};
+  const FootLockInput fl{joints, p, opt, M, r.object_offset, r.source_floor, r.target_floor, s};
   FootLockReport rep = lock_feet(fl, poses);
   r.foot_skate_source = rep.skate_source;
   r.foot_skate_before = rep.skate_before;
   r.foot_skate_after = rep.skate_after;
   r.foot_lock_applied = rep.applied;
+  r.leg_change_mean_deg = rep.leg_change_mean_deg;
+  r.leg_change_max_deg = rep.leg_change_max_deg;
   r.contacts = std::move(rep.contacts);
 
   // ---- bones: local rotations (Rrest^T Gparent^T G Rrest) and placed locations ----
