@@ -30,11 +30,14 @@ def humanoid_layout(
     collars=True,
     lengths=SMPL_LENGTHS,
     elbow_bend_deg=0.0,
+    thigh_k=1.0,
+    shin_k=1.0,
 ):
-    """Joint positions of a humanoid: a dict role -> (head, tail, parent role)."""
+    """Joint positions of a humanoid: a dict role -> (head, tail, parent role). leg_k scales both
+    leg bones; thigh_k and shin_k change the legs' own proportions."""
     L = lengths
-    thigh = [v * leg_k for v in L["thigh"]]
-    shin = [v * leg_k for v in L["shin"]]
+    thigh = [v * leg_k * thigh_k for v in L["thigh"]]
+    shin = [v * leg_k * shin_k for v in L["shin"]]
     ankle_h = 0.07
     pelvis_z = ankle_h + max(thigh[0] + shin[0], thigh[1] + shin[1]) + 0.02
     pelvis = Vector((0.0, 0.0, pelvis_z))
@@ -201,6 +204,14 @@ def rigify_metarig(name="metarig"):
                 names[b[0]] = True
                 pending.remove(b)
     return make_armature(name, order, rolls_seed=3)
+
+
+def long_shins(name="LongShins"):
+    """Generic names, other LEG proportions than the source: thighs 0.8x and shins 1.3x the
+    source's (a stylised character), arms 1.1x, A-pose, rolled bones. Scaling the root path by the
+    leg length cannot make its stride fit both bones, so foot locking has real work to do."""
+    layout = humanoid_layout(arm_drop_deg=35.0, thigh_k=0.8, shin_k=1.3, arm_k=1.1)
+    return make_armature(name, _bones_from_layout(layout, GENERIC_NAMES), rolls_seed=7)
 
 
 def fbx_scaled(name="FBX", scale=0.01, prefix="mixamorig:"):

@@ -33,6 +33,7 @@ class ModalTest(AddonTestCase):
         self.assertEqual(rep["takes_after_first"], 1)
         self.assertEqual(rep["second_invoke"], ["RUNNING_MODAL"])
         self.assertGreater(rep["esc_at"], 0)
+        print(f"  Esc to stopped run: {rep.get('esc_to_stop_s')} s")
         self.assertEqual(rep["takes_after_cancel"], 1)
         self.assertEqual(rep["actions_after_cancel"], rep["actions_after_first"])
         self.assertEqual(rep["takes_after_undo"], 0)

@@ -77,7 +77,10 @@ def _step(phase):
             window.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
             window.event_simulate(type="ESC", value="PRESS", x=x, y=y)
             report["esc_at"] = progress
+            state["esc_time"] = time.monotonic()
     elif phase == "second" and not _running():
+        if "esc_time" in state:  # how long the UI took to end the run after Esc (reported, not gated)
+            report["esc_to_stop_s"] = round(time.monotonic() - state["esc_time"], 3)
         s = bpy.context.scene.motionclr
         report["takes_after_cancel"] = len(s.takes)
         report["actions_after_cancel"] = sorted(a.name for a in bpy.data.actions)
