@@ -94,13 +94,13 @@ struct Result {
   // [frames, 3] world-space translation of the root relative to its rest place (root_target
   // Object: the caller turns it into object location keys; zero rows otherwise).
   std::vector<double> object_offset;
-  BoneMap bone_map{};         // resolved map (with filled chains)
-  int root_bone = -1;         // the bone mapped to the pelvis
-  double hip_scale = 1.0;     // world units per source metre
-  double facing_yaw = 0.0;    // radians about world Z applied to the source
+  BoneMap bone_map{};             // resolved map (with filled chains)
+  int root_bone = -1;             // the bone mapped to the pelvis
+  double hip_scale = 1.0;         // world units per source metre
+  double facing_yaw = 0.0;        // radians about world Z applied to the source
   double source_start_yaw = 0.0;  // the source body's facing at frame 0, radians from +Z (about Y)
-  double source_floor = 0.0;  // metres (HumanML3D Y)
-  double target_floor = 0.0;  // world Z
+  double source_floor = 0.0;      // metres (HumanML3D Y)
+  double target_floor = 0.0;      // world Z
   double foot_skate_source = 0, foot_skate_before = 0, foot_skate_after = 0;
   // The largest rest-matrix deviation from a rotation (max |R^T R - I| entry) that was corrected
   // as importer noise; rests further off than 5e-3 are refused with an Error naming the bone.

@@ -1,5 +1,6 @@
 // Foot locking on the target rig, with the least change to the generated legs. Contacts come
-// from the source (toe low and slow). Outside contacts the legs are left exactly as retargeted.
+// from the source (toe low and slow). Outside contacts the legs are left as retargeted (a foot
+// lower over the floor than the source's is only lifted to the source's toe clearance).
 // During a contact the ankle is held on a pin path fitted to the retargeted ankle itself (its
 // mean, or a line creeping no faster than Options::lock_creep), entry and exit are blended with
 // a smoothstep, and the hip and knee are re-solved with analytic two-bone IK (pole from the
@@ -161,10 +162,17 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
           pin = pin_c[q] + (tc - pin_tm[q]) * pin_v[q];
         }
       }
-      if (w <= 0.0) continue;  // outside every contact and blend: the leg is left as generated
       JointPose& jp = poses[t];
+      // Off the contacts a foot that passes lower over the floor than the source's (the rig's
+      // fixed bone lengths against the generated ones, which drift frame to frame) is lifted to
+      // the source's clearance, never lowered: a low fast foot is what reads as skating.
+      const double toe_drop = (Ml * (jp.pos[leg.toe] - jp.pos[leg.ankle])).z();
+      const double clear =
+          in.target_floor + s * (in.joints(t, leg.toe * 3 + 1) - in.source_floor) - toe_drop;
+      const double lift = (1.0 - w) * std::max(0.0, clear - free_goal[t].z());
+      if (w <= 0.0 && lift <= 1e-9) continue;  // the leg is left exactly as generated
       Vector3d goal_w = free_goal[t] + w * (pin - free_goal[t]);
-      goal_w.z() = free_goal[t].z();
+      goal_w.z() = free_goal[t].z() + lift;
       const Vector3d goal =
           Minv.block<3, 3>(0, 0) * (goal_w - Eigen::Map<const Vector3d>(&in.object_offset[t * 3])) +
           Minv.block<3, 1>(0, 3);
@@ -182,9 +190,8 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
           jp.pos[leg.knee] + jp.G[leg.knee] * (p.rest[leg.ankle] - p.rest[leg.knee]);
       jp.pos[leg.toe] = jp.pos[leg.ankle] + toe_off;
       // How far the lock turned the thigh and the shin from the generated leg (degrees).
-      for (const auto& [a0, a1] :
-           {std::pair<Vector3d, Vector3d>{K - H, jp.pos[leg.knee] - H},
-            {A - K, jp.pos[leg.ankle] - jp.pos[leg.knee]}}) {
+      for (const auto& [a0, a1] : {std::pair<Vector3d, Vector3d>{K - H, jp.pos[leg.knee] - H},
+                                   {A - K, jp.pos[leg.ankle] - jp.pos[leg.knee]}}) {
         const double deg =
             std::atan2(a0.cross(a1).norm(), a0.dot(a1)) * 180.0 / 3.14159265358979323846;
         dev_sum += deg;
