@@ -21,6 +21,11 @@ ROOT_TARGETS = ("auto", "hips", "object")
 # (generated clips start up to ~20 degrees off their +Z convention, so a walk would go diagonally);
 # "world": the clip's own coordinates (its origin on the world origin, +Z along world -Y).
 STARTS = ("rig", "world")
+# A locked toe may creep this far per frame (source metres at 20 fps; the skate metric counts 2.5
+# cm): on the default model's walks it keeps the locked legs within ~2.7 degrees of the generated
+# ones on average, where a dead stop costs ~3.5 (docs/retargeting.md). The lift of low swinging
+# feet is off: it bent the legs more and did not lower the skate.
+LOCK_CREEP = 0.005
 
 
 class RigError(Exception):
@@ -227,6 +232,8 @@ def build_action(
             scale_root_by_hip_height=scale_root_by_hip_height,
             foot_lock=foot_lock,
             start=start,
+            lock_creep=LOCK_CREEP,
+            lock_lift=False,
             # The contact blend lasts 4 frames at 20 fps (0.2 s) at every scene rate.
             blend_frames=max(1, int(round(4 * scene_fps / 20.0))),
         )

@@ -113,7 +113,7 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
              const std::string& root_mode, const std::string& root_target,
              bool scale_root_by_hip_height, bool align_facing, bool foot_lock,
              double contact_height, double contact_speed, int blend_frames,
-             const std::string& start, double lock_creep) {
+             const std::string& start, double lock_creep, bool lock_lift) {
   if (!(joints.ndim() == 3 && joints.shape(1) == 22 && joints.shape(2) == 3)) {
     throw Error("joints must have shape [T, 22, 3]");
   }
@@ -145,6 +145,7 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
   o.contact_speed = contact_speed;
   o.blend_frames = blend_frames;
   o.lock_creep = lock_creep;
+  o.lock_lift = lock_lift;
   if (start == "rig") {
     o.start = retarget::Start::Rig;
   } else if (start == "world") {
@@ -203,7 +204,7 @@ void bind_retarget(py::module_& m) {
         py::arg("scale_root_by_hip_height") = true, py::arg("align_facing") = true,
         py::arg("foot_lock") = true, py::arg("contact_height") = 0.05,
         py::arg("contact_speed") = 0.045, py::arg("blend_frames") = 4, py::arg("start") = "rig",
-        py::arg("lock_creep") = 0.0,
+        py::arg("lock_creep") = 0.0, py::arg("lock_lift") = true,
         "Joint positions [T, 22, 3] (HumanML3D) -> per-bone local rotations and root motion for "
         "an armature given as {names, parents, rest [B,4,4] (Bone.matrix_local), tails [B,3], "
         "connected, inherit_rotation, object_matrix [4,4]} and a bone map {joint name: bone name}. "

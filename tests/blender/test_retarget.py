@@ -249,7 +249,10 @@ class TestRigs(RetargetCase):
                 p0 = EvaluatedPose(obj, 1).head(hips)
                 for t in (50, 120, 195):
                     moved = EvaluatedPose(obj, 1 + t).head(hips) - p0
-                    want = report["hip_scale"] * (src[t, 0] - src[0, 0])
+                    # Turned about Z by the start facing (the body's own first-frame facing -> the rig's).
+                    yaw = math.radians(report["facing_yaw_deg"])
+                    rz = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+                    want = report["hip_scale"] * rz @ (src[t, 0] - src[0, 0])
                     self.assertLess(np.linalg.norm(moved - want), 1e-3, f"scale {scale} {target} frame {t}")
                 obj.animation_data.action = None
 

@@ -81,8 +81,10 @@ struct Options {
   double contact_speed = 0.045;  // source metres per frame at 20 fps (horizontal)
   int blend_frames = 4;          // smoothstep entry/exit of each pinned contact
   double lock_creep = 0.0;       // a pinned foot may creep this far, source metres/frame at 20 fps
-  double skate_height = 0.05;    // GMD foot-skate metric, source metres
-  double skate_speed = 0.025;    // source metres per frame at 20 fps
+  // Lift a swinging foot that passes lower over the floor than the source's to its clearance.
+  bool lock_lift = true;
+  double skate_height = 0.05;  // GMD foot-skate metric, source metres
+  double skate_speed = 0.025;  // source metres per frame at 20 fps
 };
 
 struct Result {

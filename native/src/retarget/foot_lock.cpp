@@ -122,8 +122,10 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
     // The unpinned goal of every frame is the retargeted ankle itself (world), so a leg outside
     // a contact and its blends is exactly the generated motion (no re-aiming by the leg ratio:
     // on other leg proportions that bent every frame of the leg).
+    // The pin holds the TOE, the point the contacts are detected on: while the heel lifts and the
+    // foot rolls over the toe the ankle moves a lot, so pinning the ankle would fight the roll.
     std::vector<Vector3d> free_goal(T);
-    for (int t = 0; t < T; ++t) free_goal[t] = world(t, poses[t].pos[leg.ankle]);
+    for (int t = 0; t < T; ++t) free_goal[t] = world(t, poses[t].pos[leg.toe]);
     // Each contact's pin path: the straight line nearest (least squares) to the retargeted
     // ankle over the contact, its horizontal speed capped at `creep` (0: a fixed point, the
     // mean). Capping a least-squares slope's length is the exact optimum under that cap, so the
@@ -166,16 +168,17 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
       // Off the contacts a foot that passes lower over the floor than the source's (the rig's
       // fixed bone lengths against the generated ones, which drift frame to frame) is lifted to
       // the source's clearance, never lowered: a low fast foot is what reads as skating.
-      const double toe_drop = (Ml * (jp.pos[leg.toe] - jp.pos[leg.ankle])).z();
-      const double clear =
-          in.target_floor + s * (in.joints(t, leg.toe * 3 + 1) - in.source_floor) - toe_drop;
-      const double lift = (1.0 - w) * std::max(0.0, clear - free_goal[t].z());
+      const double clear = in.target_floor + s * (in.joints(t, leg.toe * 3 + 1) - in.source_floor);
+      const double lift =
+          in.opt.lock_lift ? (1.0 - w) * std::max(0.0, clear - free_goal[t].z()) : 0.0;
       if (w <= 0.0 && lift <= 1e-9) continue;  // the leg is left exactly as generated
-      Vector3d goal_w = free_goal[t] + w * (pin - free_goal[t]);
-      goal_w.z() = free_goal[t].z() + lift;
-      const Vector3d goal =
-          Minv.block<3, 3>(0, 0) * (goal_w - Eigen::Map<const Vector3d>(&in.object_offset[t * 3])) +
+      Vector3d toe_w = free_goal[t] + w * (pin - free_goal[t]);
+      toe_w.z() = free_goal[t].z() + lift;
+      const Vector3d toe_goal =
+          Minv.block<3, 3>(0, 0) * (toe_w - Eigen::Map<const Vector3d>(&in.object_offset[t * 3])) +
           Minv.block<3, 1>(0, 3);
+      // The foot keeps its orientation, so the ankle goal is the toe goal less the foot.
+      const Vector3d goal = toe_goal - (jp.pos[leg.toe] - jp.pos[leg.ankle]);
       const Vector3d H = jp.pos[leg.hip], K = jp.pos[leg.knee], A = jp.pos[leg.ankle];
       const Vector3d K1 = two_bone_ik(H, K, A, goal);
       const Vector3d A1 = K1 + (A - K).norm() * (goal - K1).normalized();
