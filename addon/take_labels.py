@@ -25,7 +25,7 @@ def short_prompt(prompt, limit=PROMPT_CHARS):
     text = text.rstrip(".!? ")
     if len(text) <= limit:
         return text or prompt.strip()
-    cut = text[:limit].rsplit(" ", 1)[0].rstrip(",;: ")
+    cut = text[: limit + 1].rsplit(" ", 1)[0].rstrip(",;: ")  # a word ending at the limit stays
     return (cut or text[:limit]) + "…"
 
 

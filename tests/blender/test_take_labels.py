@@ -84,14 +84,12 @@ class TakeLabelsTest(AddonTestCase):
         self.assertAlmostEqual(self._word("waves").emphasis, 0.2)
         # ...and applied again: a second edit of the SAME source, not an edit of the edit.
         self._word("waves").emphasis = 0.3
-        fps = 20.0
-        bpy.context.scene.render.fps = int(fps)
-        w = self._word("walks")
+        w = self._word("walks")  # scene frames 1-20 at the factory 24 fps: 0-0.8 s of the take
         w.erase, w.erase_start, w.erase_end = True, 1, 20
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
         again = s.takes[s.active_take]
         self.assertEqual(again.source_take, base_name)
-        self.assertEqual(again.label, "waves x1.6, erase 'walks' 0-1 s")
+        self.assertEqual(again.label, "erase 'walks' 0-0.8 s, waves x1.6")
         self.assertIn('"scale": 1.6', again.edit_plan)
         # Renaming a label changes nothing else: the take's name and its references stay.
         again.label = "hero wave"
