@@ -17,6 +17,15 @@ from . import compat, native, rig_presets, rigify_controls, scene_time
 
 ROOT_MODES = ("full", "in_place", "vertical")
 ROOT_TARGETS = ("auto", "hips", "object")
+# "rig": the take starts where the rig stands, turned so the body's own frame-0 facing is the rig's
+# (generated clips start up to ~20 degrees off their +Z convention, so a walk would go diagonally);
+# "world": the clip's own coordinates (its origin on the world origin, +Z along world -Y).
+STARTS = ("rig", "world")
+# A locked toe may creep this far per frame (source metres at 20 fps; the skate metric counts 2.5
+# cm): on the default model's walks it keeps the locked legs within ~2.7 degrees of the generated
+# ones on average, where a dead stop costs ~3.5 (docs/retargeting.md). The lift of low swinging
+# feet is off: it bent the legs more and did not lower the skate.
+LOCK_CREEP = 0.005
 
 
 class RigError(Exception):
@@ -174,6 +183,7 @@ def build_action(
     root_target="auto",
     foot_lock=True,
     scale_root_by_hip_height=True,
+    start="rig",
     frame_start=1,
     action_name="MotionCLR",
     scene_fps=None,
@@ -192,6 +202,8 @@ def build_action(
         raise ValueError(f"root_mode must be one of {', '.join(ROOT_MODES)}, got {root_mode!r}")
     if not (fps > 0):
         raise ValueError(f"fps must be positive, got {fps}")
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
     clip = _check_joints(joints)
     if scene_fps is None:
         scene_fps = scene_time.scene_fps(bpy.context.scene)
@@ -219,6 +231,9 @@ def build_action(
             root_target="object" if target == "object" else "hips",
             scale_root_by_hip_height=scale_root_by_hip_height,
             foot_lock=foot_lock,
+            start=start,
+            lock_creep=LOCK_CREEP,
+            lock_lift=False,
             # The contact blend lasts 4 frames at 20 fps (0.2 s) at every scene rate.
             blend_frames=max(1, int(round(4 * scene_fps / 20.0))),
         )
@@ -269,6 +284,9 @@ def build_action(
         "foot_skate_before": res["foot_skate_before"],
         "foot_skate_after": res["foot_skate_after"],
         "foot_lock_applied": bool(res["foot_lock_applied"]),
+        # How far locking turned the thighs and shins from the generated legs (degrees).
+        "leg_change_mean_deg": res["leg_change_mean_deg"],
+        "leg_change_max_deg": res["leg_change_max_deg"],
         "timings_s": {"retarget": t_retarget, "native": res["seconds"], "keyframe": t_keyframe},
         "frames": n,  # scene frames keyed, frame_start .. frame_start + frames - 1
         "clip_frames": clip.shape[0],
@@ -284,6 +302,9 @@ def build_action(
         "source_floor": res["source_floor"],
         "target_floor": res["target_floor"],
         "facing_yaw_deg": math.degrees(res["facing_yaw"]),
+        "start": start,
+        # The generated body's facing at its first frame, degrees off the clip's +Z.
+        "source_start_yaw_deg": math.degrees(res["source_start_yaw"]),
         "fcurves": len(curves),
         "joints_world": res["joints_world"],
         "source_world": res["source_world"],
