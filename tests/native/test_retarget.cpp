@@ -502,12 +502,17 @@ TEST(Retarget, FootLockPinsContactsAndKeepsBoneLengths) {
   int contacts = 0;
   for (char c : r.contacts) contacts += c;
   EXPECT_EQ(contacts, 2 * T);
-  // Pinned: the ankles do not move; bone lengths (head to child head) are the rest lengths.
+  // Pinned: the toes (where contacts are detected and held) do not move, the ankles are where the
+  // posed bones put them; bone lengths (head to child head) are the rest lengths.
   for (int t = 0; t < T; ++t) {
     const auto pose = blender_pose(rig, r, t);
+    for (int toe : {10, 11}) {
+      const Vector3d a(&r.joints_world[(t * 22 + toe) * 3]), a0(&r.joints_world[toe * 3]);
+      // Held across the floor; its height is left to the motion (here the body bobs 2 cm).
+      EXPECT_LT(Vector3d(a.x() - a0.x(), a.y() - a0.y(), 0.0).norm(), 1e-6) << (a - a0).transpose();
+    }
     for (int ankle : {7, 8}) {
-      const Vector3d a(&r.joints_world[(t * 22 + ankle) * 3]), a0(&r.joints_world[ankle * 3]);
-      EXPECT_LT((a - a0).norm(), 1e-6);
+      const Vector3d a(&r.joints_world[(t * 22 + ankle) * 3]);
       const Vector3d pa = pose[r.bone_map[ankle]].block<3, 1>(0, 3);
       EXPECT_LT((pa - a).norm(), 1e-6);
     }
