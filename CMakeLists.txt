@@ -17,7 +17,14 @@ set(CMAKE_LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
 option(MOTIONCLR_NATIVE_ARCH "Tune for the build machine's CPU (-march=native where supported)" ON)
 option(MOTIONCLR_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(MOTIONCLR_BUILD_PYTHON "Build the pybind11 module" ON)
-option(MOTIONCLR_FUZZ "Build libFuzzer targets (needs clang)" OFF)
+option(MOTIONCLR_FUZZ "Build libFuzzer targets (needs clang; implies MOTIONCLR_SANITIZE)" OFF)
+option(MOTIONCLR_SANITIZE "Instrument everything with AddressSanitizer and UBSan (tests/run_all.sh's sanitizer lane)" OFF)
+# The tests read the PyTorch reference fixtures from here; a second build tree (build/asan) points
+# it at the main build's fixtures instead of generating them again.
+set(MOTIONCLR_FIXTURE_DIR "${CMAKE_BINARY_DIR}/fixtures" CACHE PATH "Reference fixtures for the native tests")
+if(MOTIONCLR_FUZZ)
+  set(MOTIONCLR_SANITIZE ON)
+endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3 REQUIRED)
@@ -40,6 +47,22 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   endif()
 elseif(MSVC)
   list(APPEND MOTIONCLR_OPT_FLAGS /W3 /bigobj /arch:AVX2)
+endif()
+
+# Sanitizers apply to every target alike: instrumented and plain objects must not be mixed (ASan
+# container annotations differ), and UBSan stops at the first report so a test cannot pass over it.
+if(MOTIONCLR_SANITIZE)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+    message(FATAL_ERROR "MOTIONCLR_SANITIZE needs GCC or clang")
+  endif()
+  set(MOTIONCLR_SAN_FLAGS -fsanitize=address,undefined -fno-sanitize-recover=undefined
+      -fno-omit-frame-pointer -g)
+  if(MOTIONCLR_FUZZ)
+    # Coverage feedback for libFuzzer in the library itself; the harnesses add the driver.
+    list(APPEND MOTIONCLR_SAN_FLAGS -fsanitize=fuzzer-no-link)
+  endif()
+  add_compile_options(${MOTIONCLR_SAN_FLAGS})
+  add_link_options(${MOTIONCLR_SAN_FLAGS})
 endif()
 
 # The library: every .cpp under native/src (each subfolder is one concern), compiled once
@@ -104,7 +127,7 @@ if(MOTIONCLR_BUILD_TESTS)
     # tests/fixtures/generate_all.py writes with the PyTorch reference.
     target_compile_definitions(motionclr_tests PRIVATE
       MOTIONCLR_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
-      MOTIONCLR_FIXTURE_DIR="${CMAKE_BINARY_DIR}/fixtures")
+      MOTIONCLR_FIXTURE_DIR="${MOTIONCLR_FIXTURE_DIR}")
     include(GoogleTest)
     gtest_discover_tests(motionclr_tests DISCOVERY_TIMEOUT 60)
   endif()
@@ -114,17 +137,16 @@ if(MOTIONCLR_FUZZ)
   if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
     message(FATAL_ERROR "MOTIONCLR_FUZZ needs clang (libFuzzer); configure with CXX=clang++")
   endif()
-  # Each target recompiles the sources with the sanitizers instead of linking motionclr_obj,
-  # because instrumentation has to cover the code under test, not only the harness.
-  # UBSan is fatal so that shifts, overflows and misaligned loads count as crashes.
-  set(MOTIONCLR_FUZZ_FLAGS -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined)
+  # The library is compiled once, instrumented (MOTIONCLR_SAN_FLAGS above: ASan, fatal UBSan,
+  # fuzzer coverage), and every harness links it with libFuzzer's driver. The same objects also
+  # serve the sanitized GoogleTest binary of that build tree.
   file(GLOB MOTIONCLR_FUZZ_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/fuzz/*.cpp)
   foreach(src ${MOTIONCLR_FUZZ_SOURCES})
     get_filename_component(name ${src} NAME_WE)
-    add_executable(${name} ${src} ${MOTIONCLR_SOURCES})
+    add_executable(${name} ${src})
     target_include_directories(${name} PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
-    target_link_libraries(${name} PRIVATE motionclr_usage)
-    target_compile_options(${name} PRIVATE ${MOTIONCLR_FUZZ_FLAGS} -g -O1 -Wall -Wextra)
-    target_link_options(${name} PRIVATE ${MOTIONCLR_FUZZ_FLAGS})
+    target_link_libraries(${name} PRIVATE motionclr_core)
+    target_compile_options(${name} PRIVATE ${MOTIONCLR_OPT_FLAGS})
+    target_link_options(${name} PRIVATE -fsanitize=fuzzer)
   endforeach()
 endif()

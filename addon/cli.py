@@ -7,8 +7,9 @@
     python addon/cli.py -- --blend FILE.blend ...     (Blender as a Python module, PyPI's bpy)
 
 Writes OUT.blend (the take as a new action, assigned to the armature; its previous action kept)
-and OUT.npy (the engine's joints [T, 22, 3] for that take). Exits 2 with one clear line on bad
-input, 1 on other failures. Works from a source checkout (the add-on package is the folder this
+and OUT.npy (the engine's joints [T, 22, 3] for that take; an existing one is replaced, with a
+note). Every output path is checked before generating. Exits 2 with one clear line on bad input,
+1 on other failures. Files are replaced atomically: a failed write keeps the previous take. Works from a source checkout (the add-on package is the folder this
 file is in; the engine comes from the build via native.py) and from an installed add-on.
 """
 
@@ -16,6 +17,7 @@ import argparse
 import importlib
 import importlib.util
 import json
+import math
 import os
 import sys
 
@@ -46,37 +48,85 @@ def _addon_package():
     return module
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse prints the usage too: the promise is one line
+        _fail(message)
+
+
+def _int_in(lo, hi, what):
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be in [{lo}, {hi}], got {value}")
+        return value
+
+    return parse
+
+
+def _finite(what):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{what} must be a finite number, got {text!r}")
+        return value
+
+    return parse
+
+
 def _parse(argv):
-    p = argparse.ArgumentParser(
-        prog="blender -b FILE.blend --python addon/cli.py --", description=__doc__.split("\n")[0]
-    )
+    p = _Parser(prog="blender -b FILE.blend --python addon/cli.py --", description=__doc__.split("\n")[0])
     p.add_argument(
         "--blend", help="open this .blend first (for Blender as a Python module: python cli.py -- --blend F)"
     )
     p.add_argument("--prompt", required=True)
     p.add_argument("--armature", required=True, help="armature object of the .blend ('preview': build the preview rig)")
     p.add_argument("--out", required=True, help="the .blend to write (OUT.npy is written beside it)")
-    p.add_argument("--seconds", type=float, default=6.0)
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--seconds", type=_finite("--seconds"), default=6.0)
+    p.add_argument("--seed", type=_int_in(0, 2**64 - 1, "--seed"), default=1)
+    p.add_argument("--steps", type=_int_in(1, 1000, "--steps"), default=10)
     p.add_argument("--sampler", default="dpmpp", choices=("ddim", "dpmpp", "dpmpp-sde"))
-    p.add_argument("--guidance", type=float, default=None, help="default: the model's (1.25 for the bundled one)")
+    p.add_argument(
+        "--guidance", type=_finite("--guidance"), default=None, help="default: the model's (1.25 for the bundled one)"
+    )
     p.add_argument("--edits", help="edit plan JSON file (docs/editing.md)")
     p.add_argument("--rig-map", help='JSON file {"joint": "bone", ...} overriding the detected bone map')
     p.add_argument("--model", default="", help="model .safetensors (default: the bundled model)")
     p.add_argument("--bvh", help="also write the engine's joints as BVH here")
-    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--threads", type=_int_in(0, 1 << 16, "--threads"), default=0, help="0: every core")
     return p.parse_args(argv)
 
 
 def _read_json(path, what):
     try:
-        with open(path) as f:
+        with open(path, encoding="utf-8") as f:
             return json.load(f)
     except OSError as exc:
         _fail(f"cannot read the {what} {path}: {exc.strerror}")
+    except UnicodeDecodeError as exc:
+        _fail(f"the {what} {path} is not UTF-8 text (byte {exc.start}: {exc.reason})")
     except json.JSONDecodeError as exc:
         _fail(f"the {what} {path} is not valid JSON: {exc}")
+    except RecursionError:
+        _fail(f"the {what} {path} is nested too deeply")
+
+
+def _check_outputs(atomic_io, out, npy, bvh):
+    """Every output path, before minutes of generation: a read-only folder used to surface as a
+    traceback after the run, an unwritable --bvh after the .blend and .npy were already written."""
+    try:
+        atomic_io.check_writable_folder(out, "--out")
+        if bvh:
+            atomic_io.check_writable_folder(bvh, "--bvh")
+    except OSError as exc:
+        _fail(str(exc))
+    if os.path.exists(npy):
+        print(f"motionclr cli: note: {npy} exists and will be replaced by this take's joints", flush=True)
 
 
 def main(argv):
@@ -93,6 +143,9 @@ def main(argv):
     if args.model and not os.path.isfile(args.model):
         _fail(f"model file not found: {args.model}")
     addon = _addon_package()
+    atomic_io = importlib.import_module(addon.__name__ + ".atomic_io")
+    npy = os.path.splitext(os.path.abspath(args.out))[0] + ".npy"
+    _check_outputs(atomic_io, args.out, npy, args.bvh)
     if not hasattr(bpy.types.Scene, "motionclr"):
         addon.register()
     api = importlib.import_module(addon.__name__ + ".api")
@@ -142,14 +195,15 @@ def main(argv):
         _fail("generation was cancelled", code=1)
     take, report = made[0]
     joints = takes.load_joints(take)
+    # Blender saves a .blend through a temporary "OUT.blend@" and a rename; the others go through
+    # atomic_io, so a full disk or a kill keeps the previous files whole.
     bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.out), check_existing=False)
-    npy = os.path.splitext(os.path.abspath(args.out))[0] + ".npy"
-    import numpy as np
-
-    np.save(npy, joints)
-    if args.bvh:
-        with open(args.bvh, "w") as f:
-            f.write(native.load().joints_to_bvh(joints, 20.0))
+    try:
+        atomic_io.save_npy(npy, joints)
+        if args.bvh:
+            atomic_io.write_text(args.bvh, native.load().joints_to_bvh(joints, 20.0))
+    except OSError as exc:
+        _fail(f"cannot write {exc.filename or 'the take'}: {exc.strerror or exc}", code=1)
     t = pending.timings
     print(
         f"motionclr cli: take '{take.name}' on '{arm.name}' (preset {take.preset}, {take.frames} frames): "

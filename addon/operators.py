@@ -11,7 +11,7 @@ import os
 
 import bpy
 
-from . import api, attention_view, engine_host, native, paths, retarget_apply, rig_presets, takes
+from . import api, atomic_io, attention_view, engine_host, native, paths, retarget_apply, rig_presets, takes
 
 _current = None  # the Pending generation of the running modal operator (one at a time)
 
@@ -440,8 +440,13 @@ class MOTIONCLR_OT_export_take(bpy.types.Operator):
         if take is None or not self.filepath:
             self.report({"ERROR"}, "no take or no file")
             return {"CANCELLED"}
-        with open(bpy.path.abspath(self.filepath), "w") as f:
-            f.write(native.load().joints_to_bvh(takes.load_joints(take), 20.0))
+        path = bpy.path.abspath(self.filepath)
+        try:
+            # Atomic: a full disk or a crash keeps the previous file at `path` whole.
+            atomic_io.write_text(path, native.load().joints_to_bvh(takes.load_joints(take), 20.0))
+        except OSError as exc:
+            self.report({"ERROR"}, f"cannot write {path}: {exc.strerror or exc}")
+            return {"CANCELLED"}
         return {"FINISHED"}
 
 

@@ -29,6 +29,8 @@ import os
 import re
 from dataclasses import dataclass, field
 
+from . import atomic_io
+
 # The engine's joint order (motionclr.JOINT_NAMES), copied so that presets load and validate
 # without the native module; a Blender test keeps the two equal.
 JOINT_NAMES = (
@@ -216,9 +218,5 @@ def save_user_preset(path, name, bone_map, label=None):
     }
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
+    atomic_io.write_text(path, json.dumps(data, indent=2) + "\n")  # flushed before the rename
     return path

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 
@@ -89,8 +90,21 @@ def convert(out: pathlib.Path, model_dir: pathlib.Path | None = None) -> pathlib
     # Written beside the target and renamed so a crash never leaves a half file in place.
     tmp = out.with_name(out.name + ".tmp")
     save_file(tensors, str(tmp), metadata=metadata)
+    # safetensors creates its file 0600; the encoder is a shared, derived asset that every user
+    # of the checkout (and a Blender running as another user) reads, so it gets a plain file's
+    # mode. The data is flushed before the rename, so a crash never leaves a half file in place.
+    os.chmod(tmp, plain_file_mode())
+    with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
     tmp.replace(out)
     return out
+
+
+def plain_file_mode() -> int:
+    """0666 less the process's umask: the mode open() gives a new file."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,28 +2,24 @@
 
 #include <Eigen/Core>
 #include <algorithm>
-#include <array>
 #include <chrono>
 #include <cstdio>
 #include <iostream>
 #include <memory>
-#include <sstream>
 #include <string>
 
 #include <nlohmann/json.hpp>
 
+#include "cli/subprocess.h"
+#include "core/threading.h"  // resolve_threads
 #include "motionclr/engine.h"
 #include "ops/gemm.h"  // bf16_dot_instruction
 
 #if defined(_WIN32)
 #include <windows.h>
 #include <psapi.h>
-#define MOTIONCLR_POPEN _popen
-#define MOTIONCLR_PCLOSE _pclose
 #else
 #include <sys/resource.h>
-#define MOTIONCLR_POPEN popen
-#define MOTIONCLR_PCLOSE pclose
 #endif
 
 namespace motionclr::cli {
@@ -67,17 +63,17 @@ double gemm_peak_gflops() {
   return 2.0 * n * n * n / best / 1e9;
 }
 
-std::string run_capture(const std::string& cmd) {
-  std::string out;
-  FILE* pipe = MOTIONCLR_POPEN(cmd.c_str(), "r");
-  if (!pipe) throw Error("could not run: " + cmd);
-  std::array<char, 4096> buf{};
-  while (fgets(buf.data(), static_cast<int>(buf.size()), pipe)) out += buf.data();
-  int rc = MOTIONCLR_PCLOSE(pipe);
-  if (rc != 0)
-    throw Error("the PyTorch reference failed (exit " + std::to_string(rc) + "): " + cmd + "\n" +
-                out);
-  return out;
+// The reference run gets an argument vector, never a shell command line: the model path came
+// from the user and was pasted into popen's shell, so "$(...)" in a file name ran.
+std::string run_capture(const std::vector<std::string>& argv) {
+  const ProcessResult r = run_process(argv);
+  if (r.exit_code != 0) {
+    std::string cmd;
+    for (const auto& a : argv) cmd += (cmd.empty() ? "" : " ") + a;
+    throw Error("the PyTorch reference failed (exit " + std::to_string(r.exit_code) + "): " + cmd +
+                "\n" + r.out);
+  }
+  return r.out;
 }
 
 }  // namespace
@@ -134,6 +130,9 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
               const std::string& precision) {
   if (model.empty()) throw Error("missing --model");
   precision_from_string(precision);  // a bad value fails before the model is loaded
+  std::string note;
+  threads = resolve_threads(threads, &note);  // what both sides really run with
+  if (!note.empty()) std::cerr << "motionclr: warning: " << note << "\n";
   auto engine = Engine::load(model);
   GenerateRequest req;
   req.prompts = {"a person walks forward, then waves the right hand."};
@@ -185,11 +184,10 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   j["precision"] = precision;
   if (precision == "bf16") j["bf16_dot_instruction"] = bf16_dot_instruction();
   if (vs_torch) {
-    std::ostringstream cmd;
-    cmd << python << " -m training.bench_torch --model \"" << model << "\" --frames " << frames
-        << " --steps " << steps << " --threads " << threads << " --sampler " << sampler
-        << " --precision " << precision;
-    std::string out = run_capture(cmd.str());
+    std::string out =
+        run_capture({python, "-m", "training.bench_torch", "--model", model, "--frames",
+                     std::to_string(frames), "--steps", std::to_string(steps), "--threads",
+                     std::to_string(threads), "--sampler", sampler, "--precision", precision});
     auto last = out.find_last_of('{');
     if (last == std::string::npos)
       throw Error("the PyTorch reference printed no JSON line:\n" + out);

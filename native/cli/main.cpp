@@ -1,8 +1,12 @@
 // motionclr command-line tool: info, generate and bench (see usage()).
 #include <algorithm>
 #include <chrono>
+#include <climits>
+#include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <iostream>
 #include <map>
@@ -13,6 +17,7 @@
 #include <nlohmann/json.hpp>
 
 #include "cli/bench.h"
+#include "core/numbers.h"
 #include "motion/export.h"
 #include "motionclr/engine.h"
 
@@ -50,32 +55,83 @@ struct Args {
     auto it = values.find(k);
     return it == values.end() ? def : it->second;
   }
+  // Numbers are parsed locale-free (core/numbers.h); an int must fit an int, not wrap.
   int get_int(const std::string& k, int def) const {
     auto it = values.find(k);
     if (it == values.end()) return def;
-    try {
-      size_t used = 0;
-      int v = std::stoi(it->second, &used);
-      if (used != it->second.size()) throw std::invalid_argument("trailing");
-      return v;
-    } catch (const std::exception&) {
+    int64_t v = 0;
+    if (!parse_int64(it->second, v) || v < INT32_MIN || v > INT32_MAX)
       throw Error("--" + k + " expects an integer, got '" + it->second + "'");
-    }
+    return static_cast<int>(v);
+  }
+  // The seed is the full unsigned 64-bit range, as in Python, so every Python seed reproduces;
+  // a negative one is an error rather than a wrapped value.
+  uint64_t get_u64(const std::string& k, uint64_t def) const {
+    auto it = values.find(k);
+    if (it == values.end()) return def;
+    uint64_t v = 0;
+    if (!parse_uint64(it->second, v))
+      throw Error("--" + k + " expects an integer in [0, 18446744073709551615], got '" +
+                  it->second + "'");
+    return v;
   }
   double get_double(const std::string& k, double def) const {
     auto it = values.find(k);
     if (it == values.end()) return def;
-    try {
-      size_t used = 0;
-      double v = std::stod(it->second, &used);
-      if (used != it->second.size()) throw std::invalid_argument("trailing");
-      return v;
-    } catch (const std::exception&) {
-      throw Error("--" + k + " expects a number, got '" + it->second + "'");
-    }
+    double v = 0.0;
+    if (!parse_double(it->second, v))
+      throw Error("--" + k + " expects a finite number, got '" + it->second + "'");
+    return v;
   }
   bool flag(const std::string& k) const { return flags.count(k) != 0; }
 };
+
+// The options each command reads. Anything else is an error: a misspelt --guidence used to be
+// accepted and the run went ahead with the default guidance.
+const std::map<std::string, std::vector<std::string>>& known_options() {
+  static const std::map<std::string, std::vector<std::string>> k = {
+      {"info", {"model", "text-encoder", "help"}},
+      {"generate",
+       {"model", "prompt", "out", "frames", "seed", "steps", "sampler", "guidance", "threads",
+        "no-smooth", "text-encoder", "precision", "edit-json", "emphasize", "help"}},
+      {"bench",
+       {"model", "frames", "steps", "threads", "sampler", "vs-torch", "precision", "python",
+        "help"}},
+  };
+  return k;
+}
+
+// Levenshtein distance, for "did you mean" on a misspelt option.
+size_t edit_distance(const std::string& a, const std::string& b) {
+  std::vector<size_t> row(b.size() + 1);
+  for (size_t j = 0; j <= b.size(); ++j) row[j] = j;
+  for (size_t i = 1; i <= a.size(); ++i) {
+    size_t diag = row[0];
+    row[0] = i;
+    for (size_t j = 1; j <= b.size(); ++j) {
+      const size_t up = row[j];
+      row[j] = std::min({row[j] + 1, row[j - 1] + 1, diag + (a[i - 1] != b[j - 1] ? 1 : 0)});
+      diag = up;
+    }
+  }
+  return row[b.size()];
+}
+
+void check_option(const std::string& command, const std::string& key) {
+  const auto cmd = known_options().find(command);
+  if (cmd == known_options().end()) return;  // main() reports the unknown command
+  const auto& keys = cmd->second;
+  if (std::find(keys.begin(), keys.end(), key) != keys.end()) return;
+  std::string msg = "unknown option --" + key + " for '" + command + "'";
+  size_t best = 3;  // suggest only close spellings
+  std::string guess;
+  for (const auto& k : keys) {
+    const size_t d = edit_distance(key, k);
+    if (d < best) best = d, guess = k;
+  }
+  if (!guess.empty()) msg += " (did you mean --" + guess + "?)";
+  throw Error(msg);
+}
 
 Args parse(int argc, char** argv) {
   Args a;
@@ -86,6 +142,7 @@ Args parse(int argc, char** argv) {
     std::string arg = argv[i];
     if (arg.rfind("--", 0) != 0) throw Error("unexpected argument '" + arg + "'");
     std::string key = arg.substr(2);
+    check_option(a.command, key);
     if (std::find(kFlags.begin(), kFlags.end(), key) != kFlags.end()) {
       a.flags[key] = true;
       continue;
@@ -127,13 +184,11 @@ EditPlan edit_plan(const Args& a) {
       throw Error("--emphasize names words: it cannot join an official-mode plan");
     Edit e = Edit::make(EditKind::Emphasize);
     e.word.text = spec.substr(0, eq);
-    try {
-      size_t used = 0;
-      e.weight = std::stof(spec.substr(eq + 1), &used);
-      if (used != spec.size() - eq - 1) throw std::invalid_argument("trailing");
-    } catch (const std::exception&) {
-      throw Error("--emphasize " + spec + ": the weight is not a number");
-    }
+    // Finite and within float: "w=nan" or "w=1e39" spoilt the whole take, found only at the end.
+    double w = 0.0;
+    if (!parse_double(spec.substr(eq + 1), w) || std::fabs(w) > 3.0e38)
+      throw Error("--emphasize " + spec + ": the weight is not a finite number");
+    e.weight = static_cast<float>(w);
     plan.edits.push_back(e);
   }
   return plan;
@@ -180,11 +235,18 @@ int cmd_generate(const Args& a) {
     throw Error("--out must end in .bvh, .npy or .json, got '" + out + "'");
   }
   if (a.prompts.empty()) throw Error("missing --prompt");
+  // The folder must exist before minutes of generation, not only when the take is written.
+  {
+    const std::filesystem::path dir = std::filesystem::path(out).parent_path();
+    std::error_code ec;
+    if (!dir.empty() && !std::filesystem::is_directory(dir, ec))
+      throw Error("the folder of --out does not exist: '" + dir.string() + "'");
+  }
   auto engine = Engine::load(require(a, "model"), a.get("text-encoder"));
   GenerateRequest req;
   req.prompts = a.prompts;
   req.frames = a.get_int("frames", 120);
-  req.seed = static_cast<uint64_t>(a.get_int("seed", 0));
+  req.seed = a.get_u64("seed", 0);
   req.steps = a.get_int("steps", 10);
   req.sampler = a.get("sampler", "auto");
   if (a.values.count("guidance") != 0)
@@ -199,6 +261,7 @@ int cmd_generate(const Args& a) {
     return true;
   };
   GenerateResult res = engine->generate(req);
+  for (const std::string& w : res.warnings) std::cerr << "motionclr: warning: " << w << "\n";
   for (size_t r = 0; r < res.rows.size(); ++r) {
     const std::string path = row_path(out, r, res.rows.size());
     const Mat& joints = res.rows[r].joints;

@@ -6,7 +6,10 @@
 #include <pybind11/stl.h>
 
 #include <atomic>
+#include <cstdint>
 #include <memory>
+#include <string>
+#include <vector>
 
 #include "motion/export.h"
 #include "motion/features.h"
@@ -64,20 +67,87 @@ py::dict tokens_to_dict(const Tokens& t) {
   return d;
 }
 
+std::string type_name(const py::handle& h) {
+  return py::str(py::type::handle_of(h).attr("__name__")).cast<std::string>();
+}
+
+// Python text to the UTF-8 the engine reads, with a motionclr.Error naming the argument for
+// anything else. pybind11's own conversion raised RuntimeError("Unable to cast") for None, bytes
+// and strings holding a lone surrogate, which callers catching motionclr.Error did not expect.
+std::string utf8_arg(const py::handle& h, const std::string& what) {
+  if (!py::isinstance<py::str>(h)) throw Error(what + " must be a str, got " + type_name(h));
+  Py_ssize_t size = 0;
+  const char* data = PyUnicode_AsUTF8AndSize(h.ptr(), &size);
+  if (!data) {
+    PyErr_Clear();  // UnicodeEncodeError: the message below says what it was
+    throw Error(what +
+                " is not valid Unicode text (it holds a lone surrogate, e.g. from a "
+                "wrongly decoded file name or clipboard)");
+  }
+  return std::string(data, static_cast<size_t>(size));
+}
+
+// A file name: str or os.PathLike (pathlib.Path).
+std::string path_arg(const py::object& p, const std::string& what) {
+  if (py::isinstance<py::str>(p)) return utf8_arg(p, what);
+  if (py::hasattr(p, "__fspath__")) {
+    py::object fs = py::module_::import("os").attr("fspath")(p);
+    if (py::isinstance<py::str>(fs)) return utf8_arg(fs, what);
+  }
+  throw Error(what + " must be a path (str or os.PathLike), got " + type_name(p));
+}
+
+// A Python int in [lo, hi], else a motionclr.Error naming the argument (a typed pybind11
+// argument answered -1 for a uint64 seed with a dump of every overload's signature).
+template <class T>
+T int_arg(const py::object& v, const char* what, T lo, T hi) {
+  if (!py::isinstance<py::int_>(v) || py::isinstance<py::bool_>(v))
+    throw Error(std::string(what) + " must be an integer, got " + type_name(v));
+  const py::int_ value(v);
+  const bool in_range = py::bool_(value >= py::int_(lo)) && py::bool_(value <= py::int_(hi));
+  if (!in_range) {
+    throw Error(std::string(what) + " must be in [" + std::to_string(lo) + ", " +
+                std::to_string(hi) + "], got " + py::str(v).cast<std::string>());
+  }
+  return value.cast<T>();
+}
+
+std::vector<std::string> prompts_arg(const py::object& prompts) {
+  if (py::isinstance<py::str>(prompts)) return {utf8_arg(prompts, "the prompt")};
+  if (!py::isinstance<py::sequence>(prompts) || py::isinstance<py::bytes>(prompts))
+    throw Error("prompts must be a str or a list of str, got " + type_name(prompts));
+  std::vector<std::string> out;
+  const py::sequence seq(prompts);
+  for (size_t i = 0; i < seq.size(); ++i)
+    out.push_back(utf8_arg(seq[i], "prompts[" + std::to_string(i) + "]"));
+  return out;
+}
+
 // An edit plan from Python: a JSON string, or a dict / list that json.dumps can write.
 EditPlan plan_from_python(const py::object& edits) {
   if (edits.is_none()) return {};
-  if (py::isinstance<py::str>(edits)) return EditPlan::from_json(edits.cast<std::string>());
+  if (py::isinstance<py::str>(edits)) return EditPlan::from_json(utf8_arg(edits, "edits"));
   py::object dumps = py::module_::import("json").attr("dumps");
-  return EditPlan::from_json(dumps(edits).cast<std::string>());
+  py::object text;
+  try {
+    // allow_nan=False: NaN is no JSON number, and a NaN weight would spoil the whole take.
+    text = dumps(edits, py::arg("allow_nan") = false);
+  } catch (py::error_already_set& e) {
+    // ValueError: NaN or infinity; TypeError: an object json cannot write; RecursionError.
+    if (e.matches(PyExc_ValueError))
+      throw Error("edits: NaN or infinite numbers cannot be knobs of an edit plan (" +
+                  std::string(e.what()) + ")");
+    throw Error("edits: cannot be read as an edit plan (" + std::string(e.what()) + ")");
+  }
+  return EditPlan::from_json(utf8_arg(text, "edits"));
 }
 
 WordRef word_from_python(const py::object& word, int occurrence) {
   WordRef w;
   if (py::isinstance<py::str>(word)) {
-    w.text = word.cast<std::string>();
+    w.text = utf8_arg(word, "word");
   } else {
-    w.index = word.cast<int>();
+    w.index = int_arg<int>(word, "word (an index)", 0, 1 << 20);
   }
   w.occurrence = occurrence;
   return w;
@@ -128,24 +198,20 @@ RowMat reference_motion_from_python(
               "] or joints [frames(+1), 22, 3]");
 }
 
-py::dict generate(const Engine& engine, const py::object& prompts, int frames, uint64_t seed,
-                  int steps, const std::string& sampler, std::optional<float> guidance, int threads,
-                  bool smooth, const py::object& progress, CancelToken* cancel,
-                  bool capture_attention, std::vector<int> capture_layers,
-                  std::vector<int> capture_steps, bool capture_self, bool capture_cross,
-                  const py::object& initial_noise, const py::object& step_noise,
-                  const py::object& edits, const py::object& reference_motions,
-                  const std::string& precision) {
+py::dict generate(const Engine& engine, const py::object& prompts, int frames,
+                  const py::object& seed, int steps, const std::string& sampler,
+                  std::optional<float> guidance, int threads, bool smooth,
+                  const py::object& progress, CancelToken* cancel, bool capture_attention,
+                  std::vector<int> capture_layers, std::vector<int> capture_steps,
+                  bool capture_self, bool capture_cross, const py::object& initial_noise,
+                  const py::object& step_noise, const py::object& edits,
+                  const py::object& reference_motions, const std::string& precision) {
   GenerateRequest req;
   req.precision = precision;
   req.edits = plan_from_python(edits);
-  if (py::isinstance<py::str>(prompts)) {
-    req.prompts = {prompts.cast<std::string>()};
-  } else {
-    req.prompts = prompts.cast<std::vector<std::string>>();
-  }
+  req.prompts = prompts_arg(prompts);
   req.frames = frames;
-  req.seed = seed;
+  req.seed = int_arg<uint64_t>(seed, "seed", 0, UINT64_MAX);
   req.steps = steps;
   req.sampler = sampler;
   req.guidance = guidance;
@@ -191,6 +257,8 @@ py::dict generate(const Engine& engine, const py::object& prompts, int frames, u
     py::gil_scoped_release nogil;
     res = engine.generate(req);
   }
+  for (const std::string& w : res.warnings)
+    if (PyErr_WarnEx(PyExc_RuntimeWarning, w.c_str(), 1) != 0) throw py::error_already_set();
   const auto T = static_cast<py::ssize_t>(frames);
   const auto F = static_cast<py::ssize_t>(engine.feature_dim());
   py::dict out;
@@ -202,6 +270,7 @@ py::dict generate(const Engine& engine, const py::object& prompts, int frames, u
   out["tokens"] = toks;
   out["timesteps"] = res.timesteps;
   out["seconds"] = res.seconds;
+  out["warnings"] = res.warnings;
   py::list maps;
   for (const auto& rec : res.attention) {
     py::dict d;
@@ -233,6 +302,10 @@ PYBIND11_MODULE(_motionclr, m) {
       cancelled(e.what());
     } catch (const Error& e) {
       error(e.what());
+    } catch (const py::cast_error& e) {
+      // A value inside an argument (a dict key, a list item) of the wrong type: still a bad
+      // request, so it is the same exception as every other one.
+      error((std::string("wrong type: ") + e.what()).c_str());
     }
   });
 
@@ -244,14 +317,18 @@ PYBIND11_MODULE(_motionclr, m) {
       .def_property_readonly("cancelled", [](const CancelToken& c) { return c.flag.load(); });
 
   py::class_<Engine, std::shared_ptr<Engine>>(m, "Engine")
-      .def(py::init([](const std::string& path, const std::string& text_encoder) {
+      .def(py::init([](const py::object& model, const py::object& text_encoder) {
+             const std::string path = path_arg(model, "model");
+             const std::string enc = path_arg(text_encoder, "text_encoder");
              py::gil_scoped_release nogil;
-             return std::shared_ptr<Engine>(Engine::load(path, text_encoder));
+             return std::shared_ptr<Engine>(Engine::load(path, enc));
            }),
            py::arg("model"), py::arg("text_encoder") = "")
       .def(
           "tokenize",
-          [](const Engine& e, const std::string& p) { return tokens_to_dict(e.tokenize(p)); },
+          [](const Engine& e, const py::object& p) {
+            return tokens_to_dict(e.tokenize(utf8_arg(p, "prompt")));
+          },
           py::arg("prompt"))
       .def("generate", &generate, py::arg("prompts"), py::arg("frames") = 120, py::arg("seed") = 0,
            py::arg("steps") = 10, py::arg("sampler") = "auto", py::arg("guidance") = py::none(),
@@ -264,15 +341,17 @@ PYBIND11_MODULE(_motionclr, m) {
            py::arg("reference_motions") = py::none(), py::arg("precision") = "fp32")
       .def(
           "word_positions",
-          [](const Engine& e, const std::string& prompt, const py::object& word, int occurrence) {
-            return word_positions(e.tokenize(prompt), word_from_python(word, occurrence));
+          [](const Engine& e, const py::object& prompt, const py::object& word, int occurrence) {
+            return word_positions(e.tokenize(utf8_arg(prompt, "prompt")),
+                                  word_from_python(word, occurrence));
           },
           py::arg("prompt"), py::arg("word"), py::arg("occurrence") = 0,
           "Token positions (cross-attention columns) a word or phrase of the prompt covers.")
       .def(
           "align_words",
-          [](const Engine& e, const std::string& reference, const std::string& edited) {
-            return align_tokens(e.tokenize(reference), e.tokenize(edited));
+          [](const Engine& e, const py::object& reference, const py::object& edited) {
+            return align_tokens(e.tokenize(utf8_arg(reference, "reference")),
+                                e.tokenize(utf8_arg(edited, "edited")));
           },
           py::arg("reference"), py::arg("edited"),
           "For each token position of `edited`, the matching position in `reference` or -1.")

@@ -93,3 +93,74 @@ class CliTest(AddonTestCase):
         self.assertEqual(r.returncode, 2)
         self.assertIn("length must be 1.0..9.8 s", r.stderr)
         self.assertFalse(os.path.exists(out))
+
+    # ---- issue 17: bad input is one line and exit 2, before any generation or write ----------
+
+    def assert_one_line_failure(self, r, text):
+        self.assertEqual(r.returncode, 2, r.stdout[-2000:] + r.stderr[-2000:])
+        errors = [line for line in r.stderr.splitlines() if line.startswith("motionclr cli: error:")]
+        self.assertEqual(len(errors), 1, r.stderr[-2000:])
+        self.assertIn(text, errors[0])
+        self.assertNotIn("Traceback", r.stderr)
+        self.assertNotIn("denoising step", r.stdout)  # it failed before generating
+
+    def unwritable_folder(self):
+        """A folder nobody may create files in: a read-only one, or /proc when running as root
+        (root ignores the permission bits)."""
+        folder = os.path.join(self.tmp, "readonly")
+        os.mkdir(folder)
+        os.chmod(folder, 0o555)
+        self.addCleanup(os.chmod, folder, 0o755)
+        probe = os.path.join(folder, "probe")
+        try:
+            with open(probe, "w"):
+                pass
+            os.remove(probe)
+        except OSError:
+            return folder
+        if os.path.isdir("/proc/self"):
+            return "/proc/self"
+        self.skipTest("no unwritable folder on this system")
+
+    def test_read_only_out_folder_fails_before_generating(self):
+        out = os.path.join(self.unwritable_folder(), "never.blend")
+        r = self.run_cli("--prompt", "a person jumps", "--armature", "DemoCharacter", "--out", out)
+        self.assert_one_line_failure(r, "cannot write --out")
+
+    def test_unwritable_bvh_fails_before_anything_is_written(self):
+        out = os.path.join(self.tmp, "never.blend")
+        for bvh, text in ((os.path.join(self.unwritable_folder(), "x.bvh"), "cannot write --bvh"),
+                          (os.path.join(self.tmp, "missing", "x.bvh"), "the folder of --bvh does not exist")):  # fmt: skip
+            r = self.run_cli("--prompt", "a person jumps", "--armature", "DemoCharacter", "--out", out, "--bvh", bvh)
+            self.assert_one_line_failure(r, text)
+            self.assertFalse(os.path.exists(out))
+            self.assertFalse(os.path.exists(os.path.join(self.tmp, "never.npy")))
+
+    def test_edits_that_are_not_utf8(self):
+        plan = os.path.join(self.tmp, "latin1.json")
+        with open(plan, "wb") as f:
+            f.write('{"edits": [{"type": "emphasize", "word": "saut\xe9", "weight": 1}]}'.encode("latin-1"))
+        out = os.path.join(self.tmp, "never.blend")
+        r = self.run_cli("--prompt", "a person jumps", "--armature", "DemoCharacter", "--out", out, "--edits", plan)
+        self.assert_one_line_failure(r, "is not UTF-8 text")
+
+    def test_bad_numbers(self):
+        out = os.path.join(self.tmp, "never.blend")
+        for args, text in ((("--seed", "-1"), "--seed must be in [0, 18446744073709551615], got -1"),
+                           (("--seed", "x"), "--seed must be an integer"),
+                           (("--seconds", "nan"), "--seconds must be a finite number"),
+                           (("--threads", "-2"), "--threads must be in")):  # fmt: skip
+            r = self.run_cli("--prompt", "a person jumps", "--armature", "DemoCharacter", "--out", out, *args)
+            self.assert_one_line_failure(r, text)
+            self.assertNotIn("incompatible function arguments", r.stderr)
+
+    def test_existing_npy_is_replaced_with_a_note(self):
+        out = os.path.join(self.tmp, "again.blend")
+        npy = os.path.join(self.tmp, "again.npy")
+        np.save(npy, np.zeros((1, 22, 3), np.float32))
+        r = self.run_cli("--prompt", "a person jumps", "--armature", "DemoCharacter", "--out", out, "--seconds", "1",
+                         "--steps", "1")  # fmt: skip
+        self.assertEqual(r.returncode, 0, r.stdout[-2000:] + r.stderr[-2000:])
+        self.assertIn(f"{npy} exists and will be replaced", r.stdout)
+        self.assertEqual(np.load(npy).shape, (20, 22, 3))
+        self.assertEqual(sorted(f for f in os.listdir(self.tmp) if f.startswith(".")), [])

@@ -60,7 +60,7 @@ struct GenerateRequest {
   // only where the CPU runs bf16 dot products faster than float32 FMAs, which the development
   // machine does not: docs/official-model.md, "Choosing the precision").
   std::string precision = "fp32";
-  int threads = 0;     // 0: all hardware threads
+  int threads = 0;     // 0: all hardware threads; more than the hardware has: capped (a warning)
   bool smooth = true;  // Gaussian sigma 1 over time on the joints, as the reference
   // Called after every denoising step with (steps done, total); return false to cancel.
   std::function<bool(int, int)> progress;
@@ -98,6 +98,9 @@ struct GenerateResult {
   std::vector<AttentionCapture::Record> attention;  // when capture_attention
   std::vector<int64_t> timesteps;                   // the sampler's timesteps
   double seconds = 0.0;
+  // Requests the engine honoured differently than asked (e.g. more threads than the machine
+  // has, capped); the CLI prints them and Python raises them as RuntimeWarning.
+  std::vector<std::string> warnings;
 };
 
 struct EngineInfo {

@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 #include <set>
 
+#include "core/atomic_file.h"  // check_path
 #include "core/mapped_file.h"
 
 namespace motionclr {
@@ -116,6 +117,8 @@ float bits_float(uint32_t u) {
 }  // namespace
 
 std::unique_ptr<SafeTensors> SafeTensors::open(const std::string& path) {
+  // The system reads a path only up to a NUL: "a.safetensors\0b" would load a.safetensors.
+  check_path(path, "the model");
   std::unique_ptr<SafeTensors> st(new SafeTensors());
   st->path_ = path;
   st->map_ = std::make_unique<Mapping>();

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "motionclr/error.h"
+
 #if defined(__x86_64__) || defined(_M_X64) || defined(__i386__) || defined(_M_IX86)
 #include <immintrin.h>
 #define MOTIONCLR_CPU_RELAX() _mm_pause()
@@ -56,6 +58,24 @@ ScopedFlushDenormals::ScopedFlushDenormals() : saved_(fp_mode_get()) {
 
 ScopedFlushDenormals::~ScopedFlushDenormals() { fp_mode_set(saved_); }
 
+int resolve_threads(int requested, std::string* note) {
+  if (requested < 0)
+    throw Error("threads must be >= 0 (0: every hardware thread), got " +
+                std::to_string(requested));
+  // hardware_concurrency() may report 0 when it cannot tell; 1 is then the safe count.
+  const int hw = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  if (requested == 0) return hw;
+  if (requested > hw) {
+    if (note)
+      *note = "threads " + std::to_string(requested) + " is more than this machine's " +
+              std::to_string(hw) + " hardware threads; using " + std::to_string(hw);
+    return hw;
+  }
+  return requested;
+}
+
+// The pool itself takes any positive count: tests use more workers than cores to exercise the
+// chunking; requests go through resolve_threads first.
 ThreadPool::ThreadPool(int threads) {
   if (threads <= 0) threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   size_ = threads;

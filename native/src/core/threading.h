@@ -17,12 +17,19 @@
 #include <functional>
 #include <memory>
 #include <mutex>
+#include <string>
 #include <thread>
 #include <vector>
 
 #include "core/precision.h"
 
 namespace motionclr {
+
+// The worker count a request for `requested` threads gets: 0 means every hardware thread, and
+// more than the hardware has is capped at it (100000 threads starved a machine: each one is a
+// stack and a scheduler entry, and none runs faster than the cores). When it caps, `note` (if
+// given) gets a sentence saying so. Negative counts throw motionclr::Error.
+int resolve_threads(int requested, std::string* note = nullptr);
 
 class ThreadPool {
  public:

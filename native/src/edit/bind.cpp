@@ -43,6 +43,43 @@ bool check_range(const IndexRange& r, int count, const std::string& at, const ch
   return true;
 }
 
+// Every number an edit carries must be finite: one NaN weight turns the whole take into NaN, and
+// that would only show after the last step, without saying which edit did it. Plans parsed from
+// JSON are finite already; this covers edits built in code (the C++ API, the CLI's --emphasize).
+void check_finite(const Edit& e, const std::string& at) {
+  auto need = [&](double v, const char* knob) {
+    if (!std::isfinite(v))
+      fail(at, std::string(knob) + " is " + std::to_string(v) + ", not a finite number");
+  };
+  need(e.weight, "weight");
+  need(e.scale, "scale");
+  need(e.inside, "inside");
+  need(e.outside, "outside");
+  need(e.ratio, "ratio");
+  need(e.offset, "offset");
+  need(e.feather, "feather");
+  need(e.frames.begin, "frames/window begin");
+  need(e.frames.end, "frames/window end");
+  need(e.official.time_start, "time_start");
+  need(e.official.time_end, "time_end");
+  for (float v : e.curve) need(v, "a curve value");
+}
+
+// A frames/window range that starts at or after the clip's end covers no frame of it: the edit
+// would silently do nothing (frames [500, 900] on a 120-frame take).
+void check_window_in_clip(const Edit& e, const RunInfo& run, const std::string& at) {
+  if (!e.frames.set) return;
+  const double begin = e.frames.fraction ? e.frames.begin * run.frames : e.frames.begin;
+  if (begin >= run.frames) {
+    const std::string range =
+        std::string(e.frames.fraction ? "window [" : "frames [") + std::to_string(e.frames.begin) +
+        ", " + (e.frames.end < 0 ? std::string("end") : std::to_string(e.frames.end)) + ")";
+    fail(at, range + " starts after the clip: this take has " + std::to_string(run.frames) +
+                 " frames (0.." + std::to_string(run.frames - 1) + ")" +
+                 (e.frames.fraction ? "; a window is in fractions of the clip, [0, 1)" : ""));
+  }
+}
+
 void check_prompt(int p, const RunInfo& run, const std::string& at, const char* what) {
   if (p < 0 || p >= run.prompts) {
     fail(at, std::string(what) + " " + std::to_string(p) +
@@ -151,6 +188,7 @@ void add_pairs(RowSet& set, const std::vector<int>& rows, int ref, const Edit& e
 
 std::unique_ptr<AttentionController> clean_reweight(const Ctx& c, const Edit& e,
                                                     const std::string& at) {
+  check_window_in_clip(e, c.run, at);
   if (!check_range(e.steps, c.run.steps, at, "steps") ||
       !check_range(e.layers, c.run.num_layers, at, "layers"))
     return nullptr;
@@ -249,6 +287,7 @@ std::unique_ptr<AttentionController> clean_replace(const Ctx& c, const Edit& e,
 std::unique_ptr<AttentionController> clean_shift(const Ctx& c, const Edit& e,
                                                  const std::string& at) {
   const std::vector<int> rows = paired_rows(e, c.run, at, true);
+  check_window_in_clip(e, c.run, at);
   if (!check_range(e.steps, c.run.steps, at, "steps") ||
       !check_range(e.layers, c.run.num_layers, at, "layers"))
     return nullptr;
@@ -256,6 +295,8 @@ std::unique_ptr<AttentionController> clean_shift(const Ctx& c, const Edit& e,
   ctl->gate = clean_gate(e, e.steps, c.run);
   ctl->padded = c.run.padded;
   ctl->offset = e.by_ratio ? e.ratio * c.run.frames : e.offset;
+  if (!std::isfinite(ctl->offset))
+    fail(at, "ratio " + std::to_string(e.ratio) + " times the clip's frames overflows");
   ctl->cross = e.shift_cross;
   if (e.frames.set) {
     const double unit = e.frames.fraction ? c.run.frames : 1.0;
@@ -514,6 +555,7 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
   for (size_t i : order) {
     const Edit& e = plan.edits[i];
     const std::string at = label(i, e);
+    check_finite(e, at);
     std::unique_ptr<AttentionController> ctl;
     if (plan.mode == EditMode::Clean) {
       switch (e.kind) {

@@ -6,6 +6,7 @@
 #include <set>
 #include <string>
 
+#include "core/json_text.h"
 #include "motionclr/edit.h"
 #include "motionclr/error.h"
 
@@ -111,6 +112,15 @@ double get_number(const json& v, const std::string& where) {
   return d;
 }
 
+// A knob stored as float: a finite double beyond float's range would become infinity there and
+// turn the whole take into NaN at the first step.
+float get_float(const json& v, const std::string& where) {
+  const double d = get_number(v, where);
+  if (std::fabs(d) > static_cast<double>(std::numeric_limits<float>::max()))
+    fail(where, "the number " + show(v) + " is too large (at most about 3.4e38)");
+  return static_cast<float>(d);
+}
+
 int get_int(const json& v, const std::string& where) {
   if (!v.is_number()) fail(where, "expected an integer, got " + show(v));
   const double d = v.get<double>();
@@ -140,6 +150,10 @@ IndexRange get_range(const json& v, const std::string& where) {
     r.begin = get_int(v[0], where + "[0]");
     r.end = v[1].is_null() ? -1 : get_int(v[1], where + "[1]");
     if (r.end < -1) fail(where, "end must be >= 0 (or null/-1 for \"to the last one\")");
+    // [b, b] is an explicitly empty range (the edit is off); an end before the begin is a typo,
+    // and would otherwise switch the edit off just as silently.
+    if (r.end >= 0 && r.end < r.begin)
+      fail(where, "end " + std::to_string(r.end) + " is before begin " + std::to_string(r.begin));
   } else {
     fail(where, "expected [begin, end] (end may be null), got " + show(v));
   }
@@ -220,6 +234,10 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
   const bool paired = kind == EditKind::Replace || kind == EditKind::Shift ||
                       kind == EditKind::Style || kind == EditKind::Variations;
   bool has_ratio = false, has_offset = false, has_frames = false;
+  // Keys arrive in alphabetical order, so "occurrence" comes before "word", and reading "word"
+  // would reset it: it is applied once the loop has read everything.
+  int occurrence = 0;
+  bool has_occurrence = false;
   for (const auto& [key, v] : o.items()) {
     std::string where = at;
     where += '.';
@@ -242,8 +260,9 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
     } else if ((cross || kind == EditKind::Replace) && key == "word") {
       e.word = get_word(v, where);
     } else if ((cross || kind == EditKind::Replace) && key == "occurrence") {
-      e.word.occurrence = get_int(v, where);
-      if (e.word.occurrence < -1) fail(where, "occurrence is 0, 1, ... or -1 for every match");
+      occurrence = get_int(v, where);
+      has_occurrence = true;
+      if (occurrence < -1) fail(where, "occurrence is 0, 1, ... or -1 for every match");
     } else if ((cross || kind == EditKind::Shift) && (key == "frames" || key == "window")) {
       if (has_frames) fail(where, "give either frames or window, not both");
       has_frames = true;
@@ -264,19 +283,18 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
       e.feather = get_number(v, where);
       if (!(e.feather >= 0.0)) fail(where, "feather is a number of frames (>= 0)");
     } else if (cross && key == "weight") {
-      e.weight = static_cast<float>(get_number(v, where));
+      e.weight = get_float(v, where);
     } else if ((kind == EditKind::Emphasize || kind == EditKind::Erase) && key == "scale") {
-      e.scale = static_cast<float>(get_number(v, where));
+      e.scale = get_float(v, where);
     } else if (kind == EditKind::Ground && key == "curve") {
       if (!v.is_array() || v.empty()) fail(where, "expected a non-empty list of per-frame factors");
       e.curve.clear();
       for (size_t i = 0; i < v.size(); ++i)
-        e.curve.push_back(
-            static_cast<float>(get_number(v[i], where + "[" + std::to_string(i) + "]")));
+        e.curve.push_back(get_float(v[i], where + "[" + std::to_string(i) + "]"));
     } else if (kind == EditKind::Ground && key == "inside") {
-      e.inside = static_cast<float>(get_number(v, where));
+      e.inside = get_float(v, where);
     } else if (kind == EditKind::Ground && key == "outside") {
-      e.outside = static_cast<float>(get_number(v, where));
+      e.outside = get_float(v, where);
     } else if (kind == EditKind::Replace && key == "cross_steps") {
       e.cross_steps = get_range(v, where);
     } else if (kind == EditKind::Shift && key == "ratio") {
@@ -312,6 +330,11 @@ Edit parse_clean(const json& o, EditKind kind, const std::string& at) {
     }
   }
   if (has_ratio && has_offset) fail(at, "give either ratio or offset, not both");
+  if (has_occurrence) {
+    if (e.word.index >= 0 && e.word.text.empty() && occurrence != 0)
+      fail(at + ".occurrence", "a word given by its index has one occurrence");
+    e.word.occurrence = occurrence;
+  }
   if (cross && kind != EditKind::Ground && !e.word.set())
     fail(at + ".word", "missing: name the word to edit");
   if (kind == EditKind::Ground && !e.word.set())
@@ -353,7 +376,7 @@ Edit parse_official(const json& o, EditKind kind, const std::string& at) {
     const bool reweight = kind == EditKind::Emphasize || kind == EditKind::Erase;
     if (reweight &&
         (key == "weight" || key == "reweighting_attn_weight" || key == "erasing_motion_weight")) {
-      e.weight = static_cast<float>(get_number(v, where));
+      e.weight = get_float(v, where);
     } else if (reweight && key == "idx") {
       e.official.idx = get_int_list(v, where);
       if (e.official.idx.empty()) fail(where, "give at least one token index");
@@ -511,12 +534,9 @@ json official_json(const Edit& e) {
 }  // namespace
 
 EditPlan EditPlan::from_json(const std::string& text) {
-  json root;
-  try {
-    root = json::parse(text);
-  } catch (const json::parse_error& ex) {
-    throw Error(std::string("edit plan: not valid JSON (") + ex.what() + ")");
-  }
+  // Depth-capped: a plan nested 300000 levels deep would overflow the stack when copied below
+  // or printed in a message.
+  const json root = parse_json_text(text, "edit plan");
   EditPlan plan;
   json list;
   if (root.is_array()) {

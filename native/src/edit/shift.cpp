@@ -13,6 +13,14 @@ namespace {
 
 int mod(long long a, int n) { return static_cast<int>(((a % n) + n) % n); }
 
+// round(x) modulo n, for any finite x. Rounding a huge offset to long long first overflowed
+// (UBSan: 1e300 frames); fmod is exact and round-half-away-from-zero commutes with adding the
+// whole multiple of n it removes, so the result is the same as before for every offset that fit.
+int rounded_mod(double x, int n) {
+  if (!std::isfinite(x)) return 0;
+  return mod(std::llround(std::fmod(x, static_cast<double>(n))), n);
+}
+
 }  // namespace
 
 unsigned Shift::hooks(const AttentionContext& ctx) {
@@ -26,7 +34,7 @@ std::vector<int> Shift::permutation(int t) const {
   if (t <= 0) return perm;
   if (official) {
     // [last T-p1 frames, first p1 frames] of the reference (bind checked p1 + p2 == T).
-    const int p1 = static_cast<int>(std::floor(static_cast<double>(t) * ratio));
+    const int p1 = rounded_mod(std::floor(static_cast<double>(t) * ratio), t);
     for (int i = 0; i < t; ++i)
       perm[static_cast<size_t>(i)] = mod(static_cast<long long>(i) + p1, t);
     return perm;
@@ -34,8 +42,9 @@ std::vector<int> Shift::permutation(int t) const {
   // Canvas frames to this layer's frames; every quantity is rounded once, per layer, so any
   // length and any ratio give a valid permutation.
   const double scale = static_cast<double>(t) / static_cast<double>(padded);
-  const long long k = std::llround(offset * scale);
+  const double shift = offset * scale;
   if (!segment) {
+    const int k = rounded_mod(shift, t);
     for (int i = 0; i < t; ++i)
       perm[static_cast<size_t>(i)] = mod(static_cast<long long>(i) - k, t);
     return perm;
@@ -50,6 +59,7 @@ std::vector<int> Shift::permutation(int t) const {
   const int H = static_cast<int>(std::clamp<long long>(std::llround(hi * scale), 0, t));
   const int n = H - L;
   if (n <= 0) return perm;
+  const int k = rounded_mod(shift, n);
   for (int i = L; i < H; ++i)
     perm[static_cast<size_t>(i)] = L + mod(static_cast<long long>(i - L) - k, n);
   return perm;

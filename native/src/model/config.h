@@ -9,6 +9,15 @@
 namespace motionclr {
 
 struct ModelConfig {
+  // The shortest canvas a request may ask for (1 s at 20 fps: shorter carries no recognisable
+  // action), and so the least max_frames a model may declare.
+  static constexpr int kMinFrames = 20;
+  // The most frames a model may declare: attention is quadratic in them, and 10000 frames is
+  // already minutes of motion at 20 fps.
+  static constexpr int kMaxFramesCap = 10000;
+  // DDPM training timesteps every sampler indexes the timestep table with (diffusion/schedule).
+  static constexpr int kTrainTimesteps = 1000;
+
   int input_feats = 263;
   int base_dim = 512;
   std::vector<int> dim_mults = {2, 2, 2, 2};

@@ -4,12 +4,12 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
-#include <fstream>
 #include <functional>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <vector>
 
+#include "core/atomic_file.h"
 #include "motion/npy.h"
 #include "motion/quat.h"
 #include "motionclr/error.h"
@@ -28,13 +28,8 @@ void check_joints(const Mat& joints, const char* what) {
     throw Error(std::string(what) + ": joints contain NaN or infinite values");
 }
 
-void write_text(const std::string& path, const std::string& text) {
-  std::ofstream f(path, std::ios::binary | std::ios::trunc);
-  if (!f) throw Error("cannot open '" + path + "' for writing");
-  f.write(text.data(), static_cast<std::streamsize>(text.size()));
-  f.close();
-  if (!f) throw Error("failed writing '" + path + "'");
-}
+// Through a temporary file and a rename: the previous take survives a failed or killed write.
+void write_text(const std::string& path, const std::string& text) { write_file_atomic(path, text); }
 
 // Fixed-point text with 6 decimals built from integers, so the output never depends on the
 // C locale (a host application may have set a comma as decimal separator).

@@ -6,6 +6,7 @@
 #include <limits>
 #include <utility>
 
+#include "core/atomic_file.h"
 #include "motionclr/error.h"
 
 namespace motionclr::motion {
@@ -169,12 +170,9 @@ std::string encode(const T* data, const std::vector<int64_t>& shape, const char*
   return out;
 }
 
+// Through a temporary file and a rename: the previous file survives a failed or killed write.
 void write_file(const std::string& path, const std::string& bytes) {
-  std::ofstream f(path, std::ios::binary | std::ios::trunc);
-  if (!f) throw Error("cannot open '" + path + "' for writing");
-  f.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-  f.close();
-  if (!f) throw Error("failed writing '" + path + "'");
+  write_file_atomic(path, bytes);
 }
 
 }  // namespace
@@ -260,6 +258,7 @@ NpyArray parse_npy(const void* bytes, size_t size, const std::string& what) {
 }
 
 NpyArray read_npy(const std::string& path) {
+  check_path(path, "the .npy");
   std::ifstream f(path, std::ios::binary);
   if (!f) throw Error("cannot open '" + path + "'");
   const std::string bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());

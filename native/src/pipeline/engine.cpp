@@ -13,6 +13,7 @@
 #include <sstream>
 #include <utility>
 
+#include "core/numbers.h"
 #include "core/precision.h"
 #include "core/threading.h"
 #include "diffusion/rng.h"
@@ -31,7 +32,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-constexpr int kMinFrames = 20;  // 1 s at 20 fps: shorter canvases carry no recognisable action
+constexpr int kMinFrames = ModelConfig::kMinFrames;
 constexpr int kMaxPromptChars = 1000;
 
 Tokens to_tokens(const text::Encoding& enc) {
@@ -91,6 +92,22 @@ void place_on_floors(std::vector<Mat>& joints, const edit::BoundPlan* edits, int
       floor_y[f] = kept[f] * anchor_floor + (1.0f - kept[f]) * own_floor;
     motion::postprocess_joints_on(j, floor_y, smooth);
   }
+}
+
+// Non-finite values in the sample stop the run at the step that made them: carried on, they
+// came out only as a failed write after the last step, naming neither the model nor the plan.
+void check_finite_step(const std::vector<float>& x, int step, int steps, const std::string& model,
+                       float guidance, const EditPlan& plan) {
+  if (std::all_of(x.begin(), x.end(), [](float v) { return std::isfinite(v); })) return;
+  std::string edits = "no edits";
+  if (!plan.empty()) {
+    edits = std::to_string(plan.edits.size()) + " edit(s):";
+    for (const Edit& e : plan.edits) edits += std::string(" ") + to_string(e.kind);
+  }
+  throw Error("denoising step " + std::to_string(step + 1) + " of " + std::to_string(steps) +
+              " produced NaN or infinite values (model '" + model + "', guidance " +
+              std::to_string(guidance) + ", " + edits +
+              "): the model's weights or one of the request's numbers are out of range");
 }
 
 }  // namespace
@@ -165,9 +182,9 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
 
   auto dg = file->metadata().find("default_guidance");
   if (dg != file->metadata().end()) {
-    char* end = nullptr;
-    const double g = std::strtod(dg->second.c_str(), &end);
-    if (end == dg->second.c_str() || *end != '\0' || !(g >= 0.0 && g <= 20.0))
+    // Locale-free: strtod read "1.25" as 1 under a comma-decimal LC_NUMERIC.
+    double g = 0.0;
+    if (!parse_double(dg->second, g) || !(g >= 0.0 && g <= 20.0))
       throw Error(model_path + ": metadata default_guidance '" + dg->second +
                   "' is not a number in [0, 20]");
     e->impl_->default_guidance = static_cast<float>(g);
@@ -228,6 +245,13 @@ text::Encoding Engine::Impl::checked_encoding(const std::string& prompt) const {
                 " characters; at most " + std::to_string(kMaxPromptChars) + ")");
   }
   text::Encoding enc = tokenize(prompt);
+  // Only NUL, zero-width or control characters: the tokenizer drops them all, and the run would
+  // generate from an empty text.
+  if (enc.words.empty()) {
+    throw Error(
+        "the prompt has no words (only control, zero-width or other invisible characters): "
+        "describe a motion, e.g. \"a person walks forward\"");
+  }
   if (enc.truncated) {
     throw Error("the prompt is too long for the model: it reads at most " +
                 std::to_string(max_tokens() - 2) + " word pieces; shorten \"" + prompt + "\"");
@@ -276,6 +300,8 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
                 std::to_string((cfg.max_frames % cfg.fps) * 10 / cfg.fps) + " s at " +
                 std::to_string(cfg.fps) + " fps), got " + std::to_string(frames));
   }
+  std::string threads_note;
+  const int threads = resolve_threads(req.threads, &threads_note);
   if (req.steps < 1 || req.steps > 1000) {
     throw Error("steps must be in [1, 1000], got " + std::to_string(req.steps));
   }
@@ -323,9 +349,10 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   }
 
   GenerateResult result;
+  if (!threads_note.empty()) result.warnings.push_back(threads_note);
   result.rows.resize(static_cast<size_t>(rows));
   std::vector<Mat> cond(static_cast<size_t>(rows));
-  ThreadPool pool(req.threads);
+  ThreadPool pool(threads);
   std::vector<text::Encoding> encodings;  // tokenized once: for the edits' words and the encoder
   for (int r = 0; r < rows; ++r) {
     auto& row = result.rows[static_cast<size_t>(r)];
@@ -435,6 +462,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     const float* noise =
         req.step_noise.empty() ? nullptr : req.step_noise[static_cast<size_t>(i)].data();
     sampler.step(i, x0.data(), x.data(), noise, x.data(), n);
+    check_finite_step(x, i, req.steps, impl_->model_path, guidance, req.edits);
     if (req.progress && !req.progress(i + 1, req.steps)) throw Cancelled();
   }
 

@@ -6,6 +6,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/json_text.h"
 #include "motionclr/error.h"
 
 namespace motionclr::text {
@@ -48,12 +49,7 @@ RowVec load_vec(const SafeTensors& st, const std::string& name, int n) {
 }  // namespace
 
 BertConfig BertConfig::from_json(const std::string& text) {
-  json j;
-  try {
-    j = json::parse(text);
-  } catch (const std::exception& e) {
-    throw Error(std::string("BERT config is not valid JSON: ") + e.what());
-  }
+  const json j = parse_json_text(text, "BERT config");
   if (!j.is_object()) throw Error("BERT config is not a JSON object");
   BertConfig c;
   c.vocab_size = get_int(j, "vocab_size", c.vocab_size, 1, 10'000'000);

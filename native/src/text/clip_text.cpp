@@ -6,6 +6,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/json_text.h"
 #include "motionclr/error.h"
 #include "ops/ops.h"
 
@@ -44,7 +45,7 @@ ClipTextTransformer::ClipTextTransformer(const SafeTensors& st, const std::strin
   cfg_.heads = std::max(1, cfg_.width / 64);
   if (auto it = st.metadata().find("clip_text_config"); it != st.metadata().end()) {
     try {
-      const auto j = nlohmann::json::parse(it->second);
+      const auto j = parse_json_text(it->second, "clip_text_config");
       if (j.contains("heads")) cfg_.heads = j.at("heads").get<int>();
     } catch (const std::exception& e) {
       throw Error(where(st) + ": metadata clip_text_config is not valid (" + e.what() + ")");

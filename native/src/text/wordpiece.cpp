@@ -5,6 +5,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/json_text.h"
 #include "motionclr/error.h"
 #include "text/unicode.h"
 
@@ -82,12 +83,7 @@ WordPieceTokenizer WordPieceTokenizer::from_safetensors(const SafeTensors& st) {
   }
   auto settings = meta.find("tokenizer");
   if (settings != meta.end()) {
-    nlohmann::json j;
-    try {
-      j = nlohmann::json::parse(settings->second);
-    } catch (const std::exception& e) {
-      throw Error(where + ": 'tokenizer' metadata is not valid JSON: " + e.what());
-    }
+    const nlohmann::json j = parse_json_text(settings->second, where + ": 'tokenizer' metadata");
     if (!j.is_object()) throw Error(where + ": 'tokenizer' metadata is not a JSON object");
     // Only the uncased BERT pipeline is implemented; anything else would silently give other ids.
     auto flag = [&](const char* key, bool dflt) {
