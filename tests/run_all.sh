@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Builds everything and runs every test: native (GoogleTest against PyTorch fixtures), Python
 # (pytest), Blender (the add-on inside Debian's Blender 3.4 and PyPI's bpy), lint (clang-format,
-# clang-tidy, ruff) and a short libFuzzer run. Installs missing dependencies first. Exit status
+# clang-tidy, ruff), the native tests again under ASan + UBSan, and short libFuzzer runs. Installs missing dependencies first. Exit status
 # is non-zero when anything fails.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -47,11 +47,23 @@ if ! printf '%s\n' "${srcs[@]}" | xargs -P 2 -n 4 clang-tidy -p build --quiet >b
   echo "clang-tidy found problems (full log: build/clang-tidy.log)"; exit 1
 fi
 
-step "fuzz: safetensors reader (20 s)"
-CXX=clang++ cmake -S . -B build/fuzz -G Ninja -DMOTIONCLR_FUZZ=ON -DMOTIONCLR_BUILD_TESTS=OFF \
-  -DMOTIONCLR_BUILD_PYTHON=OFF -DMOTIONCLR_NATIVE_ARCH=OFF >/dev/null
-cmake --build build/fuzz --target fuzz_safetensors -j 2 >/dev/null
-mkdir -p build/fuzz/corpus
-./build/fuzz/bin/fuzz_safetensors -max_total_time=20 -print_final_stats=0 build/fuzz/corpus native/fuzz/corpus/safetensors 2>&1 | tail -n 2
+# One clang build tree (build/asan) instrumented with ASan + UBSan (fatal) and libFuzzer
+# coverage serves both lanes below; the tests read the main build's fixtures.
+step "sanitizers: ASan + UBSan over the native tests (build/asan)"
+CXX=clang++ cmake -S . -B build/asan -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DMOTIONCLR_FUZZ=ON \
+  -DMOTIONCLR_BUILD_PYTHON=OFF -DMOTIONCLR_FIXTURE_DIR="$here/build/fixtures" >/dev/null
+cmake --build build/asan -j 2 >build/asan/build.log 2>&1 || { tail -n 40 build/asan/build.log; exit 1; }
+# Every native test runs; none is slow enough under the sanitizers to need a filter (the whole
+# binary takes about three times the plain build's time).
+ASAN_OPTIONS=halt_on_error=1:detect_leaks=1:abort_on_error=1 \
+UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+  ./build/asan/bin/motionclr_tests --gtest_brief=1
+
+step "fuzz: safetensors reader, edit plans (parse + bind), npy reader (20 s each)"
+for target in safetensors edit_plan npy; do
+  mkdir -p "build/asan/corpus/$target"
+  ./build/asan/bin/fuzz_$target -max_total_time=20 -print_final_stats=0 \
+    -dict="native/fuzz/corpus/$target.dict" "build/asan/corpus/$target" "native/fuzz/corpus/$target" 2>&1 | tail -n 2
+done
 
 step "all tests passed"

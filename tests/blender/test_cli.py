@@ -110,7 +110,7 @@ class CliTest(AddonTestCase):
         folder = os.path.join(self.tmp, "readonly")
         os.mkdir(folder)
         os.chmod(folder, 0o555)
-        self.addCleanup(os.chmod, folder, 0o755)
+        self.addCleanup(lambda: os.path.isdir(folder) and os.chmod(folder, 0o755))
         probe = os.path.join(folder, "probe")
         try:
             with open(probe, "w"):

@@ -37,6 +37,22 @@ class TakesTest(AddonTestCase):
         # Both actions survived (fake user), not only the assigned one.
         self.assertIsNotNone(bpy.data.actions.get(s.takes[0].action.name))
 
+    def test_export_take_bvh_replaces_atomically(self):
+        _settings(self.settings)
+        bpy.ops.motionclr.generate()
+        path = os.path.join(self.tmp, "take.bvh")
+        with open(path, "w") as f:
+            f.write("the previous export")
+        self.assertEqual(bpy.ops.motionclr.export_take(filepath=path), {"FINISHED"})
+        with open(path) as f:
+            self.assertTrue(f.read().startswith("HIERARCHY"))
+        self.assertEqual(sorted(os.listdir(self.tmp)), ["take.bvh"])  # no temporary debris
+        # A folder that does not exist is a report, not a traceback.
+        missing = os.path.join(self.tmp, "missing", "take.bvh")
+        with self.assertRaises(RuntimeError) as ctx:  # bpy.ops raises the operator's ERROR report
+            bpy.ops.motionclr.export_take(filepath=missing)
+        self.assertIn("cannot write", str(ctx.exception))
+
     def test_cancel_mid_run_leaves_scene_unchanged(self):
         _settings(self.settings, seconds=4.0)
         self.settings.steps = 8

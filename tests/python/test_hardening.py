@@ -189,7 +189,7 @@ def test_occurrence_is_honoured(mc, engine):
     prompt = "a person waves, then waves again."
     for occ in (1, -1):
         plan = {"type": "emphasize", "word": "waves", "weight": 0.5, "occurrence": occ}
-        assert mc.edit_plan(plan)["edits"][0]["occurrence"] == occ
+        assert mc._motionclr.edit_plan(plan)["edits"][0]["occurrence"] == occ
     take = {
         occ: engine.generate(prompt, frames=40, steps=2, seed=3,
                              edits={"type": "emphasize", "word": "waves", "weight": 0.5, "occurrence": occ})["joints"]
