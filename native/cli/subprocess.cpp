@@ -104,6 +104,7 @@ ProcessResult run_process(const std::vector<std::string>& argv) {
 ProcessResult run_process(const std::vector<std::string>& argv) {
   if (argv.empty()) throw Error("run_process: no program");
   std::vector<char*> args;
+  args.reserve(argv.size() + 1);
   for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
   args.push_back(nullptr);
   int fds[2];

@@ -97,14 +97,17 @@ std::string path_arg(const py::object& p, const std::string& what) {
   throw Error(what + " must be a path (str or os.PathLike), got " + type_name(p));
 }
 
-// A Python int in [lo, hi], else a motionclr.Error naming the argument (a typed pybind11
-// argument answered -1 for a uint64 seed with a dump of every overload's signature).
+// An integer (int, numpy integer, anything with __index__) in [lo, hi], else a motionclr.Error
+// naming the argument (a typed pybind11 argument answered -1 for a uint64 seed with a dump of
+// every overload's signature). bool is refused: True as a frame count is a mistake.
 template <class T>
 T int_arg(const py::object& v, const char* what, T lo, T hi) {
-  if (!py::isinstance<py::int_>(v) || py::isinstance<py::bool_>(v))
+  if (py::isinstance<py::bool_>(v) || !PyIndex_Check(v.ptr()))
     throw Error(std::string(what) + " must be an integer, got " + type_name(v));
-  const py::int_ value(v);
-  const bool in_range = py::bool_(value >= py::int_(lo)) && py::bool_(value <= py::int_(hi));
+  PyObject* index = PyNumber_Index(v.ptr());
+  if (!index) throw py::error_already_set();
+  const auto value = py::reinterpret_steal<py::int_>(index);
+  const bool in_range = value >= py::int_(lo) && value <= py::int_(hi);
   if (!in_range) {
     throw Error(std::string(what) + " must be in [" + std::to_string(lo) + ", " +
                 std::to_string(hi) + "], got " + py::str(v).cast<std::string>());
@@ -198,9 +201,9 @@ RowMat reference_motion_from_python(
               "] or joints [frames(+1), 22, 3]");
 }
 
-py::dict generate(const Engine& engine, const py::object& prompts, int frames,
-                  const py::object& seed, int steps, const std::string& sampler,
-                  std::optional<float> guidance, int threads, bool smooth,
+py::dict generate(const Engine& engine, const py::object& prompts, const py::object& frames_arg,
+                  const py::object& seed, const py::object& steps, const std::string& sampler,
+                  std::optional<float> guidance, const py::object& threads, bool smooth,
                   const py::object& progress, CancelToken* cancel, bool capture_attention,
                   std::vector<int> capture_layers, std::vector<int> capture_steps,
                   bool capture_self, bool capture_cross, const py::object& initial_noise,
@@ -210,12 +213,14 @@ py::dict generate(const Engine& engine, const py::object& prompts, int frames,
   req.precision = precision;
   req.edits = plan_from_python(edits);
   req.prompts = prompts_arg(prompts);
+  // Only the int32 range here; the engine checks the real ranges and names them.
+  const int frames = int_arg<int>(frames_arg, "frames", INT32_MIN, INT32_MAX);
   req.frames = frames;
   req.seed = int_arg<uint64_t>(seed, "seed", 0, UINT64_MAX);
-  req.steps = steps;
+  req.steps = int_arg<int>(steps, "steps", INT32_MIN, INT32_MAX);
   req.sampler = sampler;
   req.guidance = guidance;
-  req.threads = threads;
+  req.threads = int_arg<int>(threads, "threads", INT32_MIN, INT32_MAX);
   req.smooth = smooth;
   req.capture_attention = capture_attention;
   req.capture.layers = std::move(capture_layers);

@@ -306,6 +306,13 @@ TEST(HardeningShift, HugeOffsetsGiveValidPermutations) {
   EXPECT_TRUE(is_permutation_of(o.permutation(48), 48));
 }
 
+TEST(HardeningShift, HugeOfficialRatioIsAnError) {
+  // Found by fuzz_edit_plan: the message cast the infinite split to long long (UBSan).
+  EXPECT_TRUE(has(bind_error(R"({"mode": "official", "edits": [{"type": "time_shift",
+                                                              "ratio": 1e300}]})"),
+                  "splits into"));
+}
+
 // ---- 6. locale-free numbers -------------------------------------------------------------------
 
 TEST(HardeningNumbers, ParseIsStrictAndLocaleFree) {

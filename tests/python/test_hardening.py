@@ -361,3 +361,25 @@ def test_converted_text_encoder_is_world_readable(tmp_path):
 
     out = convert(tmp_path / "minilm.safetensors")
     assert out.stat().st_mode & 0o777 == 0o666 & ~_umask()
+
+
+def test_integer_arguments(mc, engine):
+    a = engine.generate(PROMPT, frames=np.int64(20), steps=np.int32(1), seed=np.uint64(7), threads=np.int8(1))
+    b = engine.generate(PROMPT, frames=20, steps=1, seed=7, threads=1)
+    np.testing.assert_array_equal(a["joints"], b["joints"])
+    for kw, message in (
+        ({"frames": None}, "frames must be an integer, got NoneType"),
+        ({"frames": 20.0}, "frames must be an integer, got float"),
+        ({"frames": 2**40}, r"frames must be in \[-2147483648, 2147483647\]"),
+        ({"steps": True}, "steps must be an integer, got bool"),
+        ({"threads": "2"}, "threads must be an integer, got str"),
+    ):
+        with pytest.raises(mc.Error, match=message):
+            engine.generate(PROMPT, **{"frames": 20, "steps": 1, **kw})
+
+
+def test_capture_filters_are_checked(mc, engine):
+    with pytest.raises(mc.Error, match="capture layer 99 is not a layer"):
+        engine.generate(PROMPT, frames=20, steps=1, capture_attention=True, capture_layers=[99])
+    with pytest.raises(mc.Error, match="capture step 3 is not a step of this run"):
+        engine.generate(PROMPT, frames=20, steps=2, capture_attention=True, capture_steps=[3])

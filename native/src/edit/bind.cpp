@@ -446,9 +446,12 @@ std::unique_ptr<AttentionController> official_shift(const Ctx& c, const Edit& e,
     const double p1 = std::floor(t * e.ratio);
     const double p2 = std::floor(t * (1.0 - e.ratio));
     if (p1 < 0 || p2 <= 0 || p1 + p2 != t) {
+      // A huge ratio makes the parts infinite: cast only what fits (fuzz_edit_plan found it).
+      auto frames_text = [](double v) {
+        return std::fabs(v) < 1e15 ? std::to_string(static_cast<long long>(v)) : std::to_string(v);
+      };
       fail(at, "with ratio " + std::to_string(e.ratio) + " a layer of " + std::to_string(t) +
-                   " frames splits into " + std::to_string(static_cast<long long>(p1)) + " + " +
-                   std::to_string(static_cast<long long>(p2)) +
+                   " frames splits into " + frames_text(p1) + " + " + frames_text(p2) +
                    " frames, which the released code cannot reassemble (it raises an error); clean "
                    "mode shifts "
                    "any length by any ratio");

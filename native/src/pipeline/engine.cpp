@@ -335,6 +335,17 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
       if (s.size() != n) throw Error("every step_noise entry needs rows*frames*feats values");
     }
   }
+  // A capture filter naming a layer or step the run does not have would silently record nothing.
+  if (req.capture_attention) {
+    for (int l : req.capture.layers)
+      if (l < 0 || l >= cfg.num_blocks())
+        throw Error("capture layer " + std::to_string(l) + " is not a layer of this model (0.." +
+                    std::to_string(cfg.num_blocks() - 1) + ")");
+    for (int s : req.capture.steps)
+      if (s < 0 || s >= req.steps)
+        throw Error("capture step " + std::to_string(s) + " is not a step of this run (0.." +
+                    std::to_string(req.steps - 1) + ")");
+  }
   for (const auto& [row, motion] : req.reference_motions) {
     const std::string what = "reference motion for row " + std::to_string(row);
     if (row < 0 || row >= rows) {
