@@ -79,7 +79,7 @@ def stops_at_end(joints: np.ndarray) -> bool:
     tail = int(0.75 * FPS)
     if len(speed) < 3 * tail:
         return False
-    return bool(speed[-tail:].mean() < 0.15 and speed[: -tail].mean() > 0.5)
+    return bool(speed[-tail:].mean() < 0.15 and speed[:-tail].mean() > 0.5)
 
 
 def wrist_height_over_head(joints: np.ndarray) -> np.ndarray:
