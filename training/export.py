@@ -5,9 +5,12 @@ Layout of the file:
   `unet.time_mlp.0.pe` is dropped: the engine regenerates it);
 - `meta.mean` and `meta.std` (float32, [input_feats]): the normalisation of the features;
 - `__metadata__`: "format" = "motionclr", "config" = the MotionCLRConfig as JSON, plus free-form
-  strings such as "license" and "model_name".
+  strings such as "license" and "model_name";
+- optionally the vocabulary of the training data (`known_actions.embeddings` and the metadata
+  `known_actions`, training/coverage.py): the engine then warns for prompts it does not know.
 
 Usage: python -m training.export --checkpoint runs/x/ckpt.pt --out models/m.safetensors [--dtype f16]
+           [--vocabulary .cache/dataset]
 """
 
 from __future__ import annotations
@@ -17,8 +20,8 @@ import pathlib
 
 import numpy as np
 import torch
-from safetensors.torch import save_file
 
+from training.coverage import with_vocabulary, write_model
 from training.motionclr_model import MotionCLR, MotionCLRConfig
 
 DTYPES = {"f32": torch.float32, "f16": torch.float16, "bf16": torch.bfloat16}
@@ -32,7 +35,10 @@ def export_model(
     std: np.ndarray | None = None,
     dtype: str = "f32",
     extra_metadata: dict | None = None,
+    vocabulary: tuple | None = None,
 ) -> None:
+    """vocabulary: (embeddings float16 [rows, 384], metadata JSON) from training.coverage's
+    make_vocabulary, written as the file's known actions."""
     cfg = model.cfg
     if mean is None:
         mean = np.zeros(cfg.input_feats, np.float32)
@@ -49,8 +55,9 @@ def export_model(
     metadata = {"format": "motionclr", "config": cfg.to_json()}
     for k, v in (extra_metadata or {}).items():
         metadata[k] = str(v)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(out), metadata=metadata)
+    if vocabulary is not None:
+        tensors, metadata = with_vocabulary(tensors, metadata, *vocabulary)
+    write_model(out, tensors, metadata)  # atomic: a crash never leaves half a model
 
 
 def load_exported(path: pathlib.Path) -> tuple[MotionCLR, np.ndarray, np.ndarray, dict]:
@@ -67,6 +74,8 @@ def load_exported(path: pathlib.Path) -> tuple[MotionCLR, np.ndarray, np.ndarray
         state = {k: f.get_tensor(k).float() for k in f.keys()}
     mean = state.pop("meta.mean").numpy()
     std = state.pop("meta.std").numpy()
+    for k in [k for k in state if k.startswith("known_actions.")]:  # data of the file, not weights
+        del state[k]
     model = MotionCLR(cfg)
     missing, unexpected = model.load_state_dict(state, strict=False)
     missing = [k for k in missing if k not in SKIPPED]
@@ -84,6 +93,9 @@ def main() -> None:
     parser.add_argument("--default-guidance", type=float,
                         help="the guidance the engine uses for this model by default (metadata default_guidance); "
                         "default: the checkpoint's, from its training config's sampling.guidance")  # fmt: skip
+    parser.add_argument("--vocabulary", type=pathlib.Path, metavar="DATASET",
+                        help="write the vocabulary of this dataset's training captions (a bn-v2-* folder or the "
+                        "cache folder above it) and calibrate its coverage threshold (training/coverage.py)")  # fmt: skip
     args = parser.parse_args()
     ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
     cfg = MotionCLRConfig.from_dict(ckpt["config"])
@@ -93,7 +105,14 @@ def main() -> None:
     meta = dict(ckpt.get("metadata") or {})  # train.py puts the config's sampling.guidance there
     if args.default_guidance is not None:
         meta["default_guidance"] = args.default_guidance
-    export_model(model, args.out, ckpt.get("mean"), ckpt.get("std"), args.dtype, meta)
+    vocabulary = None
+    if args.vocabulary is not None:
+        from training.coverage import make_vocabulary, print_calibration
+
+        embeddings, vocab_json, cal, _ = make_vocabulary(args.vocabulary)
+        print_calibration(cal)
+        vocabulary = (embeddings, vocab_json)
+    export_model(model, args.out, ckpt.get("mean"), ckpt.get("std"), args.dtype, meta, vocabulary)
     print(f"wrote {args.out} ({key} weights, {args.dtype})")
 
 
