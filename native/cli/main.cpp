@@ -37,6 +37,8 @@ cross-attention in every row whose prompt has it (negative de-emphasizes), after
 --precision bf16 rounds the matrix products' operands to bfloat16 (float32 accumulation; slightly
 less exact, and faster only where bf16 dot products outrun float32 FMAs; fp32 is the default).
 Frames are at 20 fps (120 = 6 s). Weights trained on Bandai-Namco data are CC BY-NC 4.0.
+A prompt outside what the model knows (or not in English) still generates, with a warning line
+on stderr; `info` lists the actions the model knows (docs/coverage.md).
 )";
 
 struct Args {
@@ -165,8 +167,22 @@ int cmd_info(const Args& a) {
   j["parameters"] = info.parameters;
   j["config"] = nlohmann::json::parse(info.config_json.empty() ? "{}" : info.config_json);
   for (const auto& [k, v] : info.metadata) {
-    if (k != "config") j["metadata"][k] = v;
+    if (k != "config" && k != "known_actions") j["metadata"][k] = v;  // both shown parsed
   }
+  // What the model knows: the actions of its data, which generate's coverage warnings name.
+  nlohmann::json cov;
+  cov["checked"] = info.has_vocabulary;
+  if (info.has_vocabulary) {
+    cov["threshold"] = info.coverage_threshold;
+    nlohmann::json actions = nlohmann::json::array(), sequences = nlohmann::json::array();
+    for (const KnownAction& a : info.known_actions)
+      (a.sequence ? sequences : actions).push_back(a.phrase);
+    cov["known_actions"] = actions;
+    cov["known_sequences"] = sequences;
+  } else {
+    cov["note"] = "this model carries no vocabulary (no coverage check)";
+  }
+  j["coverage"] = cov;
   j["frames"] = {
       {"min", engine->min_frames()}, {"max", engine->max_frames()}, {"fps", engine->fps()}};
   std::cout << j.dump(2) << "\n";
@@ -199,6 +215,12 @@ int cmd_generate(const Args& a) {
     return true;
   };
   GenerateResult res = engine->generate(req);
+  // A prompt the model does not know still generates (the artist may want to try), but never
+  // silently: one warning line per flagged prompt.
+  for (size_t r = 0; r < res.rows.size(); ++r) {
+    const Coverage& c = res.rows[r].coverage;
+    if (c.warning()) std::cerr << "warning: prompt " << r + 1 << " " << c.message << "\n";
+  }
   for (size_t r = 0; r < res.rows.size(); ++r) {
     const std::string path = row_path(out, r, res.rows.size());
     const Mat& joints = res.rows[r].joints;

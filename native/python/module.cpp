@@ -12,6 +12,8 @@
 #include "motion/features.h"
 #include "motionclr/edit.h"
 #include "motionclr/engine.h"
+#include "text/bert.h"
+#include "text/coverage.h"
 
 namespace py = pybind11;
 using namespace motionclr;
@@ -62,6 +64,69 @@ py::dict tokens_to_dict(const Tokens& t) {
   d["length"] = t.length;
   d["words"] = words;
   return d;
+}
+
+py::dict coverage_to_dict(const Coverage& c) {
+  py::list nearest;
+  for (const auto& n : c.nearest) {
+    py::dict d;
+    d["content"] = n.content;
+    d["phrase"] = n.phrase;
+    d["score"] = n.score;
+    nearest.append(d);
+  }
+  py::dict d;
+  d["checked"] = c.checked;  // False: the model carries no vocabulary
+  d["score"] = c.checked ? py::object(py::float_(c.score)) : py::object(py::none());
+  d["threshold"] = c.checked ? py::object(py::float_(c.threshold)) : py::object(py::none());
+  d["flagged"] = c.flagged;
+  d["clause"] = c.clause;
+  d["nearest"] = nearest;
+  d["non_english"] = c.non_english;
+  d["warning"] = c.warning();
+  d["message"] = c.message;
+  return d;
+}
+
+py::list known_actions_to_list(const std::vector<KnownAction>& actions) {
+  py::list out;
+  for (const auto& a : actions) {
+    py::dict d;
+    d["content"] = a.content;
+    d["phrase"] = a.phrase;
+    d["sequence"] = a.sequence;
+    out.append(d);
+  }
+  return out;
+}
+
+// A prompt from Python: str (encoded strictly as UTF-8, so a lone surrogate is an error naming
+// the prompt rather than a TypeError from the binding) or bytes (checked by the engine).
+std::string prompt_from_python(const py::handle& p, size_t index) {
+  const std::string which = "prompt " + std::to_string(index + 1);
+  if (py::isinstance<py::bytes>(p)) return p.cast<std::string>();
+  if (!py::isinstance<py::str>(p))
+    throw Error(which + " is a " + std::string(py::str(py::type::of(p).attr("__name__"))) +
+                ", not text");
+  PyObject* utf8 = PyUnicode_AsEncodedString(p.ptr(), "utf-8", "strict");
+  if (utf8 == nullptr) {
+    PyErr_Clear();
+    throw Error(which + " is not valid Unicode text (it holds lone surrogates)");
+  }
+  std::string out(PyBytes_AS_STRING(utf8), static_cast<size_t>(PyBytes_GET_SIZE(utf8)));
+  Py_DECREF(utf8);
+  return out;
+}
+
+std::vector<std::string> prompts_from_python(const py::object& prompts) {
+  if (py::isinstance<py::str>(prompts) || py::isinstance<py::bytes>(prompts))
+    return {prompt_from_python(prompts, 0)};
+  // Neither text nor a list: the single-prompt message says what it is instead.
+  if (!py::isinstance<py::sequence>(prompts)) return {prompt_from_python(prompts, 0)};
+  std::vector<std::string> out;
+  size_t i = 0;
+  for (const py::handle& p : prompts) out.push_back(prompt_from_python(p, i++));
+  return out;
 }
 
 // An edit plan from Python: a JSON string, or a dict / list that json.dumps can write.
@@ -139,11 +204,7 @@ py::dict generate(const Engine& engine, const py::object& prompts, int frames, u
   GenerateRequest req;
   req.precision = precision;
   req.edits = plan_from_python(edits);
-  if (py::isinstance<py::str>(prompts)) {
-    req.prompts = {prompts.cast<std::string>()};
-  } else {
-    req.prompts = prompts.cast<std::vector<std::string>>();
-  }
+  req.prompts = prompts_from_python(prompts);
   req.frames = frames;
   req.seed = seed;
   req.steps = steps;
@@ -200,6 +261,9 @@ py::dict generate(const Engine& engine, const py::object& prompts, int frames, u
   py::list toks;
   for (const auto& r : res.rows) toks.append(tokens_to_dict(r.tokens));
   out["tokens"] = toks;
+  py::list coverage;
+  for (const auto& r : res.rows) coverage.append(coverage_to_dict(r.coverage));
+  out["coverage"] = coverage;
   out["timesteps"] = res.timesteps;
   out["seconds"] = res.seconds;
   py::list maps;
@@ -251,8 +315,29 @@ PYBIND11_MODULE(_motionclr, m) {
            py::arg("model"), py::arg("text_encoder") = "")
       .def(
           "tokenize",
-          [](const Engine& e, const std::string& p) { return tokens_to_dict(e.tokenize(p)); },
+          [](const Engine& e, const py::object& p) {
+            return tokens_to_dict(e.tokenize(prompt_from_python(p, 0)));
+          },
           py::arg("prompt"))
+      .def(
+          "coverage",
+          [](const Engine& e, const py::object& p) {
+            const std::string prompt = prompt_from_python(p, 0);
+            Coverage c;
+            {
+              py::gil_scoped_release nogil;
+              c = e.coverage(prompt);
+            }
+            return coverage_to_dict(c);
+          },
+          py::arg("prompt"),
+          "The coverage record generate() would give this prompt, without generating (a few "
+          "milliseconds: one text-encoder pass per clause). Raises motionclr.Error for a prompt "
+          "generate() refuses.")
+      .def_property_readonly(
+          "known_actions",
+          [](const Engine& e) { return known_actions_to_list(e.info().known_actions); },
+          "The actions of the model's training data ([] when the file carries no vocabulary).")
       .def("generate", &generate, py::arg("prompts"), py::arg("frames") = 120, py::arg("seed") = 0,
            py::arg("steps") = 10, py::arg("sampler") = "auto", py::arg("guidance") = py::none(),
            py::arg("threads") = 0, py::arg("smooth") = true, py::arg("progress") = py::none(),
@@ -289,6 +374,10 @@ PYBIND11_MODULE(_motionclr, m) {
         d["metadata"] = i.metadata;
         d["parameters"] = i.parameters;
         d["config"] = i.config_json;
+        d["has_vocabulary"] = i.has_vocabulary;
+        d["coverage_threshold"] = i.has_vocabulary ? py::object(py::float_(i.coverage_threshold))
+                                                   : py::object(py::none());
+        d["known_actions"] = known_actions_to_list(i.known_actions);
         return d;
       });
 
@@ -387,6 +476,33 @@ PYBIND11_MODULE(_motionclr, m) {
         return motion::joints_to_json(joints_from_numpy(j), fps);
       },
       py::arg("joints"), py::arg("fps") = 20.0);
+  // The coverage check's parts, for the parity tests against training/coverage_score.py.
+  m.def("_split_clauses", &text::split_clauses, py::arg("prompt"));
+  m.def(
+      "_detect_language",
+      [](const std::string& p) {
+        const text::LanguageGuess g = text::detect_language(p);
+        return py::make_tuple(g.non_english, g.reason);
+      },
+      py::arg("prompt"));
+  m.def(
+      "_sentence_embeddings",
+      [](const std::string& text_encoder, const std::vector<std::string>& texts) {
+        RowMat out;
+        {
+          py::gil_scoped_release nogil;
+          const text::BertTextEncoder enc(text_encoder);
+          out.resize(static_cast<Eigen::Index>(texts.size()), enc.dim());
+          for (size_t i = 0; i < texts.size(); ++i) {
+            const text::Encoding e = enc.tokenize(texts[i]);
+            out.row(static_cast<Eigen::Index>(i)) =
+                text::sentence_embedding(enc.encode(e), e.length);
+          }
+        }
+        return to_numpy(out, {out.rows(), out.cols()});
+      },
+      py::arg("text_encoder"), py::arg("texts"),
+      "Unit sentence embeddings [len(texts), 384] as the coverage check computes them.");
   bind_retarget(m);
   bind_clip(m);
 }

@@ -85,9 +85,42 @@ struct GenerateRequest {
   std::map<int, RowMat> reference_motions;
 };
 
+// An action of the model's training data (the vocabulary its file carries, training/coverage.py).
+struct KnownAction {
+  std::string content;    // the data's label, e.g. "walk-turn-left" ("run+stand" for a sequence)
+  std::string phrase;     // what an artist reads, e.g. "walk and turn left"
+  bool sequence = false;  // two labels one after the other ("run, then stand still")
+};
+
+struct NearestAction {
+  std::string content, phrase;
+  float score = 0.0f;  // best cosine between the clause and the action's stored captions
+};
+
+// How well a prompt is covered by what the model was trained on (docs/coverage.md). A prompt is
+// cut into clauses ("walks forward" | "sits down") and scored by its least known clause; a low
+// score or non-English text is a warning, never a refusal: the motion is still generated.
+struct Coverage {
+  // The model carries a vocabulary; false (a converted official checkpoint, an older export):
+  // no coverage check, score/threshold/nearest are unset and `flagged` is false.
+  bool checked = false;
+  float score = 0.0f;                  // min over clauses of the max cosine to the stored captions
+  float threshold = 0.0f;              // the model's calibrated threshold
+  bool flagged = false;                // checked and score < threshold
+  std::string clause;                  // the clause the score comes from (the least known one)
+  std::vector<NearestAction> nearest;  // up to 3 for that clause, best first
+  // The text looks like another language or script (the text encoders read English only);
+  // judged for every model, vocabulary or not.
+  bool non_english = false;
+  // Empty when nothing is wrong; else one sentence that quotes the prompt and says what is wrong.
+  std::string message;
+  bool warning() const { return flagged || non_english; }
+};
+
 struct GeneratedRow {
   std::string prompt;
   Tokens tokens;
+  Coverage coverage;
   RowMat normalized;  // [frames, feats] the sampler's output in model space
   RowMat features;    // [frames, feats] de-normalised HumanML3D features
   RowMat joints;      // [frames, 66] post-processed joint positions (metres)
@@ -105,6 +138,10 @@ struct EngineInfo {
   std::map<std::string, std::string> metadata;
   int64_t parameters = 0;
   std::string config_json;
+  // The model's vocabulary; has_vocabulary false: the file carries none (no coverage check).
+  bool has_vocabulary = false;
+  float coverage_threshold = 0.0f;
+  std::vector<KnownAction> known_actions;
 };
 
 class Engine {
@@ -118,8 +155,12 @@ class Engine {
   Engine& operator=(const Engine&) = delete;
 
   GenerateResult generate(const GenerateRequest& request) const;
-  // Validates and tokenizes one prompt (throws on empty, over-long or unknown-word prompts).
+  // Validates and tokenizes one prompt (throws on empty, over-long, non-UTF-8 or unknown-word
+  // prompts).
   Tokens tokenize(const std::string& prompt) const;
+  // The coverage record generate() gives the prompt's row, without generating: validates the
+  // prompt as generate() does, then runs the text encoder once per clause (milliseconds).
+  Coverage coverage(const std::string& prompt) const;
   EngineInfo info() const;
   // The guidance a request without one gets: the model's `default_guidance` metadata, else 2.5
   // (the released app's). The bundled default model samples best at a lower one (models/README.md).

@@ -24,6 +24,8 @@
 #include "motionclr/safetensors.h"
 #include "text/bert.h"
 #include "text/clip_text.h"
+#include "text/coverage.h"
+#include "text/unicode.h"
 
 namespace motionclr {
 
@@ -120,6 +122,8 @@ struct Engine::Impl {
   // released checkpoint's converter writes dpmpp-sde, the authors' default), else dpmpp.
   std::string default_sampler = "dpmpp";
   float default_guidance = 2.5f;
+  // What the model knows (training/coverage.py); null: the file carries no vocabulary.
+  std::unique_ptr<text::Vocabulary> vocab;
 
   text::Encoding tokenize(const std::string& prompt) const {
     return clip ? clip->tokenize(prompt) : text->tokenize(prompt);
@@ -131,8 +135,10 @@ struct Engine::Impl {
     return clip ? clip->encode(enc, pool) : text->encode(enc, hidden);
   }
   int max_tokens() const { return clip ? clip->max_tokens() : text->max_tokens(); }
-  // Validates a prompt (empty, too long, unknown words) and returns its encoding.
+  // Validates a prompt (empty, too long, not UTF-8, unknown words) and returns its encoding.
   text::Encoding checked_encoding(const std::string& prompt) const;
+  // The coverage record of a validated prompt.
+  Coverage coverage(const std::string& prompt) const;
 };
 
 Engine::Engine() : impl_(std::make_unique<Impl>()) {}
@@ -145,7 +151,8 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
   e->impl_->model = Model::load(*file);
   e->impl_->model_path = model_path;
   for (const auto& [name, info] : file->tensors()) {
-    if (name.rfind("meta.", 0) == 0) continue;
+    // Normalisation and the vocabulary are data of the file, not parameters of the network.
+    if (name.rfind("meta.", 0) == 0 || name.rfind("known_actions.", 0) == 0) continue;
     int64_t n = 1;
     for (int64_t d : info.shape) n *= d;
     e->impl_->parameters += n;
@@ -175,6 +182,10 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
 
   const ModelConfig& cfg = e->impl_->model->config();
   if (cfg.text_encoder == "clip") {
+    // A vocabulary is embedded with MiniLM; a CLIP model would need a second encoder to use it.
+    if (text::Vocabulary::from_safetensors(*file, 384) != nullptr)
+      throw Error(model_path + ": carries a coverage vocabulary (MiniLM) but its text encoder is " +
+                  "CLIP; remove the vocabulary (known_actions) from the file");
     e->impl_->clip = std::make_unique<text::ClipTextEncoder>(*file);
     e->impl_->text_path = model_path;
     if (e->impl_->clip->dim() != cfg.text_dim || e->impl_->clip->max_tokens() != cfg.max_tokens) {
@@ -216,6 +227,7 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
     throw Error(found + ": text encoder width " + std::to_string(e->impl_->text->dim()) +
                 " does not match the model's text_dim " + std::to_string(cfg.text_dim));
   }
+  e->impl_->vocab = text::Vocabulary::from_safetensors(*file, e->impl_->text->dim());
   return e;
 }
 
@@ -227,6 +239,13 @@ text::Encoding Engine::Impl::checked_encoding(const std::string& prompt) const {
     throw Error("the prompt is too long (" + std::to_string(prompt.size()) +
                 " characters; at most " + std::to_string(kMaxPromptChars) + ")");
   }
+  // The tokenizer would quietly drop malformed bytes; a prompt that is not text is refused.
+  for (const text::CodePoint& c : text::decode_utf8(prompt)) {
+    if (c.cp == 0xFFFD && c.byte_end - c.byte_begin == 1) {  // a real U+FFFD takes 3 bytes
+      throw Error("the prompt is not valid UTF-8 text (bad byte at offset " +
+                  std::to_string(c.byte_begin) + "); pass it as Unicode text");
+    }
+  }
   text::Encoding enc = tokenize(prompt);
   if (enc.truncated) {
     throw Error("the prompt is too long for the model: it reads at most " +
@@ -235,6 +254,11 @@ text::Encoding Engine::Impl::checked_encoding(const std::string& prompt) const {
   for (const auto& w : enc.words) {
     for (int t = w.token_begin; t < w.token_end; ++t) {
       if (enc.tokens[static_cast<size_t>(t)] == "[UNK]") {
+        const text::LanguageGuess lang = text::detect_language(prompt);
+        if (lang.non_english)
+          throw Error("the prompt does not look like English (" + lang.reason +
+                      "): the text encoder reads English only and has no pieces for \"" + w.text +
+                      "\"; describe the motion in English");
         throw Error("unknown word \"" + w.text +
                     "\" in the prompt: the text encoder has no pieces for it");
       }
@@ -247,6 +271,20 @@ Tokens Engine::tokenize(const std::string& prompt) const {
   return to_tokens(impl_->checked_encoding(prompt));
 }
 
+Coverage Engine::Impl::coverage(const std::string& prompt) const {
+  // Each clause is encoded on its own, as the vocabulary's captions were, in float32 whatever
+  // the run's precision, so a prompt's score is the same in generate() and coverage().
+  return text::assess(prompt, vocab.get(), [this](const std::string& clause) {
+    const text::Encoding enc = text->tokenize(clause);
+    return text::sentence_embedding(text->encode(enc), enc.length);
+  });
+}
+
+Coverage Engine::coverage(const std::string& prompt) const {
+  impl_->checked_encoding(prompt);
+  return impl_->coverage(prompt);
+}
+
 int Engine::min_frames() const { return kMinFrames; }
 int Engine::max_frames() const { return impl_->model->config().max_frames; }
 int Engine::feature_dim() const { return impl_->model->config().input_feats; }
@@ -255,8 +293,18 @@ double Engine::fps() const { return impl_->model->config().fps; }
 float Engine::default_guidance() const { return impl_->default_guidance; }
 
 EngineInfo Engine::info() const {
-  return {impl_->model_path, impl_->text_path, impl_->model->metadata(), impl_->parameters,
-          impl_->config_json};
+  EngineInfo i;
+  i.model_path = impl_->model_path;
+  i.text_encoder_path = impl_->text_path;
+  i.metadata = impl_->model->metadata();
+  i.parameters = impl_->parameters;
+  i.config_json = impl_->config_json;
+  if (impl_->vocab) {
+    i.has_vocabulary = true;
+    i.coverage_threshold = impl_->vocab->threshold();
+    i.known_actions = impl_->vocab->known_actions();
+  }
+  return i;
 }
 
 GenerateResult Engine::generate(const GenerateRequest& req) const {
@@ -290,6 +338,12 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
     kind = diffusion::sampler_kind_from_string(sampler_name);
   } catch (const Error&) {
     throw Error("unknown sampler '" + req.sampler + "': choose auto, ddim, dpmpp or dpmpp-sde");
+  }
+  // Prompts are validated, and their coverage judged, before the run's precision applies.
+  std::vector<Coverage> coverages;
+  for (const std::string& p : req.prompts) {
+    impl_->checked_encoding(p);
+    coverages.push_back(impl_->coverage(p));
   }
   // Matrix-product precision of the whole run (text encoder included); see core/precision.h.
   const ScopedPrecision precision(precision_from_string(req.precision));
@@ -330,6 +384,7 @@ GenerateResult Engine::generate(const GenerateRequest& req) const {
   for (int r = 0; r < rows; ++r) {
     auto& row = result.rows[static_cast<size_t>(r)];
     row.prompt = req.prompts[static_cast<size_t>(r)];
+    row.coverage = std::move(coverages[static_cast<size_t>(r)]);
     encodings.push_back(impl_->checked_encoding(row.prompt));
     row.tokens = to_tokens(encodings.back());
   }
