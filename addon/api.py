@@ -32,6 +32,12 @@ class Pending:
         self.timings = {}
         self.style_action = ""  # name of the action a style edit read its motion from
 
+    def coverage_warnings(self):
+        """The engine's warning for each kept row whose prompt the model does not know or that is not
+        English: the take is still made (the artist may want to try), but never silently."""
+        coverage = (self.job.result or {}).get("coverage") or []
+        return [coverage[r]["message"] for r in self.out_rows if r < len(coverage) and coverage[r]["warning"]]
+
     def finish(self, context):
         """Writes the takes; returns them ([] when the run was cancelled). Raises on engine errors."""
         job = self.job

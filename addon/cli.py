@@ -140,6 +140,8 @@ def main(argv):
         _fail(str(exc))
     if not made:
         _fail("generation was cancelled", code=1)
+    for message in pending.coverage_warnings():
+        print(f"motionclr cli: warning: prompt {message}", file=sys.stderr, flush=True)
     take, report = made[0]
     joints = takes.load_joints(take)
     bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.out), check_existing=False)

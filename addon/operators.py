@@ -53,6 +53,8 @@ class _GenerationOperator:
             f"MotionCLR: {names} (engine {t['engine']:.2f} s, retarget {t['retarget']:.2f} s, "
             f"keys {t['keyframe']:.2f} s)",
         )
+        for message in pending.coverage_warnings():  # last, so the status bar shows it
+            self.report({"WARNING"}, f"MotionCLR: prompt {message}")
         return {"FINISHED"}
 
     def execute(self, context):

@@ -143,6 +143,9 @@ class MOTIONCLR_PG_status(bpy.types.PropertyGroup):
     running: bpy.props.BoolProperty(default=False)
     progress: bpy.props.FloatProperty(name="Progress", subtype="PERCENTAGE", min=0.0, max=100.0, precision=0)
     message: bpy.props.StringProperty()
+    show_known_actions: bpy.props.BoolProperty(
+        name="Known actions", description="List the actions the model was trained on", default=False
+    )
 
 
 classes = (

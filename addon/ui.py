@@ -4,7 +4,7 @@ import json
 
 import bpy
 
-from . import paths, takes
+from . import coverage_view, paths, takes
 from .edit_plan import phrase_span
 
 
@@ -32,6 +32,7 @@ class MOTIONCLR_PT_main(_Panel, bpy.types.Panel):
         s = context.scene.motionclr
         status = context.window_manager.motionclr_status
         layout.prop(s, "prompt", text="")
+        coverage_view.draw(layout, context, s, status)  # warning + known actions, never waits
         col = layout.column(align=True)
         col.prop(s, "seconds")
         col.prop(s, "seed")

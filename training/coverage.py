@@ -82,6 +82,13 @@ def action_phrase(content: str) -> str:
     return ", then ".join(parts)
 
 
+def _action_order(content: str) -> tuple:
+    """Single actions before sequences, each in ACTION_PHRASES' order (locomotion, standing,
+    gestures, hands), so the lists the CLI and the add-on show read in groups."""
+    known = list(ACTION_PHRASES)
+    return (content.count("+"), [known.index(c) if c in known else len(known) for c in content.split("+")], content)
+
+
 def find_dataset(path: pathlib.Path) -> pathlib.Path:
     """The index.json of a dataset folder, or of the newest bn-v2-* folder in a cache folder."""
     if (path / "index.json").is_file():
@@ -140,7 +147,7 @@ def build_vocabulary(index: dict, encoder, per_action: int = 48, pool: int = 256
     """(embeddings float16 [rows, D], actions) from a dataset index."""
     clauses = training_clauses(index)
     rows, actions = [], []
-    for content in sorted(clauses):
+    for content in sorted(clauses, key=_action_order):
         texts = _stable_order(clauses[content])[:pool]
         vectors = sentence_embeddings(encoder, texts)
         keep = farthest_points(vectors, per_action)
@@ -198,6 +205,9 @@ def calibrate(vocab: Vocabulary, encoder) -> dict:
     def embed(texts):
         return sentence_embeddings(encoder, texts)
 
+    for s, _ in IN_DATA + OUT_OF_DATA:  # the engine refuses such prompts: it would never score them
+        if "[UNK]" in encoder.tokenizer.tokenize(s):
+            raise ValueError(f"calibration sentence {s!r} has words the text encoder cannot read")
     inside = [(s, label, vocab.score(s, embed)) for s, label in IN_DATA]
     outside = [(s, label, vocab.score(s, embed)) for s, label in OUT_OF_DATA]
     pos = [r["score"] for _, _, r in inside]
@@ -277,6 +287,11 @@ def atomic_write(path: pathlib.Path, write) -> None:
     os.close(fd)
     try:
         write(tmp)
+        # mkstemp makes the file private (0600), and a writer may replace it: the result gets the
+        # old file's mode, else the usual one for a new file.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~umask)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)

@@ -103,7 +103,8 @@ OUT_OF_DATA = [
     ("Eine Person setzt sich auf einen Stuhl.", "German"),
     ("La persona cammina e poi salta.", "Italian"),
     ("Uma pessoa dança samba com alegria.", "Portuguese"),
-    ("人が椅子に座る。", "Japanese"),
+    ("人がジャンプする。", "Japanese"),
+    ("Человек прыгает.", "Russian"),
     ("asdf qwer zxcv", "gibberish"),
     ("blorp fizzle wug snark.", "gibberish"),
 ]

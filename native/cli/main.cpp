@@ -1,6 +1,7 @@
 // motionclr command-line tool: info, generate and bench (see usage()).
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -173,7 +174,8 @@ int cmd_info(const Args& a) {
   nlohmann::json cov;
   cov["checked"] = info.has_vocabulary;
   if (info.has_vocabulary) {
-    cov["threshold"] = info.coverage_threshold;
+    // Stored as a float; printed as the three decimals the calibration chose.
+    cov["threshold"] = std::round(static_cast<double>(info.coverage_threshold) * 1000.0) / 1000.0;
     nlohmann::json actions = nlohmann::json::array(), sequences = nlohmann::json::array();
     for (const KnownAction& a : info.known_actions)
       (a.sequence ? sequences : actions).push_back(a.phrase);

@@ -3,6 +3,9 @@
     xvfb-run -a -s "-screen 0 1600x1000x24" blender --factory-startup -noaudio --enable-event-simulate \
         EMPTY.blend --python native/tools/blender_screenshot.py -- --out docs/images/panel.png --tabs 3
 
+With --typed "TEXT" the prompt field holds TEXT after the take is made (the coverage warning
+under it: docs/images/coverage_warning.png), and --known-actions opens the list of known actions.
+
 (a .blend on the command line keeps the splash screen away; --enable-event-simulate lets the
 script switch the sidebar to the MotionCLR tab with Ctrl+Wheel, as 3.4 has no API for it; --tabs N
 is how many tabs down the MotionCLR tab is: Item, Tool, View, MotionCLR on factory settings)
@@ -22,7 +25,7 @@ sys.path.insert(0, HERE)
 import blender_loader  # noqa: E402
 
 
-def prepare_scene():
+def prepare_scene(typed=None, known_actions=False):
     addon = blender_loader.addon()
     addon.register()
     rig = blender_loader.demo_rig()
@@ -40,6 +43,9 @@ def prepare_scene():
             w.emphasis, w.show = 0.3, True
         if w.text == "walks":
             w.replace = "runs"
+    if typed is not None:
+        s.prompt = typed
+    bpy.context.window_manager.motionclr_status.show_known_actions = known_actions
     bpy.context.scene.frame_set(40)
     for window in bpy.context.window_manager.windows:
         for area in window.screen.areas:
@@ -58,8 +64,13 @@ def main():
         if "--out" in argv
         else os.path.join(blender_loader.REPO, "docs/images/panel.png")
     )
-    prepare_scene()
+    typed = argv[argv.index("--typed") + 1] if "--typed" in argv else None
+    prepare_scene(typed, "--known-actions" in argv)
     state = {"ticks": 0}
+
+    def coverage_pending():  # the panel's coverage check of the typed prompt runs on a worker thread
+        view = sys.modules[blender_loader.addon().__name__ + ".coverage_view"]
+        return typed is not None and not any(key[1] == typed for key in view._cache)
 
     def sidebar():
         window = bpy.context.window_manager.windows[0]
@@ -72,6 +83,11 @@ def main():
     def shoot():
         state["ticks"] += 1
         if state["ticks"] < 3:  # let the window draw the sidebar first
+            return 0.5
+        if state["ticks"] > 3 and typed is not None and not state.get("redrawn"):
+            # The typed prompt's coverage is checked on a worker thread: wait for the answer, then
+            # one more tick for the sidebar to redraw with it.
+            state["redrawn"] = not coverage_pending() or state["ticks"] > 20
             return 0.5
         if state["ticks"] == 3 and "--tabs" in argv:
             window, region = sidebar()

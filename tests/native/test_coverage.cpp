@@ -183,7 +183,7 @@ TEST(CoverageScore, BothWarningsInOneMessage) {
   EXPECT_TRUE(c.flagged);
   EXPECT_TRUE(c.non_english);
   EXPECT_NE(c.message.find("does not look like English"), std::string::npos) << c.message;
-  EXPECT_NE(c.message.find("; it also is outside what this model knows"), std::string::npos)
+  EXPECT_NE(c.message.find("; it is also outside what this model knows"), std::string::npos)
       << c.message;
 }
 

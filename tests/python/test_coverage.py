@@ -135,12 +135,16 @@ def test_rewriting_keeps_every_tensor_and_replaces_the_vocabulary(small_model_fi
         assert after[k].dtype == v.dtype and torch.equal(after[k], v), k
     assert {k: v for k, v in meta_after.items() if k != tool.METADATA} == meta_before
     assert after[tool.TENSOR].dtype == torch.float16
-    assert [a["content"] for a in vocab.actions] == ["kick", "run", "run+stand", "stand", "walk", "wave-right-hand"]
+    # Single actions first, in the order of ACTION_PHRASES (locomotion, standing, gestures, hands).
+    assert [a["content"] for a in vocab.actions] == ["walk", "run", "stand", "kick", "wave-right-hand", "run+stand"]
     # Written again (a new threshold): one vocabulary, no leftover temporary file.
     again = tool.with_vocabulary(after, meta_after, after[tool.TENSOR].numpy(), tool.vocabulary_metadata(vocab.actions, 0.7, "t", 2))  # fmt: skip
     tool.write_model(out, *again)
     assert tool.read_vocabulary(out).threshold == 0.7
     assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
+    out.chmod(0o640)  # a rewrite keeps the file's mode (the temporary file is created private)
+    tool.write_model(out, *again)
+    assert out.stat().st_mode & 0o777 == 0o640
     tool.write_model(out, *tool.with_vocabulary(after, meta_after, after[tool.TENSOR].numpy(), tool.vocabulary_metadata(vocab.actions, 0.6, "t", 2)))  # fmt: skip
 
 

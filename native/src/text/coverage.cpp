@@ -369,23 +369,21 @@ Coverage assess(const std::string& prompt, const Vocabulary* vocab,
     }
     c.flagged = c.score < c.threshold;
   }
-  std::vector<std::string> parts;
-  if (c.non_english)
-    parts.push_back("does not look like English (" + lang.reason +
-                    "): the text encoder reads English only, so the motion will likely not "
-                    "follow it");
+  std::string outside;
   if (c.flagged) {
-    std::string p =
-        "is outside what this model knows (coverage " + fmt2(c.score) + " < " + fmt2(c.threshold);
-    if (c.clause != prompt) p += " for '" + c.clause + "'";
-    p += "); nearest known actions: ";
+    outside =
+        "outside what this model knows (coverage " + fmt2(c.score) + " < " + fmt2(c.threshold);
+    if (c.clause != prompt) outside += " for '" + c.clause + "'";
+    outside += "); nearest known actions: ";
     for (size_t k = 0; k < c.nearest.size(); ++k)
-      p += (k ? ", " : "") + c.nearest[k].phrase + " (" + fmt2(c.nearest[k].score) + ")";
-    parts.push_back(p);
+      outside += (k ? ", " : "") + c.nearest[k].phrase + " (" + fmt2(c.nearest[k].score) + ")";
   }
-  if (!parts.empty()) {
-    c.message = quoted(prompt) + " " + parts[0];
-    if (parts.size() > 1) c.message += "; it also " + parts[1];
+  if (c.non_english) {
+    c.message = quoted(prompt) + " does not look like English (" + lang.reason +
+                "): the text encoder reads English only, so the motion will likely not follow it";
+    if (c.flagged) c.message += "; it is also " + outside;
+  } else if (c.flagged) {
+    c.message = quoted(prompt) + " is " + outside;
   }
   return c;
 }
