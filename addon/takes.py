@@ -13,11 +13,14 @@ import json
 import bpy
 import numpy as np
 
-from . import compat, paths, preview_rig, retarget_apply, rig_presets
+from . import compat, paths, preview_rig, retarget_apply, rig_presets, rigify_controls, scene_time, take_labels
 from .props import FPS, MAX_SECONDS, MIN_SECONDS
 
 TAKE_TAG = "motionclr_take"  # custom property on our actions: the prompt they came from
 ORIGINAL_TAG = "motionclr_original_action"  # custom property on a rig: its action before any take
+# Custom property on a Rigify rig: its IK/FK and follow switch values before any take (JSON). A take
+# keys them; an action of the user's that does not key them would otherwise inherit the take's.
+SWITCHES_TAG = "motionclr_original_switches"
 PREVIEW_NAME = "MotionCLR Preview"
 
 
@@ -41,13 +44,35 @@ def action_name(prompt, seed, suffix=""):
 # --- targets and bone maps ---------------------------------------------------------------------
 
 
-def selected_armature(context):
-    obj = context.active_object
-    if obj is not None and obj.type == "ARMATURE" and obj.select_get():
+def armature_of(obj):
+    """The armature that poses obj: obj itself, the armature it is parented to, or the object of its
+    first Armature modifier (an artist selects the character's mesh more often than its rig)."""
+    if obj is None:
+        return None
+    if obj.type == "ARMATURE":
         return obj
+    parent = obj.parent
+    while parent is not None:
+        if parent.type == "ARMATURE":
+            return parent
+        parent = parent.parent
+    for mod in getattr(obj, "modifiers", ()):
+        if mod.type == "ARMATURE" and mod.object is not None and mod.object.type == "ARMATURE":
+            return mod.object
+    return None
+
+
+def selected_armature(context):
+    """The armature of the active object when it is selected, else of the first selected object."""
+    obj = context.active_object
+    if obj is not None and obj.select_get():
+        arm = armature_of(obj)
+        if arm is not None:
+            return arm
     for obj in context.selected_objects:
-        if obj.type == "ARMATURE":
-            return obj
+        arm = armature_of(obj)
+        if arm is not None:
+            return arm
     return None
 
 
@@ -86,7 +111,7 @@ def bone_map_for(settings, arm):
         if preset is None:
             raise retarget_apply.RigError(f"rig preset '{chosen}' does not exist")
         presets = {chosen: preset}  # detection restricted to the chosen preset (its prefixes included)
-    detection = rig_presets.detect(bone_names, presets)
+    detection = rig_presets.detect(bone_names, presets, topology=retarget_apply.topology(arm))
     bone_map = dict(detection.bone_map)
     if settings is not None:
         for o in settings.bone_overrides:
@@ -100,6 +125,8 @@ def bone_map_for(settings, arm):
             f"rig '{arm.name}' has no bone for the joints: {', '.join(missing)} "
             f"(best preset: {detection.preset or 'none'}; map them under Rig > Bone overrides)"
         )
+    if rigify_controls.applies(arm, bone_map) is not None:
+        return bone_map, "rigify"  # keyed on the FK controls (retarget_apply)
     return bone_map, detection.preset
 
 
@@ -128,8 +155,24 @@ def _is_take_action(action):
     return action is not None and action.get(TAKE_TAG) is not None
 
 
+def _remember_switches(arm):
+    """Records a Rigify rig's switch values once, before the first take keys them."""
+    plan = rigify_controls.plan_for(arm)
+    if plan is None or arm.get(SWITCHES_TAG):
+        return
+    arm[SWITCHES_TAG] = json.dumps([[b, p, float(arm.pose.bones[b][p])] for b, p, _ in plan.switches])
+
+
+def _restore_switches(arm):
+    for bone, prop, value in json.loads(arm.get(SWITCHES_TAG) or "[]"):
+        pb = arm.pose.bones.get(bone)
+        if pb is not None and prop in pb:
+            pb[prop] = value
+
+
 def preserve_original(arm):
     """Keeps the rig's current, non-take action alive and remembers it (once)."""
+    _remember_switches(arm)
     anim = arm.animation_data
     current = anim.action if anim is not None else None
     if current is None or _is_take_action(current):
@@ -155,6 +198,7 @@ def restore_original(arm):
         compat.assign_action(arm, action)
     else:
         arm.animation_data.action = None
+    _restore_switches(arm)  # an action that keys them overrides these values when it plays
     return action
 
 
@@ -167,6 +211,7 @@ def apply_joints(arm, joints, name, bone_map, settings=None, frame_start=1):
     if settings is not None:
         kwargs["root_mode"] = settings.root_mode
         kwargs["foot_lock"] = settings.foot_lock
+        kwargs["start"] = getattr(settings, "start", "rig")
     action, report = retarget_apply.build_action(arm, joints, **kwargs)
     action[TAKE_TAG] = name
     preserve_original(arm)
@@ -174,10 +219,12 @@ def apply_joints(arm, joints, name, bone_map, settings=None, frame_start=1):
     return action, report
 
 
-def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take=""):
+def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take="", label=""):
     settings = scene.motionclr
+    others = [t.label for t in settings.takes]
     take = settings.takes.add()
     take.name = action.name
+    take.label = take_labels.unique(label or take_labels.short_prompt(meta["prompt"]), others)
     take.prompt = meta["prompt"]
     take.seed = meta["seed"]
     take.steps = meta["steps"]
@@ -194,12 +241,27 @@ def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take=""):
     take.preset = meta.get("preset", "")
     take.frame_start = meta.get("frame_start", 1)
     store_joints(take, joints)
+    # The rate the take was keyed at: its word ranges are scene frames of that rate even if the
+    # scene's rate changes later (Blender does not move keys when it does).
+    take["scene_fps"] = float(meta.get("scene_fps") or scene_time.scene_fps(scene))
     settings.active_take = len(settings.takes) - 1
     return take
 
 
-def fit_scene_range(scene, frame_start, frames):
-    end = frame_start + frames - 1
+def take_fps(take, scene):
+    """The scene rate a take was keyed at (the scene's own rate for takes made before it was kept)."""
+    fps = take.get("scene_fps")
+    return float(fps) if fps else scene_time.scene_fps(scene)
+
+
+def take_scene_frames(take, scene):
+    """How many scene frames the take's keys cover (frame_start .. frame_start + n - 1)."""
+    return scene_time.scene_frame_count(take.frames, take_fps(take, scene))
+
+
+def fit_scene_range(scene, frame_start, scene_frames):
+    """Extends the scene's end so the whole take plays (never shortens it)."""
+    end = frame_start + scene_frames - 1
     if scene.frame_end < end:
         scene.frame_end = end
 
@@ -236,20 +298,56 @@ def reject_take(settings, index):
     arm = take.armature
     action = take.action
     if arm is not None and arm.animation_data is not None and arm.animation_data.action == action:
-        previous = None
-        for other in reversed(settings.takes[:index]):
-            if other.armature == arm and other.status != "REJECTED" and other.action is not None:
-                previous = other.action
-                break
+        previous = _previous_take(settings, index, arm)
         if previous is not None:
-            compat.assign_action(arm, previous)
+            compat.assign_action(arm, settings.takes[previous].action)
         else:
             restore_original(arm)
     if arm is not None and arm.animation_data is not None and action is not None:
         for track in list(arm.animation_data.nla_tracks):
             if any(s.action == action for s in track.strips):
                 arm.animation_data.nla_tracks.remove(track)
+    was_active = settings.active_take == index
+    previous = _previous_take(settings, index, arm)
     if action is not None:
         bpy.data.actions.remove(action)
     settings.takes.remove(index)
-    settings.active_take = min(settings.active_take, len(settings.takes) - 1)
+    if settings.active_take > index:
+        settings.active_take -= 1  # the same take stays selected
+    elif was_active or settings.active_take >= len(settings.takes):
+        # The list's active take becomes the one now playing, never a muted variation.
+        settings.active_take = previous if previous is not None else _nearest_playable(settings, index)
+
+
+def _playable(take):
+    """A take that may become the rig's action on rejection: a variation lives on a muted NLA track
+    (auditioned there), so making its action active would play what the user never chose."""
+    return take.status != "REJECTED" and take.action is not None and take.kind != "VARIATION"
+
+
+def _previous_take(settings, index, arm):
+    """Index of the latest playable take before `index` on the same rig (None: there is none)."""
+    for i in range(index - 1, -1, -1):
+        other = settings.takes[i]
+        if other.armature == arm and _playable(other):
+            return i
+    return None
+
+
+def _nearest_playable(settings, index):
+    """After removing take `index`: the nearest playable take at or before it, else after it, else -1."""
+    n = len(settings.takes)
+    for i in list(range(min(index, n) - 1, -1, -1)) + list(range(min(index, n), n)):
+        if _playable(settings.takes[i]):
+            return i
+    return -1
+
+
+def edit_base(settings, take):
+    """The take whose prompt and seed word edits apply to: an edited take's source (so the word
+    settings stay valid after Apply Edits, to be tweaked and applied again), else the take itself."""
+    if take is not None and take.kind == "EDIT" and take.source_take:
+        _, base = find_take(settings, take.source_take)
+        if base is not None:
+            return base
+    return take

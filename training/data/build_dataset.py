@@ -29,7 +29,7 @@ from training.data import captions as cap
 from training.data import skeleton
 from training.data.bvh import parse_bvh, world_positions
 
-VERSION = "bn-v2"  # bump when the processing changes, so caches rebuild
+VERSION = "bn-v3"  # v3: captions longer than the text encoder's 30 word pieces are not written  # bump when the processing changes, so caches rebuild
 SOURCE_FPS, TARGET_FPS = 30.0, 20
 MIN_FRAMES, MAX_FRAMES = 40, 196
 VAL_FRACTION = 0.1
@@ -150,16 +150,33 @@ def blend_concat(parts: list, transition: int = TRANSITION) -> tuple[np.ndarray,
 RARE_TAKES = 3  # contents with fewer takes are cut into windows, split by time into train/val
 WINDOW, WINDOW_STRIDE = 100, 20  # frames (5 s, 1 s) of the windows cut from rare long takes
 RARE_VAL_SHARE = 0.25  # the last quarter of a rare take's frames is its validation part
-QUIET_SPEED = 0.3  # m/s: every joint slower than this counts as standing still
-QUIET_MIN = 24  # frames of stillness needed to make a "stand" clip
+QUIET_SPEED = 0.35  # m/s: every joint slower than this counts as standing still
+QUIET_MIN = 16  # frames of stillness needed to make a "stand" clip
 STAND_FRAMES = (60, 140)  # stand clips are extended to this many frames by playing back and forth
 LOCOMOTION = ("walk", "run", "dash", "walk-back", "walk-left", "walk-right", "walk-turn-left", "walk-turn-right")
 
 
+def word_piece_counter():
+    """text -> number of MiniLM word pieces (the training text encoder's tokenizer), or None when
+    the tokenizer is not installed (captions then get the stricter word-count bound)."""
+    try:
+        from training.text_encoders import load_reference_tokenizer
+
+        tokenizer = load_reference_tokenizer()
+    except Exception:  # noqa: BLE001 - optional: the build works without transformers
+        return None
+    return lambda text: len(tokenizer(text, add_special_tokens=False)["input_ids"])
+
+
 def quiet_runs(joints: np.ndarray, min_len: int = QUIET_MIN) -> list:
-    """[start, end) frame ranges where every joint moves slower than QUIET_SPEED."""
+    """[start, end) frame ranges of standing still: every joint slower than QUIET_SPEED, both arms
+    down and the body upright. Stillness alone is not enough: a raise holds the arms up and a bow
+    holds the torso down for a second or more, and "stands still" must not teach either pose."""
     speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(-1) * TARGET_FPS
-    quiet = np.concatenate([speed < QUIET_SPEED, [False]])
+    arms_down = np.maximum(joints[:, 20, 1] - joints[:, 16, 1], joints[:, 21, 1] - joints[:, 17, 1]) < -0.3
+    head = joints[:, 15, 1] - joints[:, 0, 1]
+    upright = head > head.max() - 0.08
+    quiet = np.concatenate([(speed < QUIET_SPEED) & arms_down[1:] & upright[1:], [False]])
     runs, start = [], None
     for i, q in enumerate(quiet):
         if q and start is None:
@@ -193,6 +210,7 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
 
     from training.data import describe
 
+    cap.set_length_check(word_piece_counter())
     datasets = locate_datasets(source, out_root)
     clips = list_clips(datasets)
     key = hashlib.sha1(
