@@ -54,4 +54,9 @@ cmake --build build/fuzz --target fuzz_safetensors -j 2 >/dev/null
 mkdir -p build/fuzz/corpus
 ./build/fuzz/bin/fuzz_safetensors -max_total_time=20 -print_final_stats=0 build/fuzz/corpus native/fuzz/corpus/safetensors 2>&1 | tail -n 2
 
+step "fuzz: prompt clauses and language check (10 s)"
+cmake --build build/fuzz --target fuzz_prompt -j 2 >/dev/null
+mkdir -p build/fuzz/corpus-prompt
+./build/fuzz/bin/fuzz_prompt -max_total_time=10 -max_len=256 -print_final_stats=0 build/fuzz/corpus-prompt 2>&1 | tail -n 2
+
 step "all tests passed"
