@@ -288,3 +288,15 @@ def test_official_models_default_to_the_authors_sampler(motionclr_module, small)
     auto = engine.generate("a man walks.", **kw)["normalized"]
     assert np.array_equal(auto, engine.generate("a man walks.", sampler="dpmpp-sde", **kw)["normalized"])
     assert not np.array_equal(auto, engine.generate("a man walks.", sampler="dpmpp", **kw)["normalized"])
+
+
+def test_converted_official_model_has_no_vocabulary(motionclr_module, small):
+    """The released checkpoint carries no vocabulary of its data: no coverage check, no coverage
+    warning (docs/coverage.md), and info says so; the language check still applies."""
+    engine = motionclr_module.Engine(str(small["f32"]))
+    assert engine.info["has_vocabulary"] is False and engine.known_actions == []
+    c = engine.coverage("a person does a cartwheel")
+    assert not c["checked"] and not c["flagged"] and not c["warning"] and c["message"] == ""
+    out = engine.generate(["a person does a cartwheel", "una persona salta y luego se sienta"], frames=24, steps=1)
+    assert [r["warning"] for r in out["coverage"]] == [False, True]
+    assert [r["non_english"] for r in out["coverage"]] == [False, True]
