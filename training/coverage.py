@@ -1,7 +1,7 @@
 """Writes a model's vocabulary (what it knows) into its file, calibrates the coverage threshold.
 
     python -m training.coverage --model models/motionclr-default.safetensors \
-        --dataset .cache/dataset/bn-v2-XXXX [--out M2.safetensors] [--doc docs/coverage.md]
+        --dataset .cache/dataset [--out M2.safetensors] [--doc docs/coverage.md]
     python -m training.coverage --calibrate --model M.safetensors     # report only, no writing
 
 The vocabulary is the model's training captions cut into clauses (the way the engine cuts a
@@ -90,7 +90,7 @@ def _action_order(content: str) -> tuple:
 
 
 def find_dataset(path: pathlib.Path) -> pathlib.Path:
-    """The index.json of a dataset folder, or of the newest bn-v2-* folder in a cache folder."""
+    """The index.json of a dataset folder, or of the newest bn-v* folder in a cache folder."""
     if (path / "index.json").is_file():
         return path / "index.json"
     found = sorted(path.glob("bn-v*/index.json"), key=lambda p: p.stat().st_mtime)
@@ -397,7 +397,9 @@ def print_calibration(cal: dict) -> None:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", type=pathlib.Path, required=True)
-    p.add_argument("--dataset", type=pathlib.Path, help="dataset folder (bn-v2-*) or the cache folder above it")
+    p.add_argument(
+        "--dataset", type=pathlib.Path, help="dataset folder (bn-v*) or the cache folder above it (its newest)"
+    )
     p.add_argument("--out", type=pathlib.Path, help="where to write the model with its vocabulary (default: --model)")
     p.add_argument("--per-action", type=int, default=48)
     p.add_argument(
