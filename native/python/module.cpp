@@ -493,11 +493,8 @@ PYBIND11_MODULE(_motionclr, m) {
           py::gil_scoped_release nogil;
           const text::BertTextEncoder enc(text_encoder);
           out.resize(static_cast<Eigen::Index>(texts.size()), enc.dim());
-          for (size_t i = 0; i < texts.size(); ++i) {
-            const text::Encoding e = enc.tokenize(texts[i]);
-            out.row(static_cast<Eigen::Index>(i)) =
-                text::sentence_embedding(enc.encode(e), e.length);
-          }
+          for (size_t i = 0; i < texts.size(); ++i)
+            out.row(static_cast<Eigen::Index>(i)) = text::sentence_embedding(enc, texts[i]);
         }
         return to_numpy(out, {out.rows(), out.cols()});
       },

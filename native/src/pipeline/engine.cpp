@@ -275,8 +275,7 @@ Coverage Engine::Impl::coverage(const std::string& prompt) const {
   // Each clause is encoded on its own, as the vocabulary's captions were, in float32 whatever
   // the run's precision, so a prompt's score is the same in generate() and coverage().
   return text::assess(prompt, vocab.get(), [this](const std::string& clause) {
-    const text::Encoding enc = text->tokenize(clause);
-    return text::sentence_embedding(text->encode(enc), enc.length);
+    return text::sentence_embedding(*text, clause);
   });
 }
 

@@ -222,6 +222,12 @@ RowVec sentence_embedding(const Mat& states, int length) {
   return mean / std::max(norm, 1e-12f);
 }
 
+RowVec sentence_embedding(const BertTextEncoder& encoder, const std::string& text) {
+  const Encoding enc = encoder.tokenize(text);
+  const std::vector<int32_t> real(enc.ids.begin(), enc.ids.begin() + enc.length);
+  return sentence_embedding(encoder.bert().encode(real), enc.length);
+}
+
 Vocabulary::Vocabulary(Mat embeddings, std::vector<Action> actions, float threshold,
                        std::string encoder)
     : embeddings_(std::move(embeddings)),

@@ -17,6 +17,7 @@
 #include "core/tensor.h"
 #include "motionclr/engine.h"
 #include "motionclr/safetensors.h"
+#include "text/bert.h"
 
 namespace motionclr::text {
 
@@ -37,6 +38,9 @@ LanguageGuess detect_language(const std::string& prompt);
 // Mean of the first `length` rows of the encoder's states, L2-normalised (sentence-transformers'
 // pooling for all-MiniLM-L6-v2: [CLS] and [SEP] are real tokens and count).
 RowVec sentence_embedding(const Mat& states, int length);
+// The unit sentence embedding of a text with the MiniLM encoder: only its real tokens are run
+// (padding changes no real token's state, as keys are masked, so it is skipped: 3-4x cheaper).
+RowVec sentence_embedding(const BertTextEncoder& encoder, const std::string& text);
 
 class Vocabulary {
  public:
