@@ -193,6 +193,8 @@ def main(argv):
         _fail(str(exc))
     if not made:
         _fail("generation was cancelled", code=1)
+    for message in pending.coverage_warnings():
+        print(f"motionclr cli: warning: prompt {message}", file=sys.stderr, flush=True)
     take, report = made[0]
     joints = takes.load_joints(take)
     # Blender saves a .blend through a temporary "OUT.blend@" and a rename; the others go through

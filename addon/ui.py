@@ -5,7 +5,7 @@ import textwrap
 
 import bpy
 
-from . import paths, take_labels, takes
+from . import coverage_view, paths, take_labels, takes
 from .edit_plan import phrase_span
 
 
@@ -37,6 +37,7 @@ class MOTIONCLR_PT_main(_Panel, bpy.types.Panel):
         s = context.scene.motionclr
         status = context.window_manager.motionclr_status
         layout.prop(s, "prompt", text="")
+        coverage_view.draw(layout, context, s, status)  # warning + known actions, never waits
         col = layout.column(align=True)
         col.prop(s, "seconds")
         col.prop(s, "seed")

@@ -66,4 +66,9 @@ for target in safetensors edit_plan npy; do
     -dict="native/fuzz/corpus/$target.dict" "build/asan/corpus/$target" "native/fuzz/corpus/$target" 2>&1 | tail -n 2
 done
 
+step "fuzz: prompt clauses and language check (10 s)"
+cmake --build build/fuzz --target fuzz_prompt -j 2 >/dev/null
+mkdir -p build/fuzz/corpus-prompt
+./build/fuzz/bin/fuzz_prompt -max_total_time=10 -max_len=256 -print_final_stats=0 build/fuzz/corpus-prompt 2>&1 | tail -n 2
+
 step "all tests passed"

@@ -15,6 +15,8 @@
 #include "motion/features.h"
 #include "motionclr/edit.h"
 #include "motionclr/engine.h"
+#include "text/bert.h"
+#include "text/coverage.h"
 
 namespace py = pybind11;
 using namespace motionclr;
@@ -65,6 +67,40 @@ py::dict tokens_to_dict(const Tokens& t) {
   d["length"] = t.length;
   d["words"] = words;
   return d;
+}
+
+py::dict coverage_to_dict(const Coverage& c) {
+  py::list nearest;
+  for (const auto& n : c.nearest) {
+    py::dict d;
+    d["content"] = n.content;
+    d["phrase"] = n.phrase;
+    d["score"] = n.score;
+    nearest.append(d);
+  }
+  py::dict d;
+  d["checked"] = c.checked;  // False: the model carries no vocabulary
+  d["score"] = c.checked ? py::object(py::float_(c.score)) : py::object(py::none());
+  d["threshold"] = c.checked ? py::object(py::float_(c.threshold)) : py::object(py::none());
+  d["flagged"] = c.flagged;
+  d["clause"] = c.clause;
+  d["nearest"] = nearest;
+  d["non_english"] = c.non_english;
+  d["warning"] = c.warning();
+  d["message"] = c.message;
+  return d;
+}
+
+py::list known_actions_to_list(const std::vector<KnownAction>& actions) {
+  py::list out;
+  for (const auto& a : actions) {
+    py::dict d;
+    d["content"] = a.content;
+    d["phrase"] = a.phrase;
+    d["sequence"] = a.sequence;
+    out.append(d);
+  }
+  return out;
 }
 
 std::string type_name(const py::handle& h) {
@@ -273,6 +309,9 @@ py::dict generate(const Engine& engine, const py::object& prompts, const py::obj
   py::list toks;
   for (const auto& r : res.rows) toks.append(tokens_to_dict(r.tokens));
   out["tokens"] = toks;
+  py::list coverage;
+  for (const auto& r : res.rows) coverage.append(coverage_to_dict(r.coverage));
+  out["coverage"] = coverage;
   out["timesteps"] = res.timesteps;
   out["seconds"] = res.seconds;
   out["warnings"] = res.warnings;
@@ -335,6 +374,25 @@ PYBIND11_MODULE(_motionclr, m) {
             return tokens_to_dict(e.tokenize(utf8_arg(p, "prompt")));
           },
           py::arg("prompt"))
+      .def(
+          "coverage",
+          [](const Engine& e, const py::object& p) {
+            const std::string prompt = utf8_arg(p, "prompt");
+            Coverage c;
+            {
+              py::gil_scoped_release nogil;
+              c = e.coverage(prompt);
+            }
+            return coverage_to_dict(c);
+          },
+          py::arg("prompt"),
+          "The coverage record generate() would give this prompt, without generating (a few "
+          "milliseconds: one text-encoder pass per clause). Raises motionclr.Error for a prompt "
+          "generate() refuses.")
+      .def_property_readonly(
+          "known_actions",
+          [](const Engine& e) { return known_actions_to_list(e.info().known_actions); },
+          "The actions of the model's training data ([] when the file carries no vocabulary).")
       .def("generate", &generate, py::arg("prompts"), py::arg("frames") = 120, py::arg("seed") = 0,
            py::arg("steps") = 10, py::arg("sampler") = "auto", py::arg("guidance") = py::none(),
            py::arg("threads") = 0, py::arg("smooth") = true, py::arg("progress") = py::none(),
@@ -373,6 +431,10 @@ PYBIND11_MODULE(_motionclr, m) {
         d["metadata"] = i.metadata;
         d["parameters"] = i.parameters;
         d["config"] = i.config_json;
+        d["has_vocabulary"] = i.has_vocabulary;
+        d["coverage_threshold"] = i.has_vocabulary ? py::object(py::float_(i.coverage_threshold))
+                                                   : py::object(py::none());
+        d["known_actions"] = known_actions_to_list(i.known_actions);
         return d;
       });
 
@@ -471,6 +533,30 @@ PYBIND11_MODULE(_motionclr, m) {
         return motion::joints_to_json(joints_from_numpy(j), fps);
       },
       py::arg("joints"), py::arg("fps") = 20.0);
+  // The coverage check's parts, for the parity tests against training/coverage_score.py.
+  m.def("_split_clauses", &text::split_clauses, py::arg("prompt"));
+  m.def(
+      "_detect_language",
+      [](const std::string& p) {
+        const text::LanguageGuess g = text::detect_language(p);
+        return py::make_tuple(g.non_english, g.reason);
+      },
+      py::arg("prompt"));
+  m.def(
+      "_sentence_embeddings",
+      [](const std::string& text_encoder, const std::vector<std::string>& texts) {
+        RowMat out;
+        {
+          py::gil_scoped_release nogil;
+          const text::BertTextEncoder enc(text_encoder);
+          out.resize(static_cast<Eigen::Index>(texts.size()), enc.dim());
+          for (size_t i = 0; i < texts.size(); ++i)
+            out.row(static_cast<Eigen::Index>(i)) = text::sentence_embedding(enc, texts[i]);
+        }
+        return to_numpy(out, {out.rows(), out.cols()});
+      },
+      py::arg("text_encoder"), py::arg("texts"),
+      "Unit sentence embeddings [len(texts), 384] as the coverage check computes them.");
   bind_retarget(m);
   bind_clip(m);
 }
