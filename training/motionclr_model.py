@@ -246,7 +246,6 @@ class ResidualCLRAttentionLayer(nn.Module):
         h[cond_indices] = hc
         return h.permute(0, 2, 1)
 
-
     def _forward_training(self, x, text, cond_indices):
         """The same function as forward, with every parameter in the autograd graph.
 

@@ -48,5 +48,5 @@ def test_sentences_cover_every_content_and_are_not_training_captions(dataset1):
     assert contents >= {it["content"] for it in items if it["group"] not in ("composition", "stop")} - {"dance-long"}
     assert len(probe.SENTENCES) >= 60
     assert set(probe.CALIBRATION) == contents
-    for content, name, side, _ in probe.SENTENCES:
+    for _content, name, side, _ in probe.SENTENCES:
         assert name in probe.PREDICATES and side in (None, "left", "right", "both")

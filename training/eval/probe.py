@@ -67,8 +67,11 @@ def measures(joints: np.ndarray) -> dict:
         "end_r": float(over_shoulder[-5:, 1].mean()),
         "rev_l": D.lateral_reversals(joints, D.L_WRIST),
         "rev_r": D.lateral_reversals(joints, D.R_WRIST),
-        "rev_any": max(D.lateral_reversals(joints, w, axis=a) for w in (D.L_WRIST, D.R_WRIST)
-                       for a in ("lateral", "vertical", "forward")),
+        "rev_any": max(
+            D.lateral_reversals(joints, w, axis=a)
+            for w in (D.L_WRIST, D.R_WRIST)
+            for a in ("lateral", "vertical", "forward")
+        ),
         "lift_l": lift_l,
         "lift_r": lift_r,
         "reach_l": reach_l,
@@ -77,7 +80,8 @@ def measures(joints: np.ndarray) -> dict:
         "wrist_peak": float(wrist_speed.max()),
         # Fastest second before the final 0.75 s: a stop must have been going somewhere first.
         "moving_speed": float(np.convolve(speed[:-tail], np.ones(D.FPS) / D.FPS, "valid").max())
-        if len(speed) > tail + D.FPS else 0.0,
+        if len(speed) > tail + D.FPS
+        else 0.0,
         "tail_speed": float(speed[-tail:].mean()),
     }
 
