@@ -67,8 +67,11 @@ for target in safetensors edit_plan npy; do
 done
 
 step "fuzz: prompt clauses and language check (10 s)"
-cmake --build build/fuzz --target fuzz_prompt -j 2 >/dev/null
-mkdir -p build/fuzz/corpus-prompt
-./build/fuzz/bin/fuzz_prompt -max_total_time=10 -max_len=256 -print_final_stats=0 build/fuzz/corpus-prompt 2>&1 | tail -n 2
+# fuzz_prompt is one of the native/fuzz/*.cpp targets the instrumented build/asan tree builds.
+mkdir -p build/asan/corpus/prompt
+./build/asan/bin/fuzz_prompt -max_total_time=10 -max_len=256 -print_final_stats=0 build/asan/corpus/prompt 2>&1 | tail -n 2
+
+step "fuzz: BVH reader of the mocap import (Python mutation fuzzer, 20 s)"
+"$PY" native/fuzz/fuzz_bvh.py --seconds 20 --out build/fuzz-bvh
 
 step "all tests passed"

@@ -119,6 +119,8 @@ def parse_bvh(path: pathlib.Path | str) -> BvhMotion:
         elif tok == "OFFSET":
             need(3, "OFFSET")
             values = [number(k) for k in (1, 2, 3)]
+            if not names:  # found by native/fuzz/fuzz_bvh.py: an OFFSET before any joint
+                raise BvhError(path, line, "OFFSET before any ROOT or JOINT")
             if not pending_end:
                 offsets[-1] = values
             i += 4
