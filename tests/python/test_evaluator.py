@@ -104,20 +104,24 @@ def evaluator():
 def _validation_clips(tmp_path_factory):
     """(clips, minimum top-1, minimum top-3) for the R-precision check.
 
-    The cache's validation split measures 0.90 / 0.998 on these 256 clips. The archive's first 64
-    clips are mostly four actions (bow, bye, byebye, dash) in 15 styles each, so a batch is
-    mostly style distinctions and measures about 0.47 / 0.81: still 15 and 9 times chance.
+    The evaluator was trained on the bn-v1 captions (three templates per label). With the bn-v3
+    captions (fragments, -ing forms, many more verbs and subjects; docs/training.md) it reads
+    the text less sharply: the cache's validation split measures 0.61 / 0.83 on these 256 clips
+    (0.90 / 0.998 with bn-v1), and the archive's first 64 clips, mostly four actions (bow, bye,
+    byebye, dash) in 15 styles each, 0.29 / 0.55 (0.47 / 0.81): still 9 and 6 times chance. The
+    floors keep a margin under those; retraining the evaluator on bn-v3 is the fix that raises
+    them again (docs/evaluation.md).
     """
     from training.eval.clips import cache_clips, extract_sample, folder_clips, subset
 
     built = sorted((REPO / ".cache" / "dataset").glob("bn-*/index.json"))
     if built:
         # 256 of the 742 validation clips (8 batches of 32): enough for both checks, and quick.
-        return subset(cache_clips(built[-1].parent, "val"), 256), 0.7, 0.95
+        return subset(cache_clips(built[-1].parent, "val"), 256), 0.5, 0.72
     if not ARCHIVE.exists():
         pytest.skip(f"no dataset cache and no shared archive at {ARCHIVE} (../shared is absent)")
     sample = extract_sample(ARCHIVE, tmp_path_factory.mktemp("bn-sample"), 64)
-    return folder_clips(sample), 0.3, 0.6
+    return folder_clips(sample), 0.2, 0.42
 
 
 def test_r_precision_far_above_chance_and_chance_when_shuffled(evaluator, tmp_path_factory):

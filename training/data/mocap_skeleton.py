@@ -12,9 +12,11 @@ pelvis-to-head direction; facing and floor are normalised later by the feature p
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
+import importlib
 import json
 import pathlib
+import sys
+import types
 
 import numpy as np
 
@@ -40,11 +42,15 @@ class SkeletonError(ValueError):
 
 
 def _load_rig_presets():
-    # addon/__init__.py imports bpy; rig_presets.py itself does not, so load the file directly.
-    spec = importlib.util.spec_from_file_location("motionclr_rig_presets", REPO / "addon" / "rig_presets.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    # addon/__init__.py imports bpy; rig_presets.py and the helpers it imports relatively
+    # (atomic_io) do not. So the add-on folder is mounted as a bare package whose __init__ never
+    # runs, and rig_presets is imported from it: one source of truth for bone names, no Blender.
+    name = "_motionclr_addon_files"
+    if name not in sys.modules:
+        package = types.ModuleType(name)
+        package.__path__ = [str(REPO / "addon")]
+        sys.modules[name] = package
+    return importlib.import_module(f"{name}.rig_presets")
 
 
 rig_presets = _load_rig_presets()
