@@ -206,10 +206,12 @@ def test_a_model_without_vocabulary_never_warns_about_coverage(motionclr_module,
         (" \t ", "prompt is empty"),
         ("walk " * 300, "too long"),
         ("a person walks " * 11, "too long for the model"),
-        (b"a person \xff\xfe walks", "not valid UTF-8 text (bad byte at offset 9)"),
+        # From Python a prompt is str (bytes are refused before the engine's own UTF-8 check,
+        # which the C++ tests cover), per the hardening of the bindings (docs/inputs.md).
+        (b"a person \xff\xfe walks", "got bytes"),
         ("a person \ud800 walks", "not valid Unicode text"),
         ("人が椅子に座る。", "does not look like English (it is written in a non-Latin script)"),
-        (42, "prompt 1 is a int, not text"),
+        (42, "got int"),
     ],
 )
 def test_bad_prompts_are_clear_errors(motionclr_module, vocab_model, prompt, message):
