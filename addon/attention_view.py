@@ -65,9 +65,11 @@ def _image(name, rgba_rows_top_first):
     return img
 
 
-def analyse(engine, take, threads=0):
-    """Regenerates the take with capture; returns the maps, the words and the counts (no bpy)."""
-    mc = native.load()
+def request_for(take, threads=0):
+    """The engine request that replays the take with attention capture at its last step (plain
+    data: a worker thread may run it, as Generate's does)."""
+    from .engine_host import Request
+
     prompts = json.loads(take.prompts_json) if take.prompts_json else [take.prompt]
     if take.get("style_action"):
         raise ValueError(
@@ -75,11 +77,15 @@ def analyse(engine, take, threads=0):
             "replayed; show the attention of its source take instead"
         )
     plan = json.loads(take.edit_plan) if take.edit_plan else None
-    out = engine.generate(
-        prompts if len(prompts) > 1 else prompts[0], frames=take.frames, seed=take.seed, steps=take.steps,
-        sampler=take.sampler, guidance=take.guidance, threads=threads, edits=plan, capture_attention=True,
-        capture_steps=[take.steps - 1],
+    return Request(
+        prompts, take.frames, take.seed, steps=take.steps, sampler=take.sampler, guidance=take.guidance,
+        threads=threads, edits=plan, capture_attention=True, capture_steps=[take.steps - 1],
     )  # fmt: skip
+
+
+def analyse_result(out, take):
+    """The maps, the words, each word's active frames and the counts of a captured run (no bpy)."""
+    mc = native.load()
     row = take.row
     cross, padded = _finest(out["attention"], "cross", row)
     self_map, _ = _finest(out["attention"], "self", row)
@@ -87,21 +93,44 @@ def analyse(engine, take, threads=0):
     words = out["tokens"][row]["words"]
     wm = word_matrix(cross, words, frames)
     self_clip = self_map[:frames, :frames]
-    counts = {}
-    for i, w in enumerate(words):
+    counts, curves = {}, []
+    for w in words:
+        tokens = list(range(w["token_begin"], w["token_end"]))
+        curves.append(np.asarray(_fn(mc, "word_attention_curve")(cross, tokens, frames, padded)))
+    # When each word acts: the clip frames where its attention is at least 65 % of its own peak
+    # (the alignment threshold of docs/editing.md); its strength relative to the strongest word.
+    top = max((float(c.max()) for c in curves), default=0.0)
+    activity = []
+    for w, curve in zip(words, curves):
+        peak = float(curve.max()) if curve.size else 0.0
+        if peak <= 0 or not any(ch.isalnum() for ch in w["text"]):
+            activity.append(None)
+            continue
+        on = np.flatnonzero(curve >= 0.65 * peak)
+        activity.append([int(on[0]), int(on[-1]) + 1, peak / top if top > 0 else 0.0])
+    for i, (w, curve) in enumerate(zip(words, curves)):
         text = w["text"].lower()
         if not text.isalpha() or text in _NOT_VERBS:
             continue
-        curve = np.asarray(
-            _fn(mc, "word_attention_curve")(cross, list(range(w["token_begin"], w["token_end"])), frames, padded)
-        )
         active = np.flatnonzero(curve >= 0.65 * curve.max()) if curve.max() > 0 else np.arange(frames)
         if active.size < 4:
             active = np.arange(frames)
         span = self_clip[active[0] : active[-1] + 1, active[0] : active[-1] + 1]
         counts[f"{i}:{w['text']}"] = int(_fn(mc, "count_actions")(np.ascontiguousarray(span))["rounded"])
     whole = int(_fn(mc, "count_actions")(np.ascontiguousarray(self_clip))["rounded"])
-    return {"words": [w["text"] for w in words], "word_matrix": wm, "self": self_clip, "counts": counts, "whole": whole}
+    return {"words": [w["text"] for w in words], "word_matrix": wm, "self": self_clip, "counts": counts,
+            "whole": whole, "activity": activity}  # fmt: skip
+
+
+def analyse(engine, take, threads=0):
+    """Regenerates the take with capture (in this thread) and analyses it."""
+    r = request_for(take, threads)
+    out = engine.generate(
+        r.prompts if len(r.prompts) > 1 else r.prompts[0], frames=r.frames, seed=r.seed, steps=r.steps,
+        sampler=r.sampler, guidance=r.guidance, threads=r.threads, edits=r.edits, capture_attention=True,
+        capture_steps=r.capture_steps,
+    )  # fmt: skip
+    return analyse_result(out, take)
 
 
 def image_names(take):
@@ -110,7 +139,11 @@ def image_names(take):
 
 
 def show(engine, take, threads=0):
-    a = analyse(engine, take, threads)
+    return show_analysis(analyse(engine, take, threads), take)
+
+
+def show_analysis(a, take):
+    """Writes the images and the take's counts and word activity (main thread: bpy data)."""
     wm = a["word_matrix"]
     wm = wm / max(1e-8, wm.max())
     cross_rgba = np.repeat(_heat(wm), CELL, axis=1)  # [frames, words * CELL, 4]
@@ -120,4 +153,5 @@ def show(engine, take, threads=0):
     self_img = _image(self_name, _heat(sm))
     take["action_counts"] = json.dumps({"whole": a["whole"], "per_word": a["counts"]})
     take["attention_words"] = " | ".join(a["words"])
+    take["word_activity"] = json.dumps(a["activity"])  # clip frames [begin, end) and strength per word
     return {"cross": cross_img.name, "self": self_img.name, "counts": a["counts"], "whole": a["whole"]}

@@ -21,6 +21,7 @@ from . import (
     progress_ui,
     retarget_apply,
     rig_presets,
+    scene_time,
     take_labels,
     takes,
 )
@@ -320,9 +321,11 @@ class MOTIONCLR_OT_words_from_take(bpy.types.Operator):
 
 
 def fill_words(settings, take, words, scene=None):
+    scene = scene or bpy.context.scene
+    clear_word_markers(scene, settings)  # they name the previous take's words
     settings.words.clear()
     # Ranges are scene frames: the whole take by default, however many frames it spans at its rate.
-    end = take.frame_start + takes.take_scene_frames(take, scene or bpy.context.scene) - 1
+    end = take.frame_start + takes.take_scene_frames(take, scene) - 1
     for i, w in enumerate(words):
         item = settings.words.add()
         item.index = i
@@ -331,10 +334,119 @@ def fill_words(settings, take, words, scene=None):
         item.erase_start = item.ground_start = take.frame_start
         item.erase_end = item.ground_end = end
     settings.words_take = take.name
+    settings.active_word = next((i for i, w in enumerate(words) if any(c.isalnum() for c in w["text"])), 0)
+    copy_activity(settings, take, scene)
+
+
+def copy_activity(settings, take, scene):
+    """The take's measured word activity (Show Attention) onto the word rows, in scene frames."""
+    data = json.loads(take.get("word_activity") or "null")
+    if data is None or settings.words_take != take.name or len(data) != len(settings.words):
+        return False
+    fps = takes.take_fps(take, scene)
+    last = take.frame_start + takes.take_scene_frames(take, scene) - 1  # the take's last keyed frame
+    for w, act in zip(settings.words, data):
+        if act is None:
+            w.active_start, w.active_end, w.activity = 0, -1, 0.0
+            continue
+        first, end = scene_time.scene_range(act[0], act[1], take.frame_start, fps)
+        w.active_start, w.active_end = min(first, last), min(end, last)
+        w.activity = act[2]
+    return True
+
+
+def _word_marker_names(settings):
+    try:
+        return {int(k): v for k, v in json.loads(settings.word_markers or "{}").items()}
+    except (ValueError, AttributeError):
+        return {}
+
+
+def clear_word_markers(scene, settings):
+    """Removes the markers Show on Timeline made (only those: the artist's own markers stay)."""
+    for names in _word_marker_names(settings).values():
+        for name in names:
+            m = scene.timeline_markers.get(name)
+            if m is not None:
+                scene.timeline_markers.remove(m)
+    settings.word_markers = ""
+
+
+def word_shown_range(w):
+    """(first, last, what) a word's markers show: its ground range, else its erase range, else when
+    it acts (Show Attention); None for a word with none of these."""
+    if w.ground:
+        return w.ground_start, w.ground_end, "ground"
+    if w.erase:
+        return w.erase_start, w.erase_end, "erase"
+    if w.active_end >= w.active_start:
+        return w.active_start, w.active_end, "acts"
+    return None
+
+
+def word_markers_range(scene, settings, index):
+    """(first, last) of word `index`'s two timeline markers as they stand (the artist may have
+    moved them), or None when it has none."""
+    names = _word_marker_names(settings).get(index)
+    if not names:
+        return None
+    found = [scene.timeline_markers.get(n) for n in names]
+    if any(m is None for m in found):
+        return None
+    a, b = sorted(m.frame for m in found)
+    return a, b
+
+
+class MOTIONCLR_OT_word_markers(bpy.types.Operator):
+    """Show when each word acts on the timeline: a pair of markers per word at its ground or erase range, else where
+    its attention is high (Show Attention). Move them, then press a range's clock button to use them"""
+
+    bl_idname = "motionclr.word_markers"
+    bl_label = "Show on Timeline"
+    bl_options = {"REGISTER", "UNDO"}
+    scope: bpy.props.EnumProperty(
+        items=(
+            ("ALL", "All words", "Every word with a range or measured activity"),
+            ("ACTIVE", "Active word", "Only the word selected in the list"),
+            ("CLEAR", "Clear", "Remove the word markers"),
+        ),  # fmt: skip
+        default="ALL",
+    )
+
+    def execute(self, context):
+        scene = context.scene
+        s = scene.motionclr
+        clear_word_markers(scene, s)
+        if self.scope == "CLEAR":
+            return {"FINISHED"}
+        made, taken = {}, {m.name for m in scene.timeline_markers}
+        for i, w in enumerate(s.words):
+            if self.scope == "ACTIVE" and i != s.active_word:
+                continue
+            shown = None if not any(c.isalnum() for c in w.text) else word_shown_range(w)
+            if shown is None:
+                continue
+            first, last, what = shown
+            # "[waves" opens the range and "waves]" closes it; a repeated word gets its index.
+            tag = w.text if sum(x.text == w.text for x in s.words) == 1 else f"{w.text}#{i}"
+            names = []
+            for name, frame in ((f"[{tag}", first), (f"{tag}]", last)):
+                while name in taken:
+                    name += "'"
+                taken.add(name)
+                scene.timeline_markers.new(name, frame=frame)
+                names.append(name)
+            made[str(i)] = names
+        s.word_markers = json.dumps(made)
+        if not made:
+            self.report({"WARNING"}, "no word has a range yet: set Erase or Ground, or run Show Attention")
+            return {"CANCELLED"}
+        return {"FINISHED"}
 
 
 class MOTIONCLR_OT_word_range(bpy.types.Operator):
-    """Set a word's erase or ground range from the timeline (preview range, else selected markers, else the scene range)"""
+    """Set a word's erase or ground range from the timeline: the word's own markers (Show on Timeline), else the
+    preview range, else the selected markers, else the scene range"""
 
     bl_idname = "motionclr.word_range"
     bl_label = "Range from Timeline"
@@ -348,8 +460,11 @@ class MOTIONCLR_OT_word_range(bpy.types.Operator):
         if not 0 <= self.index < len(s.words):
             self.report({"ERROR"}, "no such word")
             return {"CANCELLED"}
+        own = word_markers_range(scene, s, self.index)
         marked = sorted(m.frame for m in scene.timeline_markers if m.select)
-        if scene.use_preview_range:
+        if own is not None:
+            begin, end = own
+        elif scene.use_preview_range:
             begin, end = scene.frame_preview_start, scene.frame_preview_end
         elif len(marked) >= 2:
             begin, end = marked[0], marked[-1]
@@ -363,25 +478,54 @@ class MOTIONCLR_OT_word_range(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MOTIONCLR_OT_attention(bpy.types.Operator):
-    """Regenerate the active take with attention capture and show its maps as images"""
+class AttentionPending:
+    """A Show Attention run in flight: the replay with capture; its images are made on the main thread."""
+
+    def __init__(self, job, take_name):
+        self.job = job
+        self.take_name = take_name
+
+    def finish(self, context):
+        """The images' info, or None when cancelled; raises on engine errors or a deleted take."""
+        if self.job.cancelled:
+            return None
+        if self.job.error is not None:
+            raise RuntimeError(self.job.error)
+        s = context.scene.motionclr
+        _, take = takes.find_take(s, self.take_name)
+        if take is None:
+            raise RuntimeError(f"take '{self.take_name}' was removed while its attention was computed")
+        info = attention_view.show_analysis(attention_view.analyse_result(self.job.result, take), take)
+        copy_activity(s, take, context.scene)
+        return info
+
+
+class MOTIONCLR_OT_attention(_GenerationOperator, bpy.types.Operator):
+    """Replay the active take with attention capture (in the background, Esc cancels): its maps as images, the
+    action count per verb, and when each word acts"""
 
     bl_idname = "motionclr.attention"
     bl_label = "Show Attention"
     bl_options = {"REGISTER"}
 
-    def execute(self, context):
+    def _prepare(self, context, on_progress):
         take = api.active_take(context)
         if take is None:
-            self.report({"ERROR"}, "no take yet: generate one first")
-            return {"CANCELLED"}
-        try:
-            from . import prefs
+            raise ValueError("no take yet: generate one first")
+        from . import prefs
 
-            engine = engine_host.engine_for(prefs.resolved_model_path(context))
-            info = attention_view.show(engine, take, threads=prefs.get(context).threads)
-        except (ValueError, RuntimeError, FileNotFoundError, ImportError) as exc:
-            self.report({"ERROR"}, str(exc))
+        engine = engine_host.engine_for(prefs.resolved_model_path(context))
+        request = attention_view.request_for(take, threads=prefs.get(context).threads)
+        return AttentionPending(engine_host.GenerationJob(engine, request, on_progress), take.name)
+
+    def _finish(self, context, pending):
+        try:
+            info = pending.finish(context)
+        except (RuntimeError, ValueError) as exc:
+            self.report({"ERROR"}, f"MotionCLR: {exc}")
+            return {"CANCELLED"}
+        if info is None:
+            self.report({"WARNING"}, "MotionCLR: attention cancelled, nothing changed")
             return {"CANCELLED"}
         counts = ", ".join(f"{w}: {c}" for w, c in info["counts"].items())
         self.report({"INFO"}, f"attention images '{info['cross']}' and '{info['self']}'; actions per verb: {counts}")
@@ -413,6 +557,124 @@ class MOTIONCLR_OT_save_user_preset(bpy.types.Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self.report({"INFO"}, f"saved {path}")
+        return {"FINISHED"}
+
+
+def _bone_map_armature(context, name=""):
+    """The armature a bone-map operator works on: the one named, else the selected one."""
+    arm = bpy.data.objects.get(name) if name else takes.selected_armature(context)
+    if arm is None or arm.type != "ARMATURE":
+        raise ValueError("select an armature (or a mesh it deforms) first")
+    return arm
+
+
+class MOTIONCLR_OT_bone_map_detect(bpy.types.Operator):
+    """Detect the selected rig's bone map into the list (your fixes in it are kept unless Reset)"""
+
+    bl_idname = "motionclr.bone_map_detect"
+    bl_label = "Detect Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+    reset: bpy.props.BoolProperty(name="Reset", description="Drop the fixes made in the list", options={"SKIP_SAVE"})
+    armature: bpy.props.StringProperty(options={"SKIP_SAVE", "HIDDEN"})
+
+    @classmethod
+    def poll(cls, context):
+        return takes.selected_armature(context) is not None
+
+    def execute(self, context):
+        try:
+            arm = _bone_map_armature(context, self.armature)
+            store = takes.fill_bone_rows(context.scene.motionclr, arm, keep_edits=not self.reset)
+        except (ValueError, retarget_apply.RigError, rig_presets.PresetError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        missing = [r.joint for r in store.rows if r.required and not r.bone]
+        if missing:
+            self.report({"WARNING"}, f"{arm.name}: no bone for {', '.join(missing)}; pick them in the list")
+        else:
+            self.report({"INFO"}, f"{arm.name}: preset {store.preset or 'none'}, {store.confidence:.0%} of its bones")
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_bone_map_export(bpy.types.Operator):
+    """Write the selected rig's bone map (with your fixes) as a preset JSON file"""
+
+    bl_idname = "motionclr.bone_map_export"
+    bl_label = "Export Bone Map"
+    filepath: bpy.props.StringProperty(subtype="FILE_PATH")
+    filter_glob: bpy.props.StringProperty(default="*.json", options={"HIDDEN"})
+
+    @classmethod
+    def poll(cls, context):
+        return takes.selected_armature(context) is not None
+
+    def invoke(self, context, event):
+        arm = takes.selected_armature(context)
+        self.filepath = bpy.path.clean_name(arm.name) + ".json"
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        if not self.filepath:
+            self.report({"ERROR"}, "no file chosen")
+            return {"CANCELLED"}
+        path = bpy.path.ensure_ext(bpy.path.abspath(self.filepath), ".json")
+        try:
+            arm = _bone_map_armature(context)
+            bone_map, _ = takes.bone_map_for(context.scene.motionclr, arm)
+            name = os.path.splitext(os.path.basename(path))[0]
+            rig_presets.save_user_preset(path, name, bone_map, label=f"{arm.name} (exported)")
+        except (ValueError, retarget_apply.RigError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        except OSError as exc:
+            self.report({"ERROR"}, f"cannot write {path}: {exc.strerror or exc}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"bone map written to {path}")
+        return {"FINISHED"}
+
+
+class MOTIONCLR_OT_bone_map_import(bpy.types.Operator):
+    """Read a preset JSON file (exported from another rig or written by hand) into the selected rig's list"""
+
+    bl_idname = "motionclr.bone_map_import"
+    bl_label = "Import Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+    filepath: bpy.props.StringProperty(subtype="FILE_PATH")
+    filter_glob: bpy.props.StringProperty(default="*.json", options={"HIDDEN"})
+
+    @classmethod
+    def poll(cls, context):
+        return takes.selected_armature(context) is not None
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath)
+        try:
+            arm = _bone_map_armature(context)
+            preset = rig_presets.preset_from_file(path)
+            store = arm.motionclr_bones
+            if not store.rows:
+                takes.fill_bone_rows(context.scene.motionclr, arm)
+            mapping, unmapped = rig_presets.map_preset_onto(preset, [b.name for b in arm.data.bones])
+        except (ValueError, retarget_apply.RigError) as exc:  # PresetError is a ValueError
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        not_found = []
+        for row in store.rows:
+            if row.joint in mapping:
+                row.bone, row.skip = mapping[row.joint], False
+            elif row.joint in unmapped and not row.required:
+                row.skip = True  # the file leaves it out on purpose
+            elif preset["bones"][row.joint]:
+                not_found.append(row.joint)  # the file names bones this rig does not have
+        if not_found:
+            self.report({"WARNING"}, f"{os.path.basename(path)}: no bone of '{arm.name}' for {', '.join(not_found)}")
+        else:
+            self.report({"INFO"}, f"bone map of '{arm.name}' read from {os.path.basename(path)}")
         return {"FINISHED"}
 
 
@@ -486,9 +748,13 @@ classes = (
     MOTIONCLR_OT_restore_original,
     MOTIONCLR_OT_words_from_take,
     MOTIONCLR_OT_word_range,
+    MOTIONCLR_OT_word_markers,
     MOTIONCLR_OT_attention,
     MOTIONCLR_OT_save_user_preset,
     MOTIONCLR_OT_override_add,
     MOTIONCLR_OT_override_remove,
+    MOTIONCLR_OT_bone_map_detect,
+    MOTIONCLR_OT_bone_map_export,
+    MOTIONCLR_OT_bone_map_import,
     MOTIONCLR_OT_export_take,
 )

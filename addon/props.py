@@ -41,11 +41,54 @@ class MOTIONCLR_PG_word(bpy.types.PropertyGroup):
         default=True,
     )
     show: bpy.props.BoolProperty(name="Show controls", default=False)
+    # When the word acts (scene frames, from Show Attention's cross-attention): its attention is at
+    # least 65 % of its peak there. active_end < active_start: not measured yet.
+    active_start: bpy.props.IntProperty(name="Acts from", default=0)
+    active_end: bpy.props.IntProperty(name="Acts to", default=-1)
+    activity: bpy.props.FloatProperty(
+        name="Activity", description="The word's peak attention relative to the prompt's strongest word",
+        subtype="FACTOR", min=0.0, max=1.0,
+    )  # fmt: skip
 
 
 class MOTIONCLR_PG_bone_override(bpy.types.PropertyGroup):
     joint: bpy.props.StringProperty(name="Joint")
     bone: bpy.props.StringProperty(name="Bone")
+
+
+class MOTIONCLR_PG_bone_row(bpy.types.PropertyGroup):
+    """One engine joint of a rig's bone map, as detected and as the artist fixed it (Rig panel)."""
+
+    joint: bpy.props.StringProperty(name="Joint")
+    bone: bpy.props.StringProperty(name="Bone", description="The rig's bone that plays this joint")
+    # What detection picked: a row whose bone differs from it is the artist's fix and wins over a
+    # fresh detection (a renamed preset or a new user preset does not undo it).
+    detected: bpy.props.StringProperty(name="Detected bone")
+    how: bpy.props.EnumProperty(
+        name="Found by",
+        items=(
+            ("exact", "Name", "The preset names this bone exactly"),
+            ("loose", "Similar name", "The name matches ignoring case and . _ - separators"),
+            ("topology", "Chain", "No name matched: the bone continues the chain of the joint above it"),
+            ("missing", "Not found", "No bone of the rig matched"),
+        ),  # fmt: skip
+        default="missing",
+    )
+    confidence: bpy.props.FloatProperty(name="Confidence", subtype="FACTOR", min=0.0, max=1.0)
+    required: bpy.props.BoolProperty(name="Required")
+    alternatives: bpy.props.StringProperty(name="Also matches", description="Other bones that match this joint")
+    skip: bpy.props.BoolProperty(
+        name="Skip", description="Leave this joint out of the map: its bone keeps its rest pose (optional joints only)"
+    )
+
+
+class MOTIONCLR_PG_bone_map(bpy.types.PropertyGroup):
+    """A rig's detected and edited bone map, kept on the armature object (saved with the rig)."""
+
+    rows: bpy.props.CollectionProperty(type=MOTIONCLR_PG_bone_row)
+    active: bpy.props.IntProperty(name="Active joint", default=0)
+    preset: bpy.props.StringProperty(name="Detected preset")
+    confidence: bpy.props.FloatProperty(name="Confidence", subtype="FACTOR", min=0.0, max=1.0)
 
 
 class MOTIONCLR_PG_take(bpy.types.PropertyGroup):
@@ -115,6 +158,9 @@ class MOTIONCLR_PG_settings(bpy.types.PropertyGroup):
     active_take: bpy.props.IntProperty(name="Active take", default=-1)
     words: bpy.props.CollectionProperty(type=MOTIONCLR_PG_word)
     words_take: bpy.props.StringProperty(description="Take whose prompt the word controls belong to")
+    active_word: bpy.props.IntProperty(name="Active word", default=0)
+    # Names of the timeline markers Show on Timeline made, so the next press replaces only those.
+    word_markers: bpy.props.StringProperty(description="JSON: word index -> [start marker, end marker]")
     shift_seconds: bpy.props.FloatProperty(
         name="Shift", description="Move the motion later (negative: earlier) in time", default=0.0,
         soft_min=-5.0, soft_max=5.0, unit="TIME_ABSOLUTE", subtype="TIME_ABSOLUTE",
@@ -162,6 +208,8 @@ class MOTIONCLR_PG_status(bpy.types.PropertyGroup):
 classes = (
     MOTIONCLR_PG_word,
     MOTIONCLR_PG_bone_override,
+    MOTIONCLR_PG_bone_row,
+    MOTIONCLR_PG_bone_map,
     MOTIONCLR_PG_take,
     MOTIONCLR_PG_settings,
     MOTIONCLR_PG_status,
@@ -171,8 +219,10 @@ classes = (
 def register_pointers():
     bpy.types.Scene.motionclr = bpy.props.PointerProperty(type=MOTIONCLR_PG_settings)
     bpy.types.WindowManager.motionclr_status = bpy.props.PointerProperty(type=MOTIONCLR_PG_status)
+    bpy.types.Object.motionclr_bones = bpy.props.PointerProperty(type=MOTIONCLR_PG_bone_map)
 
 
 def unregister_pointers():
+    del bpy.types.Object.motionclr_bones
     del bpy.types.WindowManager.motionclr_status
     del bpy.types.Scene.motionclr

@@ -285,3 +285,93 @@ def save_user_preset(path, name, bone_map, label=None):
     os.makedirs(folder, exist_ok=True)
     atomic_io.write_text(path, json.dumps(data, indent=2) + "\n")  # flushed before the rename
     return path
+
+
+# --- the bone map as the artist sees it ----------------------------------------------------------
+
+# How a joint got its bone, and how much to trust it: an exact name is what the preset says, a
+# loose one ("upperarm_l" for "UpperArm.L") almost always right, a bone found from the chain's
+# topology a good guess worth a look.
+CONFIDENCE = {"exact": 1.0, "loose": 0.9, "topology": 0.6, "missing": 0.0}
+# A joint whose candidates hit several bones of the rig: the first candidate won, but another
+# bone could be the one meant (ARP's "root.x" and "c_root.x", "Hand.L" next to "hand_l").
+AMBIGUOUS_FACTOR = 0.7
+
+
+@dataclass
+class JointRow:
+    joint: str
+    bone: str  # "" when nothing was found
+    how: str  # "exact", "loose", "topology" or "missing"
+    confidence: float
+    required: bool
+    alternatives: list = field(default_factory=list)  # other bones that also match the joint
+
+
+def _matches(preset, joint, bone_names, prefixes):
+    """Every bone of the rig that one of the joint's candidates names, in candidate order."""
+    exact = set(bone_names)
+    loose = {}
+    for b in bone_names:
+        loose.setdefault(_norm(b), []).append(b)
+    out = []
+    for cand in preset["bones"][joint]:
+        for prefix in prefixes:
+            name = prefix + cand
+            hits = [name] if name in exact else []
+            hits += [b for b in loose.get(_norm(name), []) if b not in hits]
+            out.extend(h for h in hits if h not in out)
+    return out
+
+
+def explain(detection, bone_names, presets):
+    """One JointRow per engine joint for the detection on these bones (the UI's bone list)."""
+    bone_names = list(bone_names)
+    preset = presets.get(detection.preset) if detection.preset else None
+    prefixes = list(dict.fromkeys([detection.prefix, ""]))
+    rows = []
+    for joint in JOINT_NAMES:
+        bone = detection.bone_map.get(joint, "")
+        required = joint in REQUIRED_JOINTS
+        found = _matches(preset, joint, bone_names, prefixes) if preset is not None else []
+        if not bone:
+            how = "missing"
+        elif joint in detection.inferred:
+            how = "topology"
+        elif any(detection.prefix + c == bone for c in (preset or {"bones": {joint: []}})["bones"][joint]):
+            how = "exact"
+        else:
+            how = "loose"
+        # Bones another joint took are not alternatives: the map uses each bone once.
+        taken = set(detection.bone_map.values()) - {bone}
+        alternatives = [b for b in found if b != bone and b not in taken]
+        confidence = CONFIDENCE[how] * (AMBIGUOUS_FACTOR if alternatives and bone else 1.0)
+        rows.append(JointRow(joint, bone, how, confidence, required, alternatives))
+    return rows
+
+
+def preset_from_file(path):
+    """A preset JSON file (ours, or one exported from another rig) checked and normalised."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except OSError as exc:
+        raise PresetError(f"{path}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise PresetError(f"{path}: not valid JSON ({exc})") from exc
+    return validate_preset(data, path)
+
+
+def map_preset_onto(preset, bone_names):
+    """(joint -> bone of this rig, joints the preset leaves out on purpose) for an imported preset,
+    trying its prefixes and the prefix the rig's bones share (as detect does)."""
+    best = {}
+    prefixes = list(preset["prefixes"])
+    for cand in preset["bones"]["pelvis"]:
+        prefixes += [b[: -len(cand)] for b in bone_names if b.endswith(cand) and b != cand]
+    for prefix in dict.fromkeys(prefixes + [""]):
+        mapping = match_preset(preset, bone_names, prefix)
+        if len(mapping) > len(best):
+            best = mapping
+    unmapped = [j for j in JOINT_NAMES if not preset["bones"][j]]
+    return best, unmapped

@@ -79,3 +79,13 @@ def clip_window(first, last, take_start, clip_frames, fps, what="range", engine_
         begin = max(0, min(int(math.floor(t0 * engine_fps)), clip_frames - 1))
         end = begin + 1
     return begin, end
+
+
+def scene_range(begin, end, take_start, fps, engine_fps=ENGINE_FPS):
+    """Clip frames [begin, end) of a take starting at take_start -> inclusive scene frames (first,
+    last): the inverse of clip_window, for showing the engine's windows on the timeline."""
+    if end <= begin:
+        raise ValueError(f"empty clip window [{begin}, {end})")
+    first = take_start + int(round(begin * fps / engine_fps))
+    last = take_start + int(round(end * fps / engine_fps)) - 1
+    return first, max(first, last)

@@ -97,13 +97,8 @@ def all_presets():
     return rig_presets.load_presets(extra_dirs=(paths.user_presets_dir(__package__),))
 
 
-def bone_map_for(settings, arm):
-    """The joint -> bone map to use and the preset name: the detected (or chosen) preset with the
-    user's per-bone overrides.
-
-    Raises retarget_apply.RigError naming the joints that have no bone, before anything is
-    generated or written."""
-    bone_names = [b.name for b in arm.data.bones]
+def _detect(settings, arm):
+    """(Detection, presets it chose from) for the rig: the panel's preset, or every preset."""
     chosen = getattr(settings, "preset", "AUTO") if settings is not None else "AUTO"
     presets = all_presets()
     if chosen and chosen != "AUTO":
@@ -111,7 +106,52 @@ def bone_map_for(settings, arm):
         if preset is None:
             raise retarget_apply.RigError(f"rig preset '{chosen}' does not exist")
         presets = {chosen: preset}  # detection restricted to the chosen preset (its prefixes included)
-    detection = rig_presets.detect(bone_names, presets, topology=retarget_apply.topology(arm))
+    bone_names = [b.name for b in arm.data.bones]
+    return rig_presets.detect(bone_names, presets, topology=retarget_apply.topology(arm)), presets
+
+
+def fill_bone_rows(settings, arm, keep_edits=True):
+    """Detects the rig's bone map into its Rig panel list (arm.motionclr_bones).
+
+    With keep_edits the artist's fixes stay: a row whose bone differs from what was detected, and a
+    skipped joint, keep their value over the new detection."""
+    detection, presets = _detect(settings, arm)
+    explained = rig_presets.explain(detection, [b.name for b in arm.data.bones], presets)
+    store = arm.motionclr_bones
+    kept = {}
+    if keep_edits:
+        kept = {r.joint: (r.bone, r.skip) for r in store.rows if r.skip or r.bone != r.detected}
+    store.rows.clear()
+    for row in explained:
+        item = store.rows.add()
+        item.name = item.joint = row.joint
+        item.detected = row.bone
+        item.bone, item.skip = kept.get(row.joint, (row.bone, False))
+        item.how = row.how
+        item.confidence = row.confidence
+        item.required = row.required
+        item.alternatives = ", ".join(row.alternatives)
+    store.preset = detection.preset
+    store.confidence = detection.confidence
+    store.active = min(max(store.active, 0), len(store.rows) - 1)
+    return store
+
+
+def edited_rows(arm):
+    """joint -> bone ("" to leave the joint out) for the rows the artist changed on this rig."""
+    store = getattr(arm, "motionclr_bones", None)
+    if store is None:
+        return {}
+    return {r.joint: "" if r.skip else r.bone for r in store.rows if r.skip or r.bone != r.detected}
+
+
+def bone_map_for(settings, arm):
+    """The joint -> bone map to use and the preset name: the detected (or chosen) preset, then the
+    scene's bone overrides, then the fixes made in the rig's bone list (Rig panel).
+
+    Raises retarget_apply.RigError naming the joints that have no bone, before anything is
+    generated or written."""
+    detection, _ = _detect(settings, arm)
     bone_map = dict(detection.bone_map)
     if settings is not None:
         for o in settings.bone_overrides:
@@ -119,11 +159,24 @@ def bone_map_for(settings, arm):
                 raise retarget_apply.RigError(f"override for '{o.joint}': the rig has no bone '{o.bone}'")
             if o.bone:
                 bone_map[o.joint] = o.bone
+        for joint, bone in edited_rows(arm).items():
+            if bone and bone not in arm.data.bones:
+                raise retarget_apply.RigError(
+                    f"bone map of '{arm.name}': '{joint}' is set to '{bone}', which the rig lacks"
+                )
+            if bone:
+                bone_map[joint] = bone
+            elif joint in rig_presets.REQUIRED_JOINTS:
+                raise retarget_apply.RigError(
+                    f"bone map of '{arm.name}': '{joint}' is skipped, but the motion needs it; give it a bone"
+                )
+            else:
+                bone_map.pop(joint, None)
     missing = rig_presets.missing_joints(bone_map)
     if missing:
         raise retarget_apply.RigError(
             f"rig '{arm.name}' has no bone for the joints: {', '.join(missing)} "
-            f"(best preset: {detection.preset or 'none'}; map them under Rig > Bone overrides)"
+            f"(best preset: {detection.preset or 'none'}; pick their bones in Rig > Bone map)"
         )
     if rigify_controls.applies(arm, bone_map) is not None:
         return bone_map, "rigify"  # keyed on the FK controls (retarget_apply)
@@ -245,6 +298,12 @@ def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take="", 
     # scene's rate changes later (Blender does not move keys when it does).
     take["scene_fps"] = float(meta.get("scene_fps") or scene_time.scene_fps(scene))
     settings.active_take = len(settings.takes) - 1
+    if arm.name != PREVIEW_NAME and not arm.motionclr_bones.rows:
+        # The first take on a rig shows the map it used in the Rig panel, to inspect and fix.
+        try:
+            fill_bone_rows(settings, arm)
+        except (retarget_apply.RigError, rig_presets.PresetError) as exc:  # the take is made; the list waits
+            print(f"MotionCLR: bone map of {arm.name} not listed: {exc}")
     return take
 
 

@@ -5,7 +5,7 @@ import textwrap
 
 import bpy
 
-from . import coverage_view, paths, take_labels, takes
+from . import coverage_view, paths, rigify_controls, take_labels, takes
 from .edit_plan import phrase_span
 
 
@@ -15,6 +15,98 @@ class MOTIONCLR_UL_takes(bpy.types.UIList):
         row = layout.row(align=True)
         # The short label, renamable in place (double-click); the full prompt is in the details.
         row.prop(item, "label", text="", emboss=False, icon=icons.get(item.status, "DOT"))
+
+
+def bone_row_problem(row, arm, used):
+    """(icon, short text) for a bone-map row: what is wrong with it, or how it was found.
+    used: bone -> number of rows (skipped ones excluded) that map it."""
+    if row.skip:
+        return ("ERROR", "needed") if row.required else ("HIDE_ON", "skipped")
+    if not row.bone:
+        return ("ERROR", "missing") if row.required else ("DOT", "unmapped")
+    if arm is not None and row.bone not in arm.data.bones:
+        return "ERROR", "no such bone"
+    if used.get(row.bone, 0) > 1:
+        return "ERROR", "used twice"
+    if row.bone != row.detected:
+        return "GREASEPENCIL", "set by you"
+    if row.alternatives:
+        return "QUESTION", "ambiguous"
+    if row.how == "topology":
+        return "LINKED", "from chain"
+    return "CHECKMARK", f"{row.confidence:.0%}"
+
+
+def bone_usage(rows):
+    used = {}
+    for r in rows:
+        if r.bone and not r.skip:
+            used[r.bone] = used.get(r.bone, 0) + 1
+    return used
+
+
+class MOTIONCLR_UL_bones(bpy.types.UIList):
+    """The rig's bone map: joint, bone (editable), how sure the detection is; problems flagged."""
+
+    only_problems: bpy.props.BoolProperty(name="Only problems", description="Show only the rows to look at")
+
+    def _arm(self, data):
+        return data.id_data if getattr(data.id_data, "type", "") == "ARMATURE" else None
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        arm = self._arm(data)
+        mark, text = bone_row_problem(item, arm, bone_usage(data.rows))
+        row = layout.row(align=True)
+        split = row.split(factor=0.36, align=True)
+        split.label(text=item.joint, icon=mark)
+        sub = split.row(align=True)
+        sub.active = not item.skip
+        if arm is not None:
+            sub.prop_search(item, "bone", arm.data, "bones", text="")
+        else:
+            sub.prop(item, "bone", text="")
+        row.label(text=text)
+        row.prop(item, "skip", text="", icon="HIDE_ON" if item.skip else "HIDE_OFF", emboss=False)
+
+    def draw_filter(self, context, layout):
+        layout.prop(self, "only_problems")
+
+    def filter_items(self, context, data, propname):
+        rows = getattr(data, propname)
+        flags = [self.bitflag_filter_item] * len(rows)
+        if self.only_problems:
+            arm, used = self._arm(data), bone_usage(rows)
+            for i, r in enumerate(rows):
+                if bone_row_problem(r, arm, used)[0] == "CHECKMARK":
+                    flags[i] = 0
+        return flags, []
+
+
+def is_punctuation(text):
+    return not any(ch.isalnum() for ch in text)
+
+
+class MOTIONCLR_UL_words(bpy.types.UIList):
+    """The take's words: emphasis, what is set on each (erase, ground, replace) and when it acts."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        row = layout.row(align=True)
+        split = row.split(factor=0.32, align=True)
+        split.label(text=item.text, icon="REC" if item.activity >= 0.65 else "DOT")
+        split.prop(item, "emphasis", text="", slider=True)
+        marks = row.row(align=True)
+        marks.prop(item, "erase", text="", icon="TRASH", emboss=item.erase)
+        marks.prop(item, "ground", text="", icon="PINNED" if item.ground else "UNPINNED", emboss=item.ground)
+        if item.replace:
+            marks.label(text=f"→ {item.replace}")
+        elif item.active_end >= item.active_start:
+            marks.label(text=f"{item.active_start}-{item.active_end}")
+
+    def filter_items(self, context, data, propname):
+        words = getattr(data, propname)
+        # Punctuation stays in the collection (it ends an erased phrase) but is not a control.
+        flags = [0 if is_punctuation(w.text) else self.bitflag_filter_item for w in words]
+        return flags, []
 
 
 def _label_of(settings, name):
@@ -110,22 +202,49 @@ class MOTIONCLR_PT_rig(_Panel, bpy.types.Panel):
         layout.prop(s, "root_mode")
         layout.prop(s, "foot_lock")
         layout.prop(s, "start")
-        layout.label(text="Bone overrides:")
         arm = takes.selected_armature(context)
-        for i, o in enumerate(s.bone_overrides):
-            row = layout.row(align=True)
-            row.label(text=o.joint)
-            if arm is not None:
-                row.prop_search(o, "bone", arm.data, "bones", text="")
-            else:
-                row.prop(o, "bone", text="")
-            row.operator("motionclr.override_remove", text="", icon="X").index = i
-        layout.operator("motionclr.override_add", icon="ADD")
-        row = layout.row(align=True)
-        row.prop(s, "user_preset_name", text="")
-        row.operator("motionclr.save_user_preset", text="Save Preset")
+        _draw_bone_map(layout, context, s, arm)
         layout.operator("motionclr.apply_take", icon="ARMATURE_DATA")
         layout.operator("motionclr.restore_original", icon="LOOP_BACK")
+
+
+def _draw_bone_map(layout, context, s, arm):
+    box = layout.box()
+    if arm is None:
+        box.label(text="Select an armature to see its bone map", icon="INFO")
+        return
+    store = arm.motionclr_bones
+    row = box.row(align=True)
+    if not store.rows:
+        row.label(text=f"Bone map of {arm.name}")
+        row.operator("motionclr.bone_map_detect", text="Detect", icon="VIEWZOOM")
+        return
+    row.label(text=f"{arm.name}: {store.preset or 'no preset'} ({store.confidence:.0%})", icon="BONE_DATA")
+    row.operator("motionclr.bone_map_detect", text="", icon="FILE_REFRESH")
+    row.operator("motionclr.bone_map_detect", text="", icon="LOOP_BACK").reset = True
+    if rigify_controls.is_generated(arm):
+        box.label(text="Generated Rigify rig: keyed on its FK controls", icon="INFO")
+    box.template_list("MOTIONCLR_UL_bones", "", store, "rows", store, "active", rows=6)
+    if 0 <= store.active < len(store.rows):
+        r = store.rows[store.active]
+        col = box.column(align=True)
+        col.scale_y = 0.8
+        how = {"exact": "the preset's name", "loose": "a similar name", "topology": "the chain (no name matched)",
+               "missing": "nothing matched"}[r.how]  # fmt: skip
+        col.label(text=f"{r.joint}: detected {r.detected or 'no bone'}, by {how}")
+        if r.alternatives:
+            col.label(text=f"also matches: {r.alternatives}", icon="QUESTION")
+        if r.required:
+            col.label(text="required: the motion needs this joint")
+        elif r.skip and r.joint.startswith(("spine", "left_collar", "right_collar")):
+            # The native retarget spreads a chain over the bones between mapped ones (rig.cpp).
+            col.label(text="skipped: the chain's bones in between share its turn")
+    row = box.row(align=True)
+    row.operator("motionclr.bone_map_import", text="Import", icon="IMPORT")
+    row.operator("motionclr.bone_map_export", text="Export", icon="EXPORT")
+    row = box.row(align=True)
+    row.prop(s, "user_preset_name", text="")
+    row.operator("motionclr.save_user_preset", text="Save Preset")
 
 
 class MOTIONCLR_PT_words(_Panel, bpy.types.Panel):
@@ -146,17 +265,17 @@ class MOTIONCLR_PT_words(_Panel, bpy.types.Panel):
         if s.words_take != takes.edit_base(s, take).name or not s.words:
             layout.operator("motionclr.words_from_take", icon="FILE_REFRESH")
             return
-        # The prompt's words as a row: a toggle (opens its controls) above its emphasis weight.
-        grid = layout.grid_flow(row_major=True, columns=min(4, len(s.words)), even_columns=True, align=True)
-        for w in s.words:
-            cell = grid.column(align=True)
-            cell.prop(w, "show", text=w.text, toggle=True)
-            cell.prop(w, "emphasis", text="")
-        for i, w in enumerate(s.words):
-            if not w.show:
-                continue
+        # One row per word (punctuation hidden): its emphasis and what is set on it; the active
+        # word's controls below the list.
+        layout.template_list("MOTIONCLR_UL_words", "", s, "words", s, "active_word", rows=4)
+        i = s.active_word
+        if 0 <= i < len(s.words):
+            w = s.words[i]
             box = layout.box()
-            box.label(text=f"“{w.text}”")
+            head = box.row()
+            head.label(text=f"“{w.text}”")
+            if w.active_end >= w.active_start:
+                head.label(text=f"acts {w.active_start}-{w.active_end}", icon="TIME")
             box.prop(w, "emphasis")
             if w.erase or w.ground:
                 first, end = phrase_span([{"text": x.text} for x in s.words], i)
@@ -172,6 +291,9 @@ class MOTIONCLR_PT_words(_Panel, bpy.types.Panel):
                 op = row.operator("motionclr.word_range", text="", icon="TIME")
                 op.index, op.target = i, target
             box.prop(w, "replace")
+        row = layout.row(align=True)
+        row.operator("motionclr.word_markers", icon="MARKER_HLT").scope = "ALL"
+        row.operator("motionclr.word_markers", text="", icon="X").scope = "CLEAR"
         layout.prop(s, "shift_seconds")
         layout.prop_search(s, "style_take", s, "takes", text="Style from take")
         layout.prop(s, "style_action", text="Style from action")
@@ -198,6 +320,8 @@ class MOTIONCLR_PT_attention(_Panel, bpy.types.Panel):
 
 classes = (
     MOTIONCLR_UL_takes,
+    MOTIONCLR_UL_bones,
+    MOTIONCLR_UL_words,
     MOTIONCLR_PT_main,
     MOTIONCLR_PT_takes,
     MOTIONCLR_PT_rig,

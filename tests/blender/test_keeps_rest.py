@@ -1,0 +1,94 @@
+"""Issue 15 item 11: editing a take keeps everything else the artist has.
+
+A character in Blender's default scene (24 fps) with an animation of its own and an NLA strip of
+another action: generating, editing (Apply Edits), making variations and rejecting leave both as
+they were (keys and strip compared value by value), the edit becomes the active action, Restore
+Original plays the artist's animation again (evaluated pose), and undo after an edit goes back to
+the state before it.
+"""
+
+import bpy
+import demo_character
+from addon_case import AddonTestCase, submodule
+
+
+def keys(action):
+    return [(fc.data_path, fc.array_index, [tuple(k.co) for k in fc.keyframe_points]) for fc in
+            submodule("compat").fcurves_of(action)]  # fmt: skip
+
+
+def strips(arm):
+    return [(t.name, t.mute, [(s.name, s.action.name, s.frame_start, s.frame_end) for s in t.strips])
+            for t in arm.animation_data.nla_tracks]  # fmt: skip
+
+
+class KeepsTheRestTest(AddonTestCase):
+    def setUp(self):
+        super().setUp()
+        self.arm = demo_character.build()
+        self.own = demo_character.key_own_action(self.arm)
+        # A second action of the artist's, laid on an NLA track (an idle under the walk).
+        idle = bpy.data.actions.new("ArtistIdle")
+        compat = submodule("compat")  # Action.fcurves is gone in Blender 5
+        fc = compat.fcurve_new(idle, 'pose.bones["mixamorig:Head"].rotation_quaternion', 0, "", id_for_slot=self.arm)
+        fc.keyframe_points.insert(1, 1.0)
+        fc.keyframe_points.insert(30, 1.0)
+        track = self.arm.animation_data.nla_tracks.new()
+        track.name = "Artist layer"
+        track.strips.new("idle", 1, idle)
+        self.own_keys, self.idle_keys = keys(self.own), keys(idle)
+        self.strips = strips(self.arm)
+        s = self.settings
+        s.prompt, s.seconds, s.seed, s.steps = "a person walks forward, then waves the right hand.", 3.0, 2, 4
+
+    def assert_artist_work_intact(self):
+        self.assertEqual(keys(bpy.data.actions["MyOwnAnimation"]), self.own_keys)
+        self.assertEqual(keys(bpy.data.actions["ArtistIdle"]), self.idle_keys)
+        artist = [t for t in strips(self.arm) if not t[0].startswith("MotionCLR variation")]
+        self.assertEqual(artist, self.strips)
+
+    def test_edit_variations_and_reject_keep_the_artists_actions(self):
+        self.assertEqual(bpy.context.scene.render.fps, 24)
+        self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+        s = self.settings
+        self.assert_artist_work_intact()
+        bpy.ops.motionclr.words_from_take()
+        next(w for w in s.words if w.text == "waves").emphasis = 0.4
+        self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+        edit = s.takes[1]
+        self.assertEqual(edit.kind, "EDIT")
+        self.assertEqual(self.arm.animation_data.action, edit.action)
+        self.assertIsNotNone(s.takes[0].action)  # the source take is kept too
+        self.assert_artist_work_intact()
+        s.variations = 1
+        self.assertEqual(bpy.ops.motionclr.variations(), {"FINISHED"})
+        self.assert_artist_work_intact()
+        bpy.ops.motionclr.take_reject(index=1)
+        self.assert_artist_work_intact()
+        # The artist's animation plays again on request: the hips turn it keyed at frame 10.
+        self.assertEqual(bpy.ops.motionclr.restore_original(), {"FINISHED"})
+        self.assertEqual(self.arm.animation_data.action, self.own)
+        bpy.context.scene.frame_set(10)
+        self.assertAlmostEqual(self.arm.pose.bones["mixamorig:Hips"].rotation_euler.z, 0.5, places=5)
+        self.assert_artist_work_intact()
+
+    def test_undo_after_an_edit(self):
+        if not bpy.ops.ed.undo.poll():
+            self.skipTest("this Blender has no undo stack in background mode")
+        self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+        s = self.settings
+        bpy.ops.motionclr.words_from_take()
+        next(w for w in s.words if w.text == "waves").emphasis = 0.4
+        first = s.takes[0].action.name
+        bpy.ops.ed.undo_push(message="before the edit")
+        self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+        edited = s.takes[1].action.name
+        bpy.ops.ed.undo()
+        s = bpy.context.scene.motionclr
+        self.arm = bpy.data.objects[self.arm.name]
+        self.assertEqual(len(s.takes), 1)
+        self.assertIsNone(bpy.data.actions.get(edited))
+        self.assertEqual(self.arm.animation_data.action.name, first)
+        self.assert_artist_work_intact()
+        # The word settings are still there to apply again.
+        self.assertAlmostEqual(next(w for w in s.words if w.text == "waves").emphasis, 0.4)
