@@ -7,9 +7,16 @@ Original plays the artist's animation again (evaluated pose), and undo after an 
 the state before it.
 """
 
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+
 import bpy
 import demo_character
-from addon_case import AddonTestCase, submodule
+from addon_case import HERE, AddonTestCase, submodule
+from test_cli import blender_binary
 
 
 def keys(action):
@@ -92,3 +99,30 @@ class KeepsTheRestTest(AddonTestCase):
         self.assert_artist_work_intact()
         # The word settings are still there to apply again.
         self.assertAlmostEqual(next(w for w in s.words if w.text == "waves").emphasis, 0.4)
+
+
+class UndoAfterEditTest(AddonTestCase):
+    def test_undo_in_a_window_takes_the_edit_back(self):
+        blender, xvfb = blender_binary(), shutil.which("xvfb-run")
+        if blender is None or xvfb is None:
+            self.skipTest("needs the Blender executable (not the bpy module) and xvfb-run")
+        blend = os.path.join(self.tmp, "empty.blend")  # a file on the command line: no splash screen
+        bpy.ops.wm.save_as_mainfile(filepath=blend, copy=True)
+        env = dict(os.environ, BLENDER_USER_CONFIG=tempfile.mkdtemp(dir=self.tmp))
+        cmd = [xvfb, "-a", "-s", "-screen 0 1280x800x24", blender, "--factory-startup", "-noaudio", blend,
+               "--python", os.path.join(HERE, "undo_edit_check.py")]  # fmt: skip
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+        lines = [ln for ln in r.stdout.splitlines() if ln.startswith("UNDO_REPORT ")]
+        self.assertTrue(lines, r.stdout[-3000:] + r.stderr[-3000:])
+        rep = json.loads(lines[-1].split(" ", 1)[1])
+        self.assertNotIn("error", rep)
+        self.assertEqual(rep["apply_edits"], ["FINISHED"])
+        before, after, undone = rep["before_edit"], rep["after_edit"], rep["after_undo"]
+        self.assertEqual(after["takes"], ["GENERATE", "EDIT"])
+        self.assertNotEqual(after["action"], before["action"])
+        # Ctrl+Z: the edit and its action are gone, the first take plays again, the artist's work
+        # (its own action's keys and its NLA strip) is as it was, the word setting stays.
+        self.assertEqual(undone, before)
+        self.assertEqual(after["own_keys"], before["own_keys"])
+        self.assertEqual(after["strips"], before["strips"])
+        self.assertAlmostEqual(rep["emphasis_after_undo"], 0.4, places=5)
