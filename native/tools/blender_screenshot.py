@@ -3,7 +3,7 @@
     xvfb-run -a -s "-screen 0 1600x1000x24" blender --factory-startup -noaudio --enable-event-simulate \
         EMPTY.blend --python native/tools/blender_screenshot.py -- --out docs/images/panel.png --tabs 3
 
-With --typed "TEXT" the prompt field holds TEXT after the take is made (the coverage warning
+With --rig the Rig sub-panel is open (the bone map: docs/images/bone_map.png). With --typed "TEXT" the prompt field holds TEXT after the take is made (the coverage warning
 under it: docs/images/coverage_warning.png), and --known-actions opens the list of known actions.
 
 (a .blend on the command line keeps the splash screen away; --enable-event-simulate lets the
@@ -25,9 +25,14 @@ sys.path.insert(0, HERE)
 import blender_loader  # noqa: E402
 
 
-def prepare_scene(typed=None, known_actions=False):
+def prepare_scene(typed=None, known_actions=False, rig_panel=False):
     addon = blender_loader.addon()
     addon.register()
+    if rig_panel:  # the Rig sub-panel (closed by default) open, to show the bone map
+        panel = sys.modules[addon.__name__ + ".ui"].MOTIONCLR_PT_rig
+        bpy.utils.unregister_class(panel)
+        panel.bl_options = set()
+        bpy.utils.register_class(panel)
     rig = blender_loader.demo_rig()
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
@@ -38,11 +43,15 @@ def prepare_scene(typed=None, known_actions=False):
     s.prompt, s.seconds, s.seed = "a person walks forward, then waves the right hand.", 6.0, 1
     bpy.ops.motionclr.generate()
     bpy.ops.motionclr.words_from_take()
-    for w in s.words:
+    for i, w in enumerate(s.words):
         if w.text == "waves":
-            w.emphasis, w.show = 0.3, True
+            w.emphasis = 0.3
+            # Grounded to 3-5 s, shown on the timeline as the word's two markers.
+            w.ground, w.ground_start, w.ground_end = True, 61, 100
+            s.active_word = i
         if w.text == "walks":
             w.replace = "runs"
+    bpy.ops.motionclr.word_markers(scope="ALL")
     if typed is not None:
         s.prompt = typed
     bpy.context.window_manager.motionclr_status.show_known_actions = known_actions
@@ -65,7 +74,7 @@ def main():
         else os.path.join(blender_loader.REPO, "docs/images/panel.png")
     )
     typed = argv[argv.index("--typed") + 1] if "--typed" in argv else None
-    prepare_scene(typed, "--known-actions" in argv)
+    prepare_scene(typed, "--known-actions" in argv, "--rig" in argv)
     state = {"ticks": 0}
 
     def coverage_pending():  # the panel's coverage check of the typed prompt runs on a worker thread
