@@ -37,6 +37,14 @@ def bone_row_problem(row, arm, used):
     return "CHECKMARK", f"{row.confidence:.0%}"
 
 
+def short_joint(joint):
+    """'left_shoulder' -> 'L shoulder': a sidebar is narrow."""
+    for side, tag in (("left_", "L "), ("right_", "R ")):
+        if joint.startswith(side):
+            return tag + joint[len(side) :]
+    return joint
+
+
 def bone_usage(rows):
     used = {}
     for r in rows:
@@ -57,15 +65,13 @@ class MOTIONCLR_UL_bones(bpy.types.UIList):
         arm = self._arm(data)
         mark, text = bone_row_problem(item, arm, bone_usage(data.rows))
         row = layout.row(align=True)
-        split = row.split(factor=0.36, align=True)
-        split.label(text=item.joint, icon=mark)
+        split = row.split(factor=0.42, align=True)
+        split.label(text=short_joint(item.joint), icon=mark)  # the icon says the status, the details say it in words
         sub = split.row(align=True)
         sub.active = not item.skip
-        if arm is not None:
-            sub.prop_search(item, "bone", arm.data, "bones", text="")
-        else:
-            sub.prop(item, "bone", text="")
-        row.label(text=text)
+        # The bone as text (a search field leaves no room for the name in a sidebar); it is
+        # edited in the selected row's details under the list, or here with a double-click.
+        sub.prop(item, "bone", text="", emboss=False)
         row.prop(item, "skip", text="", icon="HIDE_ON" if item.skip else "HIDE_OFF", emboss=False)
 
     def draw_filter(self, context, layout):
@@ -91,16 +97,16 @@ class MOTIONCLR_UL_words(bpy.types.UIList):
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         row = layout.row(align=True)
-        split = row.split(factor=0.32, align=True)
-        split.label(text=item.text, icon="REC" if item.activity >= 0.65 else "DOT")
-        split.prop(item, "emphasis", text="", slider=True)
+        # The word names its own emphasis slider ("waves 0.30"): a sidebar is too narrow for a
+        # separate label column.
+        row.prop(item, "emphasis", text=item.text, slider=True)
         marks = row.row(align=True)
         marks.prop(item, "erase", text="", icon="TRASH", emboss=item.erase)
         marks.prop(item, "ground", text="", icon="PINNED" if item.ground else "UNPINNED", emboss=item.ground)
         if item.replace:
-            marks.label(text=f"→ {item.replace}")
+            marks.label(text="", icon="FILE_REFRESH")  # replaced: the word's details say by what
         elif item.active_end >= item.active_start:
-            marks.label(text=f"{item.active_start}-{item.active_end}")
+            marks.label(text="", icon="REC" if item.activity >= 0.65 else "LAYER_USED")  # measured: acts
 
     def filter_items(self, context, data, propname):
         words = getattr(data, propname)
@@ -231,7 +237,10 @@ def _draw_bone_map(layout, context, s, arm):
         col.scale_y = 0.8
         how = {"exact": "the preset's name", "loose": "a similar name", "topology": "the chain (no name matched)",
                "missing": "nothing matched"}[r.how]  # fmt: skip
-        col.label(text=f"{r.joint}: detected {r.detected or 'no bone'}, by {how}")
+        mark, text = bone_row_problem(r, arm, bone_usage(store.rows))
+        col.label(text=f"{r.joint}: {text}", icon=mark)
+        col.prop_search(r, "bone", arm.data, "bones", text="")
+        col.label(text=f"detected {r.detected or 'no bone'}, by {how}")
         if r.alternatives:
             col.label(text=f"also matches: {r.alternatives}", icon="QUESTION")
         if r.required:

@@ -29,7 +29,11 @@ def prepare_scene(typed=None, known_actions=False, rig_panel=False):
     addon = blender_loader.addon()
     addon.register()
     if rig_panel:  # the Rig sub-panel (closed by default) open, to show the bone map
-        panel = sys.modules[addon.__name__ + ".ui"].MOTIONCLR_PT_rig
+        ui = sys.modules[addon.__name__ + ".ui"]
+        # The sidebar is one screen tall: the other sub-panels go, so the bone map is in view.
+        for other in (ui.MOTIONCLR_PT_takes, ui.MOTIONCLR_PT_words, ui.MOTIONCLR_PT_attention):
+            bpy.utils.unregister_class(other)
+        panel = ui.MOTIONCLR_PT_rig
         bpy.utils.unregister_class(panel)
         panel.bl_options = set()
         bpy.utils.register_class(panel)
@@ -52,6 +56,9 @@ def prepare_scene(typed=None, known_actions=False, rig_panel=False):
         if w.text == "walks":
             w.replace = "runs"
     bpy.ops.motionclr.word_markers(scope="ALL")
+    if rig_panel:  # the row of a joint filled from the chain, with its details
+        store = arm.motionclr_bones
+        store.active = next(i for i, r in enumerate(store.rows) if r.joint == "left_collar")
     if typed is not None:
         s.prompt = typed
     bpy.context.window_manager.motionclr_status.show_known_actions = known_actions
@@ -104,6 +111,12 @@ def main():
             window.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
             for _ in range(int(argv[argv.index("--tabs") + 1])):
                 window.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y, ctrl=True)
+            if "--wide" in argv:  # drag the sidebar's left edge: an artist widens it to read the lists
+                edge = region.x + 1
+                window.event_simulate(type="MOUSEMOVE", value="NOTHING", x=edge, y=y)
+                window.event_simulate(type="LEFTMOUSE", value="PRESS", x=edge, y=y)
+                window.event_simulate(type="MOUSEMOVE", value="NOTHING", x=edge - 160, y=y)
+                window.event_simulate(type="LEFTMOUSE", value="RELEASE", x=edge - 160, y=y)
             return 0.5
         window = bpy.context.window_manager.windows[0]
         with bpy.context.temp_override(window=window, screen=window.screen):
