@@ -5,8 +5,8 @@ Same prompt, frames, steps, sampler, thread count and precision as the C++ run; 
 text encoding and the sampler loop, not loading.
 
 Text encoder: the model file's config says which. "minilm" uses the MiniLM reference
-(training/text_encoders.py); "clip" (a file written by training.convert_official) builds CLIP's
-text transformer (training/clip_text.py) from the file's `clip_model.` tensors and tokenizes with
+(training/model/text_encoders.py); "clip" (a file written by training.convert_official) builds CLIP's
+text transformer (training/model/clip_text.py) from the file's `clip_model.` tensors and tokenizes with
 clip-anytorch's SimpleTokenizer.
 
 Precision: "fp32" computes in float32 (16-bit weight files are widened to float32 at load, as the
@@ -25,8 +25,8 @@ import time
 
 import torch
 
-from training.diffusion import sample
-from training.motionclr_model import MotionCLR, MotionCLRConfig
+from training.model.diffusion import sample
+from training.model.motionclr import MotionCLR, MotionCLRConfig
 
 CLIP_PREFIX = "clip_model."
 SKIPPED = ("unet.time_mlp.0.pe",)  # the fixed sinusoidal table is not stored
@@ -49,7 +49,7 @@ def load_model(path: pathlib.Path):
     if missing or unexpected:
         raise SystemExit(f"{path}: missing {missing[:5]} unexpected {unexpected[:5]}")
     if cfg.text_encoder == "clip":
-        from training.clip_text import ClipEncoder, ClipTextTransformer
+        from training.model.clip_text import ClipEncoder, ClipTextTransformer
 
         if not clip_state:
             raise SystemExit(f"{path}: text encoder 'clip' but no {CLIP_PREFIX} tensors in the file")
@@ -61,7 +61,7 @@ def load_model(path: pathlib.Path):
             raise SystemExit(f"{path}: CLIP tensors missing {missing[:5]} unexpected {unexpected[:5]}")
         enc = ClipEncoder(clip.eval())
     else:
-        from training.text_encoders import MiniLMEncoder
+        from training.model.text_encoders import MiniLMEncoder
 
         enc = MiniLMEncoder(max_tokens=cfg.max_tokens)
     return model.eval(), enc, cfg.text_encoder

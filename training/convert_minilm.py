@@ -21,7 +21,7 @@ import os
 import pathlib
 import sys
 
-from training.text_encoders import minilm_model_dir
+from training.model.text_encoders import minilm_model_dir
 
 SKIPPED_PREFIXES = ("pooler.",)
 SKIPPED_NAMES = ("embeddings.position_ids",)

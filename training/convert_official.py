@@ -30,8 +30,8 @@ import sys
 import numpy as np
 import torch
 
-from training.clip_text import ClipTextTransformer, default_vocab_path
-from training.motionclr_model import MotionCLR, MotionCLRConfig
+from training.model.clip_text import ClipTextTransformer, default_vocab_path
+from training.model.motionclr import MotionCLR, MotionCLRConfig
 
 CLIP_PREFIX = "clip_model."
 PE_KEY = "unet.time_mlp.0.pe"

@@ -365,7 +365,7 @@ def make_vocabulary(dataset: pathlib.Path, per_action: int = 48, log=print):
     """Everything the model file needs, calibrated: (embeddings f16, metadata JSON, calibration)."""
     import torch
 
-    from training.text_encoders import MiniLMEncoder
+    from training.model.text_encoders import MiniLMEncoder
 
     torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
     index_path = find_dataset(dataset)
@@ -410,7 +410,7 @@ def main(argv=None) -> None:
     if a.calibrate:
         import torch
 
-        from training.text_encoders import MiniLMEncoder
+        from training.model.text_encoders import MiniLMEncoder
 
         torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
         vocab = read_vocabulary(a.model)

@@ -22,8 +22,8 @@ import pathlib
 import numpy as np
 import torch
 
-from training.clip_text import ClipTextTransformer
-from training.motionclr_model import MotionCLR, MotionCLRConfig, release_config
+from training.model.clip_text import ClipTextTransformer
+from training.model.motionclr import MotionCLR, MotionCLRConfig, release_config
 
 VISUAL_WIDTH, VISUAL_LAYERS, VISUAL_PATCH, VISUAL_GRID, EMBED_DIM = 768, 12, 32, 7, 512
 # Layers whose output is added to a residual stream (or is the network's output), and the gain

@@ -11,8 +11,8 @@ import pathlib
 import numpy as np
 import torch
 
-from training.export import export_model
-from training.motionclr_model import MotionCLR, MotionCLRConfig, release_config
+from training.model.io import export_model
+from training.model.motionclr import MotionCLR, MotionCLRConfig, release_config
 
 
 def main() -> None:

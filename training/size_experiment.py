@@ -38,7 +38,7 @@ def run_width(base_dim: int, args) -> dict:
         train.main(["--config", str(config), "--run-dir", str(folder), "--threads", "1",
                     "--max-cpu-minutes", str(args.cpu_minutes), "--export", str(model)])  # fmt: skip
     steps = len((folder / "loss.log").read_text().splitlines())
-    from training.export import load_exported
+    from training.model.io import load_exported
 
     net, _, _, _ = load_exported(model)
     params = sum(p.numel() for p in net.parameters())

@@ -1,111 +1,17 @@
-"""Trainer for the reference MotionCLR (spec section 6, scaled to the data and the hardware).
+"""Trains the reference MotionCLR (the loop: training/trainer.py; the config: training/config.py).
 
     python -m training.train --config training/configs/default.json --run-dir runs/default
     torchrun --standalone --nproc_per_node=N -m training.train --config ... --run-dir ...   (several GPUs)
 
-AdamW, EMA, gradient clipping, per-sample condition dropout, masked x0 loss, resumable
-checkpoints (runs/<name>/ckpt.pt, written every few minutes and at the end), a progress bar with
-ETA and loss. CPU by default, CUDA when present, DistributedDataParallel under torchrun.
-The frozen text encoder runs once over every caption of the split; its features are cached.
+The run resumes from <run dir>/ckpt.pt when it exists. An unknown key in the config is an error
+naming it (training/config.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import copy
-import itertools
-import json
-import math
-import os
 import pathlib
-import random
 import sys
-import time
-
-import numpy as np
-import torch
-import torch.distributed as dist
-
-from training import diffusion
-from training.geometric_loss import geometric_losses
-from training.motionclr_model import MotionCLR, MotionCLRConfig
-
-
-def load_config(path: pathlib.Path) -> dict:
-    cfg = json.loads(pathlib.Path(path).read_text())
-    cfg.setdefault("train", {})
-    cfg.setdefault("model", {})
-    cfg.setdefault("data", {})
-    return cfg
-
-
-def make_dataset(data_cfg: dict, split: str, max_frames: int):
-    from training.data.datasets import BandaiDataset, HumanML3DDataset
-
-    kind = data_cfg.get("kind", "bandai")
-    if kind == "humanml3d":
-        return HumanML3DDataset(pathlib.Path(data_cfg["root"]), split, max_frames)
-    root = data_cfg.get("root")
-    if not root:
-        from training.data.build_dataset import build, default_source
-
-        root = build(default_source(), pathlib.Path(data_cfg.get("cache", ".cache/dataset")))
-    return BandaiDataset(pathlib.Path(root), split, max_frames)
-
-
-class CaptionFeatures:
-    """Frozen-encoder features of every caption, computed once and cached on disk (float16)."""
-
-    def __init__(self, captions: list, encoder_name: str, max_tokens: int, cache_dir: pathlib.Path):
-        import hashlib
-
-        key = hashlib.sha1(("\n".join(captions) + encoder_name + str(max_tokens)).encode()).hexdigest()[:12]
-        path = cache_dir / f"text-{encoder_name}-{key}.pt"
-        self.index = {c: i for i, c in enumerate(captions)}
-        if path.exists():
-            self.features = torch.load(path)
-            return
-        from training.text_encoders import MiniLMEncoder
-
-        if encoder_name != "minilm":
-            raise ValueError(f"caption feature cache supports the minilm encoder, not {encoder_name!r}")
-        enc = MiniLMEncoder(max_tokens=max_tokens)
-        # Encoding tens of thousands of captions is a one-off: use every core for it, then give
-        # the trainer back its thread setting.
-        threads = torch.get_num_threads()
-        torch.set_num_threads(max(threads, os.cpu_count() or 1))
-        chunks = []
-        with torch.no_grad():
-            for i in range(0, len(captions), 256):
-                feats, _ = enc.encode(captions[i : i + 256])
-                chunks.append(feats.half())
-        self.features = torch.cat(chunks)
-        torch.set_num_threads(threads)
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        torch.save(self.features, tmp)
-        os.replace(tmp, path)  # another process reading the cache never sees half a file
-
-    def lookup(self, captions: list) -> torch.Tensor:
-        return self.features[[self.index[c] for c in captions]].float()
-
-
-def collate(samples: list, multiple: int) -> tuple:
-    caps = [s[0] for s in samples]
-    lengths = torch.tensor([s[2] for s in samples])
-    # Pad to the batch's longest clip (rounded to the U-Net multiple): cheaper than 196 on CPU.
-    t = int(math.ceil(lengths.max().item() / multiple) * multiple)
-    x = torch.zeros(len(samples), t, samples[0][1].shape[1])
-    for i, s in enumerate(samples):
-        x[i, : s[2]] = torch.from_numpy(s[1])
-    return caps, x, lengths
-
-
-def masked_mse(pred, target, lengths):
-    mask = (torch.arange(pred.shape[1], device=pred.device)[None] < lengths.to(pred.device)[:, None]).float()
-    per_frame = ((pred - target) ** 2).mean(-1)
-    return ((per_frame * mask).sum(1) / mask.sum(1)).mean()
 
 
 # The trainer's options. None may be a prefix of one of torchrun's (argparse abbreviates, and
@@ -139,251 +45,27 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def step_seed(seed: int, step: int, part: int) -> int:
-    """A seed for one part of one step, the same on every rank and for every world size."""
-    return (seed * 1_000_003 + step) * 1_009 + part
+def options(args: argparse.Namespace):
+    """The parsed command line as the trainer's RunOptions."""
+    from training.trainer import RunOptions
 
-
-def global_batch(data, pick, seed: int, step: int, batch: int, chunks: int) -> tuple[list, list]:
-    """The step's whole batch (every rank draws the same) and its length-sorted micro-batches.
-
-    Everything random about a step (which motions, their crops and captions, then per micro-batch
-    the timesteps, the noise and the condition dropout) comes from generators seeded by the step,
-    so a run does not depend on how many processes share it: rank r trains micro-batches r, r+W,
-    r+2W, ... of the same global partition. This is the sharding (DistributedSampler with
-    set_epoch does the same job for epoch-based loaders; these runs sample by step), it lets a
-    checkpoint resume with another world size, and a 2-process run matches a 1-process one.
-    """
-    pick_rng = random.Random(step_seed(seed, step, 0))
-    samples = [data.sample(pick(pick_rng), random.Random(step_seed(seed, step, 1 + k))) for k in range(batch)]
-    # Length-sorted micro-batches, each padded only to its own longest clip: attention cost
-    # grows with T^2, so this is several times cheaper than padding everything to 196.
-    order = sorted(range(batch), key=lambda k: samples[k][2])
-    return samples, [list(c) for c in np.array_split(np.array(order), chunks)]
-
-
-def check_ranks_agree(model: torch.nn.Module, world: int, rank: int) -> None:
-    """Every rank must hold the same weights after the same steps (DDP averages the gradients and
-    the optimiser is deterministic): compares a float64 checksum of every parameter tensor."""
-    sums = torch.stack([p.detach().double().sum() for p in model.parameters()]).cpu()
-    gathered = [torch.zeros_like(sums) for _ in range(world)]
-    dist.all_gather(gathered, sums)
-    worst = max(float((g - gathered[0]).abs().max()) for g in gathered)
-    if rank == 0:
-        print(f"weights agree across {world} ranks: max checksum difference {worst:.3g}", flush=True)
-    if worst != 0.0:
-        raise RuntimeError(f"ranks hold different weights (checksum difference {worst:.3g})")
+    return RunOptions(
+        run_dir=args.run_dir, max_steps=args.max_steps, until_step=args.until_step, max_minutes=args.max_minutes,
+        max_cpu_minutes=args.max_cpu_minutes, threads=args.threads, export=args.export, init_from=args.init_from,
+        model_name=args.config.stem,
+    )  # fmt: skip
 
 
 def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
-    cfg = load_config(args.config)
-    tc = cfg["train"]
-    distributed = "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1
-    if distributed:
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-    rank = dist.get_rank() if distributed else 0
-    world = dist.get_world_size() if distributed else 1
-    device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if torch.cuda.is_available() else "cpu")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    seed = int(tc.get("seed", 0))
-    torch.manual_seed(seed)  # the same initial weights on every rank (DDP also broadcasts rank 0's)
+    from training.config import ConfigError, load_config
+    from training.trainer import train
 
-    mcfg = MotionCLRConfig.from_dict(cfg["model"])
-    max_frames = int(tc.get("max_frames", mcfg.max_frames))
-
-    def rank0_first(make):
-        """Rank 0 builds shared caches (dataset, caption features) before the others read them."""
-        if rank == 0:
-            out = make()
-        if distributed:
-            dist.barrier()
-        return make() if rank != 0 else out
-
-    data = rank0_first(lambda: make_dataset(cfg["data"], "train", max_frames))
-    text = rank0_first(
-        lambda: CaptionFeatures(data.captions(), mcfg.text_encoder, mcfg.max_tokens, pathlib.Path(".cache/text"))
-    )
-    weights = data.sampling_weights(cfg["data"].get("balance"))
-    if weights is not None and rank == 0:
-        shares = sorted(data.group_shares.items(), key=lambda kv: -kv[1])
-        print("sampling shares: " + ", ".join(f"{g} {s:.3f}" for g, s in shares), flush=True)
-    cumulative = list(itertools.accumulate(weights)) if weights is not None else None
-    population = range(len(data))
-
-    def pick(rng: random.Random) -> int:
-        return rng.choices(population, cum_weights=cumulative)[0] if cumulative else rng.randrange(len(data))
-
-    model = MotionCLR(mcfg).to(device)
-    ema = copy.deepcopy(model).eval().requires_grad_(False)
-    opt = torch.optim.AdamW(
-        model.parameters(), lr=float(tc.get("lr", 2e-4)), weight_decay=float(tc.get("weight_decay", 0.01))
-    )
-    steps_total = int(args.max_steps or tc.get("steps", 20000))
-    warmup = int(tc.get("warmup", 500))
-    batch = int(tc.get("batch_size", 64))  # the global batch, whatever the number of processes
-    ema_decay = float(tc.get("ema_decay", 0.999))
-    clip = float(tc.get("grad_clip", 1.0))
-    micro = min(int(tc.get("micro_batches", 4)), batch)
-    if micro % world:
-        micro = world * math.ceil(micro / world)  # every rank must run as many micro-batches
-    if micro > batch:
-        raise ValueError(f"train.batch_size {batch} is too small for {world} processes")
-    acp = diffusion.alphas_cumprod()
-    # Optional geometric losses on the recovered joints (training/geometric_loss.py): weights 0
-    # leave the plain feature loss of the reference recipe.
-    foot_w = float(tc.get("foot_loss", 0.0))
-    vel_w = float(tc.get("velocity_loss", 0.0))
-    mean_t = torch.tensor(data.mean, device=device)
-    std_t = torch.tensor(data.std, device=device)
-
-    def lr_at(step):  # linear warmup then cosine decay to 10%
-        if step < warmup:
-            return (step + 1) / warmup
-        p = min(1.0, (step - warmup) / max(1, steps_total - warmup))
-        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * p))
-
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_at)
-    args.run_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path = args.run_dir / "ckpt.pt"
-    step = 0
-    if ckpt_path.exists():
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        model.load_state_dict(ck["model"])
-        ema.load_state_dict(ck["ema"])
-        opt.load_state_dict(ck["opt"])
-        sched.load_state_dict(ck["sched"])
-        step = ck["step"]
-        if rank == 0:
-            print(f"resumed {ckpt_path} at step {step} (saved by {ck.get('world', 1)} processes)", flush=True)
-    elif args.init_from:
-        # Sessions lose runs/ but keep the committed model: continue from its (EMA) weights.
-        from training.export import load_exported
-
-        init, _, _, init_meta = load_exported(args.init_from)
-        model.load_state_dict(init.state_dict())
-        ema.load_state_dict(init.state_dict())
-        step = int(init_meta.get("train_steps", 0))
-        for _ in range(step):
-            sched.step()
-        if rank == 0:
-            print(f"initialised from {args.init_from} at step {step}", flush=True)
-
-    # Every parameter takes part in every step (the attention layers keep unconditional rows in
-    # the graph with zero weight in training, training/motionclr_model.py), so DDP needs no
-    # find_unused_parameters.
-    train_model = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
-    meta = {
-        "license": "CC BY-NC 4.0 (weights trained on the Bandai-Namco-Research-Motiondataset, CC BY-NC 4.0)",
-        "attribution": "Bandai Namco Research Inc., Bandai-Namco-Research-Motiondataset",
-        "model_name": cfg.get("name", args.config.stem),
-    }
-    if "guidance" in cfg.get("sampling", {}):  # what the engine samples this model with by default
-        meta["default_guidance"] = cfg["sampling"]["guidance"]
-
-    def save():
-        if rank != 0:
-            return
-        tmp = ckpt_path.with_suffix(".tmp")
-        torch.save(
-            {
-                "model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
-                "sched": sched.state_dict(), "step": step, "config": json.loads(mcfg.to_json()),
-                "mean": data.mean, "std": data.std, "world": world, "metadata": meta, "train_config": cfg,
-            },
-            tmp,
-        )  # fmt: skip
-        os.replace(tmp, ckpt_path)  # atomic: a crash never leaves a half-written checkpoint
-
-    from tqdm import tqdm
-
-    bar = tqdm(total=steps_total, initial=step, desc="train", unit="it", file=sys.stdout,
-               mininterval=10, disable=rank != 0)  # fmt: skip
-    start = time.time()
-    cpu_start = time.process_time()
-    last_save = time.time()
-    log = open(args.run_dir / "loss.log", "a") if rank == 0 else None
-    multiple = 2**mcfg.levels
-    model.train()
-
-    def agree(flag: bool) -> bool:
-        """True when any rank says so: all ranks stop (or save) at the same step, or they deadlock."""
-        if not distributed:
-            return flag
-        t = torch.tensor([1.0 if flag else 0.0], device=device)
-        dist.all_reduce(t, op=dist.ReduceOp.MAX)
-        return bool(t.item() > 0)
-
-    last_step = min(steps_total, args.until_step) if args.until_step is not None else steps_total
-    while step < last_step:
-        samples, chunks = global_batch(data, pick, seed, step, batch, micro)
-        mine = list(range(rank, len(chunks), world))
-        opt.zero_grad(set_to_none=True)
-        loss_sum = torch.zeros((), device=device)
-        for n, c in enumerate(mine):
-            chunk = chunks[c]
-            caps, x0, lengths = collate([samples[i] for i in chunk], multiple)
-            x0 = x0.to(device)
-            tokens = text.lookup(caps).to(device)
-            gen = torch.Generator().manual_seed(step_seed(seed, step, 100_000 + c))
-            t = torch.randint(0, diffusion.NUM_TRAIN_TIMESTEPS, (x0.shape[0],), generator=gen).to(device)
-            noise = torch.randn(x0.shape, generator=gen).to(device)
-            xt = diffusion.add_noise(x0, noise, t, acp)
-            torch.manual_seed(step_seed(seed, step, 200_000 + c))  # the condition dropout draw
-            # Gradients are all-reduced once per step, after the last micro-batch (no_sync).
-            sync = not distributed or n == len(mine) - 1
-            with train_model.no_sync() if not sync else contextlib.nullcontext():
-                pred = train_model(xt, t, tokens)
-                loss = masked_mse(pred, x0, lengths)
-                if foot_w or vel_w:
-                    geo = geometric_losses(pred, x0, lengths, mean_t, std_t)
-                    loss = loss + foot_w * geo["foot"] + vel_w * geo["velocity"]
-                # Weighted by the micro-batch's share of the global batch; DDP averages the
-                # ranks' gradients, so each rank's part is scaled by the world size.
-                share = len(chunk) / batch
-                (loss * share * world).backward()
-            loss_sum += loss.detach() * share
-        if distributed:
-            dist.all_reduce(loss_sum)
-        torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
-        opt.step()
-        sched.step()
-        step += 1
-        with torch.no_grad():
-            d = min(ema_decay, (1 + step) / (10 + step))  # short warm-up of the average
-            for pe, pm in zip(ema.parameters(), model.parameters()):
-                pe.mul_(d).add_(pm.detach(), alpha=1 - d)
-        loss_value = float(loss_sum.item())
-        if rank == 0:
-            bar.update(1)
-            bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}", refresh=False)
-            log.write(f"{step}\t{loss_value:.5f}\t{time.time() - start:.1f}\n")
-            if step % 50 == 0:
-                log.flush()
-        if agree(rank == 0 and time.time() - last_save > float(tc.get("save_minutes", 5)) * 60):
-            save()
-            last_save = time.time()
-        out_of_time = bool(args.max_minutes and time.time() - start > args.max_minutes * 60)
-        out_of_cpu = bool(args.max_cpu_minutes and time.process_time() - cpu_start > args.max_cpu_minutes * 60)
-        if (args.max_minutes or args.max_cpu_minutes) and agree(out_of_time or out_of_cpu):
-            if rank == 0:
-                print(f"\nstopping on the time budget at step {step}", flush=True)
-            break
-    save()
-    bar.close()
-    if distributed:
-        check_ranks_agree(model, world, rank)
-    if log:
-        log.close()
-    if rank == 0 and args.export:
-        from training.export import export_model
-
-        export_model(ema.cpu(), args.export, data.mean, data.std, "f16", meta | {"train_steps": step})
-        print(f"exported {args.export}")
-    if distributed:
-        dist.barrier()  # the checkpoint is complete before any rank exits
-        dist.destroy_process_group()
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}") from None
+    train(cfg, options(args))
     return 0
 
 

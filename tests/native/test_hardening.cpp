@@ -127,6 +127,23 @@ TEST(HardeningConfig, SizesThatAllocateAreBounded) {
   EXPECT_EQ(error_of([] { ModelConfig::from_json("{\"fps\": 20, \"max_frames\": 196}"); }), "");
 }
 
+TEST(HardeningConfig, UnknownKeysAreRefusedByName) {
+  // A misspelt key used to be dropped, loading the defaults in its place.
+  EXPECT_TRUE(has(config_error("num_head", "4"), "unknown key 'num_head'"));
+  EXPECT_TRUE(has(config_error("cfg_scale", "2.5"), "unknown key 'cfg_scale'"));
+  // Every key the exporter writes (MotionCLRConfig.to_json) is known.
+  EXPECT_EQ(
+      error_of([] {
+        ModelConfig::from_json(
+            R"({"base_dim": 512, "cond_mask_prob": 0.1, "dim_mults": [2, 2, 2, 2], "dropout": 0.1,
+                      "fps": 20, "input_feats": 263, "kernel_size": 5, "max_frames": 196,
+                      "max_tokens": 32, "n_groups": 8, "num_heads": 8, "pe_len": 5000,
+                      "text_dim": 384, "text_encoder": "minilm", "text_ff": 2048, "text_heads": 4,
+                      "text_latent_dim": 256, "text_layers": 4, "time_dim": 512})");
+      }),
+      "");
+}
+
 // ---- 1. edit plans nested deeply --------------------------------------------------------------
 
 TEST(HardeningPlan, DeepNestingIsAnErrorNotAStackOverflow) {

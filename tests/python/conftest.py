@@ -56,8 +56,8 @@ def small_model_file(tmp_path_factory, minilm_path):
     """A small random MotionCLR exported as float32 next to a copy-free link to the encoder."""
     import numpy as np
 
-    from training.export import export_model
-    from training.motionclr_model import MotionCLR, MotionCLRConfig
+    from training.model.io import export_model
+    from training.model.motionclr import MotionCLR, MotionCLRConfig
 
     cfg = MotionCLRConfig(
         base_dim=32, dim_mults=(1, 2), time_dim=32, text_latent_dim=32, text_ff=64, text_layers=2, dropout=0.0

@@ -42,7 +42,7 @@ TRICKY = [
 
 @pytest.fixture(scope="module")
 def encoder():
-    from training.text_encoders import MiniLMEncoder
+    from training.model.text_encoders import MiniLMEncoder
 
     torch.set_num_threads(2)
     return MiniLMEncoder()

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-from training.diffusion import make_scheduler
-from training.text_encoders import MiniLMEncoder
+from training.model.diffusion import make_scheduler
+from training.model.text_encoders import MiniLMEncoder
 
 A = "a person walks forward slowly"
 B = "a person quickly runs forward"

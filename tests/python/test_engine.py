@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from training.diffusion import make_scheduler
-from training.text_encoders import MiniLMEncoder
+from training.model.diffusion import make_scheduler
+from training.model.text_encoders import MiniLMEncoder
 
 PROMPT = "a person walks forward, then waves the right hand."
 
@@ -143,7 +143,7 @@ def test_auto_sampler_is_dpmpp_without_a_model_default(motionclr_module, small_m
 
 
 def test_guidance_defaults_to_the_model_s_default_guidance(motionclr_module, small_model_file, tmp_path):
-    from training.export import export_model
+    from training.model.io import export_model
 
     _, model, mean, std = small_model_file
     kw = dict(frames=24, seed=3, steps=3, threads=2)

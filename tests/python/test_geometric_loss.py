@@ -1,4 +1,4 @@
-"""The training's geometric losses (training/geometric_loss.py) and the frame-0 crop rule.
+"""The training's geometric losses (training/losses.py) and the frame-0 crop rule.
 
 The PyTorch joint recovery must equal the NumPy one the evaluator and dataset tests trust, or the
 losses would push towards the wrong motion.
@@ -14,7 +14,7 @@ torch = pytest.importorskip("torch")
 
 from training.data import skeleton  # noqa: E402
 from training.data.datasets import MotionTextDataset  # noqa: E402
-from training.geometric_loss import features_to_joints, geometric_losses  # noqa: E402
+from training.losses import features_to_joints, geometric_losses  # noqa: E402
 
 GOLDEN = pathlib.Path(__file__).resolve().parents[3] / "shared" / "data" / "humanml3d"
 

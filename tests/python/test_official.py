@@ -1,6 +1,6 @@
 """The released-checkpoint path end to end: a random checkpoint in the official layout
 (training/make_official_checkpoint.py) -> training/convert_official.py -> the native engine,
-compared with the PyTorch reference (training/clip_text.py + training/motionclr_model.py)
+compared with the PyTorch reference (training/model/clip_text.py + training/model/motionclr.py)
 computed in float64. Needs OpenAI's CLIP vocabulary from ../shared/data/clip (skips otherwise).
 
 Sizes: the release architecture (506.8 M + CLIP) for the CLIP features, the text head, one guided
@@ -20,8 +20,8 @@ import torch
 
 from training import convert_official as co
 from training import make_official_checkpoint as mk
-from training.clip_text import SHARED_VOCAB, tokenize
-from training.diffusion import make_scheduler
+from training.model.clip_text import SHARED_VOCAB, tokenize
+from training.model.diffusion import make_scheduler
 
 TSV = pathlib.Path(__file__).resolve().parents[3] / "shared" / "docs" / "motionclr-state-dict-keys.tsv"
 PROMPTS = ["a person walks forward, then waves the right hand.", "someone jumps twice!"]

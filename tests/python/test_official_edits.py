@@ -1,9 +1,9 @@
 """The q/k/v edits and the released settings against an independent PyTorch reference.
 
-The engine runs a plan on the small random model; the reference (training/official_edits.py,
+The engine runs a plan on the small random model; the reference (training/model/official_edits.py,
 written from spec section 5 and docs/editing.md) runs the same plan on the same weights in double
 precision through the model's q/k/v and probability hooks, from the same initial noise with the
-same scheduler (training.diffusion). Outputs, and the captured attention maps, must agree to an
+same scheduler (training.model.diffusion). Outputs, and the captured attention maps, must agree to an
 NMSE of 1e-8 (float32 against float64 gives about 1e-11). An edit must move the output by more
 than 10x that bound (EFFECT), in the output or in a captured map, or the comparison could not tell
 the edit from no edit.
@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 import torch
 
-from training.diffusion import make_scheduler
-from training.official_edits import ProjectRng, ReferenceEdits, released_time_shift, shuffled
-from training.text_encoders import MiniLMEncoder
+from training.model.diffusion import make_scheduler
+from training.model.official_edits import ProjectRng, ReferenceEdits, released_time_shift, shuffled
+from training.model.text_encoders import MiniLMEncoder
 
 A = "a person walks forward slowly"
 B = "a person quickly runs forward"

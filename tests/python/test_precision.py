@@ -23,7 +23,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from training.clip_text import SHARED_VOCAB
+from training.model.clip_text import SHARED_VOCAB
 
 DEFAULT_MODEL = pathlib.Path(__file__).resolve().parents[2] / "models" / "motionclr-default.safetensors"
 PROMPTS = ["a person walks forward, then waves the right hand.", "someone jumps twice!"]

@@ -160,7 +160,7 @@ def word_piece_counter():
     """text -> number of MiniLM word pieces (the training text encoder's tokenizer), or None when
     the tokenizer is not installed (captions then get the stricter word-count bound)."""
     try:
-        from training.text_encoders import load_reference_tokenizer
+        from training.model.text_encoders import load_reference_tokenizer
 
         tokenizer = load_reference_tokenizer()
     except Exception:  # noqa: BLE001 - optional: the build works without transformers

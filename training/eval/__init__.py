@@ -7,7 +7,6 @@
 - `clips`: evaluation clips (cache split or a folder laid out like the shared archive).
 - `generation`: text-to-motion with the native engine or the PyTorch reference.
 - `train_evaluator`: trains the evaluator (python -m training.eval.train_evaluator).
-
-The command line that ties them together is training/evaluate.py; docs/evaluation.md explains
-the numbers.
+- `evaluation`: all of it for one model, the library behind the command training/evaluate.py;
+  docs/evaluation.md explains the numbers.
 """

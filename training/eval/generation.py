@@ -63,8 +63,8 @@ class TorchGenerator:
     def __init__(self, model: pathlib.Path, threads: int, steps: int, sampler: str, guidance: float):
         import torch
 
-        from training.export import load_exported
-        from training.text_encoders import make_text_encoder
+        from training.model.io import load_exported
+        from training.model.text_encoders import make_text_encoder
 
         torch.set_num_threads(threads)
         self.model, self.mean, self.std, _ = load_exported(model)
@@ -77,7 +77,7 @@ class TorchGenerator:
     def __call__(self, prompts: list, frames: int, seed: int) -> np.ndarray:
         import torch
 
-        from training.diffusion import sample
+        from training.model.diffusion import sample
 
         with torch.no_grad():
             tokens, _ = self.encoder.encode(list(prompts))

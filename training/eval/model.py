@@ -1,6 +1,6 @@
 """The contrastive text-motion evaluator and its safetensors file.
 
-Text side: frozen MiniLM per-token features [B, 32, 384] (training.text_encoders.MiniLMEncoder)
+Text side: frozen MiniLM per-token features [B, 32, 384] (training.model.text_encoders.MiniLMEncoder)
 -> linear -> bidirectional GRU over the real tokens only -> MLP -> unit vector.
 Motion side: the 263-d features without the 4 foot-contact channels (contacts are a thresholded
 function of the positions, and generated contacts are often inconsistent with the motion, so the
@@ -57,8 +57,9 @@ class EvaluatorConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> EvaluatorConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+        from training.config import strict_from_dict
+
+        return strict_from_dict(cls, d, "evaluator")
 
 
 def eval_length(frames: int, cfg: EvaluatorConfig | None = None) -> int:
@@ -182,7 +183,7 @@ class Evaluator(nn.Module):
     def embed_texts(self, captions: list, encoder=None, batch: int = 128) -> np.ndarray:
         """Captions -> embeddings through the frozen MiniLM encoder (created when not given)."""
         if encoder is None:
-            from training.text_encoders import MiniLMEncoder
+            from training.model.text_encoders import MiniLMEncoder
 
             encoder = MiniLMEncoder(max_tokens=self.cfg.max_tokens)
         feats, masks = [], []

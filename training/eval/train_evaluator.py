@@ -43,7 +43,7 @@ class TokenBank:
     """Frozen MiniLM features of a caption list (the trainer's on-disk cache) and their masks."""
 
     def __init__(self, captions: list, cache_dir: pathlib.Path = pathlib.Path(".cache/text")):
-        from training.text_encoders import MINILM_MAX_TOKENS, load_reference_tokenizer
+        from training.model.text_encoders import MINILM_MAX_TOKENS, load_reference_tokenizer
         from training.train import CaptionFeatures
 
         self.features = CaptionFeatures(captions, "minilm", MINILM_MAX_TOKENS, cache_dir)

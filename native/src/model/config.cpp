@@ -63,6 +63,18 @@ void read(const nlohmann::json& j, const char* key, T& out) {
 ModelConfig ModelConfig::from_json(const std::string& text) {
   const nlohmann::json j = parse_json_text(text, "model config (metadata 'config')");
   if (!j.is_object()) throw Error("model config: metadata 'config' must be a JSON object");
+  // A key the engine does not know is refused, not dropped: a misspelt "num_head" would
+  // otherwise load a different network than the file describes, silently.
+  static const char* const kKeys[] = {
+      "input_feats",    "base_dim",    "dim_mults",    "time_dim",    "text_latent_dim",
+      "text_dim",       "max_tokens",  "text_encoder", "num_heads",   "text_heads",
+      "text_ff",        "text_layers", "n_groups",     "kernel_size", "dropout",
+      "cond_mask_prob", "pe_len",      "fps",          "max_frames"};
+  for (const auto& item : j.items()) {
+    bool known = false;
+    for (const char* k : kKeys) known = known || item.key() == k;
+    if (!known) throw Error("model config: unknown key '" + item.key() + "'");
+  }
   ModelConfig c;
   read(j, "input_feats", c.input_feats);
   read(j, "base_dim", c.base_dim);

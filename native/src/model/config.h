@@ -1,6 +1,7 @@
 // MotionCLR architecture configuration, as stored in the exported file's "config" metadata
-// (training/motionclr_model.py MotionCLRConfig.to_json). Unknown keys are ignored, missing keys
-// take the reference defaults, and inconsistent values are rejected with a message.
+// (training/model/motionclr.py MotionCLRConfig.to_json). Unknown keys are rejected with a message
+// naming the key, missing keys take the reference defaults, and inconsistent values are rejected
+// with a message.
 #pragma once
 #include <cstdint>
 #include <string>

@@ -113,7 +113,7 @@ def emulate(c: int, cls, fold) -> str:
 def reference():
     try:
         sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[3]))
-        from training.text_encoders import load_reference_tokenizer
+        from training.model.text_encoders import load_reference_tokenizer
 
         tok = load_reference_tokenizer()
     except Exception as exc:  # noqa: BLE001 - any failure means "no reference here"

@@ -61,12 +61,13 @@ class MotionCLRConfig:
         return json.dumps(d, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: dict) -> MotionCLRConfig:
-        fields = {f.name for f in dataclasses.fields(cls)}
-        kw = {k: v for k, v in d.items() if k in fields}
-        if "dim_mults" in kw:
-            kw["dim_mults"] = tuple(kw["dim_mults"])
-        return cls(**kw)
+    def from_dict(cls, d: dict, section: str = "model") -> MotionCLRConfig:
+        """Refuses a key it has no field for, naming it (a config's "model" section, or the
+        "config" metadata of an exported file): a dropped misspelt key trains or loads another
+        network than the one written down."""
+        from training.config import strict_from_dict
+
+        return strict_from_dict(cls, d, section)
 
 
 def release_config() -> MotionCLRConfig:

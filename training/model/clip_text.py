@@ -25,13 +25,13 @@ import pathlib
 import torch
 from torch import nn
 
-from training.text_encoders import TextEncoder, Tokenized
+from training.model.text_encoders import TextEncoder, Tokenized
 
 CONTEXT_LENGTH = 77
 SOT_ID, EOT_ID, VOCAB_SIZE = 49406, 49407, 49408
 VOCAB_FILE_NAME = "bpe_simple_vocab_16e6.txt.gz"
 # Where the tests find the vocabulary (never committed: it is OpenAI's file).
-SHARED_VOCAB = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "clip" / VOCAB_FILE_NAME
+SHARED_VOCAB = pathlib.Path(__file__).resolve().parents[3] / "shared" / "data" / "clip" / VOCAB_FILE_NAME
 
 
 @functools.lru_cache(maxsize=1)

@@ -1,4 +1,5 @@
-"""Geometric losses on the joints recovered from predicted features (PyTorch, differentiable).
+"""Training losses: the masked x0 feature loss of the reference recipe (`masked_mse`), and
+geometric losses on the joints recovered from predicted features (PyTorch, differentiable).
 
 The 263-d features hold the root's velocity and each joint's position relative to the root as
 separate numbers. A model that predicts both slightly inconsistently makes a foot that should
@@ -16,6 +17,14 @@ Distances are in centimetres so that the numbers are of the same order as the fe
 from __future__ import annotations
 
 import torch
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the real frames of each row (padding masked), averaged over rows."""
+    mask = (torch.arange(pred.shape[1], device=pred.device)[None] < lengths.to(pred.device)[:, None]).float()
+    per_frame = ((pred - target) ** 2).mean(-1)
+    return ((per_frame * mask).sum(1) / mask.sum(1)).mean()
+
 
 # Feature layout (spec 4.1): yaw rate, root XZ velocity, root height, 21 root-relative joints,
 # ... , then four foot contacts (left ankle, left toe, right ankle, right toe).

@@ -10,7 +10,7 @@ Two sets of semantics, each written from its document and not from the native en
 - the clean q/k/v edits of docs/editing.md: `style`, `shift` and `variations`.
 
 `ReferenceEdits` turns a plan (the same JSON shape the engine takes) into the two hooks of
-`training.motionclr_model.MotionCLR` (`set_qkv_hook`, `set_attention_hook`). The caller sets
+`training.model.motionclr.MotionCLR` (`set_qkv_hook`, `set_attention_hook`). The caller sets
 `iteration` before each denoising call.
 
 The one thing the documents leave to the implementation is the example-based shuffle: the

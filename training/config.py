@@ -1,0 +1,176 @@
+"""Typed training configs: the JSON files in training/configs/ read into dataclasses.
+
+A config has the sections "model" (MotionCLRConfig, the network), "data", "train" and
+"sampling", plus a "name". Every section is a dataclass whose fields are the keys it accepts;
+an unknown key is an error naming the key and its section ("train.stpes"), because a misspelt
+key used to be dropped silently and the run trained with the default in its place. Missing keys
+take the defaults below, which are the values the trainer always used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import types
+import typing
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A config that cannot be read: an unknown key, a wrong type or a wrong value."""
+
+
+def _check_type(section: str, key: str, value: Any, annotation: Any) -> Any:
+    """The value converted to the field's type, or ConfigError naming section.key."""
+    where = f"{section}.{key}" if section else key
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _check_type(section, key, value, inner[0])
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"config key '{where}' must be a number, got {value!r}")
+        return float(value)
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config key '{where}' must be an integer, got {value!r}")
+        return value
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config key '{where}' must be a string, got {value!r}")
+        return value
+    if annotation is tuple or origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"config key '{where}' must be a list, got {value!r}")
+        return tuple(value)
+    if origin is dict or annotation is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"config key '{where}' must be an object, got {value!r}")
+        return dict(value)
+    if dataclasses.is_dataclass(annotation):
+        return strict_from_dict(annotation, value, where)
+    return value
+
+
+def strict_from_dict(cls: type, d: Any, section: str = "") -> Any:
+    """Builds dataclass `cls` from `d`, refusing keys it has no field for (the message names the
+    key with its section) and values of the wrong type. Used for every config section and for the
+    model and evaluator configs read back from exported files."""
+    if d is None:
+        d = {}
+    if not isinstance(d, dict):
+        raise ConfigError(f"config section '{section or cls.__name__}' must be an object, got {d!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = [k for k in d if k not in fields]
+    if unknown:
+        where = f"'{section}.{unknown[0]}'" if section else f"'{unknown[0]}'"
+        raise ConfigError(
+            f"unknown config key {where}" + (f" in section '{section}'" if section else "") +
+            f"; known keys: {', '.join(sorted(fields))}"
+        )  # fmt: skip
+    return cls(**{k: _check_type(section, k, v, hints[k]) for k, v in d.items()})
+
+
+@dataclasses.dataclass(frozen=True)
+class BalanceConfig:
+    """data.balance: group-balanced sampling (training/data/datasets.py, sampling_weights)."""
+
+    power: float = 0.25
+    fixed: dict = dataclasses.field(default_factory=dict)  # group -> fixed share of the batch
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    kind: str = "bandai"  # "bandai" (the built dataset cache) or "humanml3d"
+    root: str | None = None  # a built dataset folder (bandai) or the HumanML3D folder
+    cache: str = ".cache/dataset"  # where the bandai dataset is built when root is not given
+    balance: BalanceConfig | None = None
+
+    def __post_init__(self):
+        if self.kind not in ("bandai", "humanml3d"):
+            raise ConfigError(f"config key 'data.kind' must be 'bandai' or 'humanml3d', got {self.kind!r}")
+        if self.kind == "humanml3d" and not self.root:
+            raise ConfigError("config key 'data.root' is required for data.kind 'humanml3d'")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 20000  # the learning-rate schedule's length (--max-steps overrides it)
+    batch_size: int = 64  # the global batch, whatever the number of processes
+    lr: float = 2e-4
+    warmup: int = 500
+    weight_decay: float = 0.01
+    ema_decay: float = 0.999
+    grad_clip: float = 1.0
+    max_frames: int | None = None  # crop length; None: the model's max_frames
+    save_minutes: float = 5.0
+    seed: int = 0
+    micro_batches: int = 4
+    foot_loss: float = 0.0  # weights of the geometric losses (training/losses.py)
+    velocity_loss: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SamplingConfig:
+    guidance: float | None = None  # written into the exported file as default_guidance
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingConfig:
+    """One training config file."""
+
+    name: str | None = None
+    model: Any = None  # MotionCLRConfig (imported lazily: the model module imports this one)
+    data: DataConfig = dataclasses.field(default_factory=DataConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    sampling: SamplingConfig = dataclasses.field(default_factory=SamplingConfig)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainingConfig:
+        from training.model.motionclr import MotionCLRConfig
+
+        if not isinstance(d, dict):
+            raise ConfigError(f"a training config must be a JSON object, got {type(d).__name__}")
+        sections = {"name", "model", "data", "train", "sampling"}
+        unknown = [k for k in d if k not in sections]
+        if unknown:
+            raise ConfigError(f"unknown config section '{unknown[0]}'; known sections: {', '.join(sorted(sections))}")
+        name = d.get("name")
+        if name is not None and not isinstance(name, str):
+            raise ConfigError(f"config key 'name' must be a string, got {name!r}")
+        return cls(
+            name=name,
+            model=strict_from_dict(MotionCLRConfig, d.get("model"), "model"),
+            data=strict_from_dict(DataConfig, d.get("data"), "data"),
+            train=strict_from_dict(TrainConfig, d.get("train"), "train"),
+            sampling=strict_from_dict(SamplingConfig, d.get("sampling"), "sampling"),
+        )
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict (the checkpoint's train_config); None values are left out, so
+        from_dict(to_dict()) gives the same config."""
+
+        def plain(value):
+            if dataclasses.is_dataclass(value):
+                return {k: plain(v) for k, v in dataclasses.asdict(value).items() if v is not None}
+            if isinstance(value, tuple):
+                return list(value)
+            return value
+
+        out = {"name": self.name, "model": json.loads(self.model.to_json())}
+        out |= {k: plain(getattr(self, k)) for k in ("data", "train", "sampling")}
+        return {k: v for k, v in out.items() if v is not None}
+
+
+def load_config(path: pathlib.Path | str) -> TrainingConfig:
+    """Reads a config file; ConfigError (with the file's name) when it has an unknown key."""
+    path = pathlib.Path(path)
+    try:
+        return TrainingConfig.from_dict(json.loads(path.read_text()))
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
