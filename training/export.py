@@ -34,7 +34,7 @@ def main(argv=None) -> None:
     model = MotionCLR(cfg)
     key = "model" if args.raw or "ema" not in ckpt else "ema"
     model.load_state_dict(ckpt[key])
-    meta = dict(ckpt.get("metadata") or {})  # train.py puts the config's sampling.guidance there
+    meta = dict(ckpt.get("metadata") or {})  # the trainer puts the config's sampling.guidance there
     if args.default_guidance is not None:
         meta["default_guidance"] = args.default_guidance
     vocabulary = None

@@ -1,6 +1,9 @@
 """Builds the HumanML3D-format training set from the Bandai-Namco motion capture.
 
-    python -m training.data.build_dataset [--source DIR_OR_TAR] [--out .cache/dataset]
+    python -m training.data.build_dataset [--source DIR_OR_TAR_OR_PACK] [--out .cache/dataset]
+
+The source may also be a pack of the clips' joints (training/data/pack.py, made by
+`python -m training.gpu_run pack`), for machines without the motion capture.
 
 Steps per clip: full BVH forward kinematics, mapping onto the 22-joint SMPL skeleton (spine2 is
 interpolated: the source has one spine joint fewer), centimetres -> metres, 30 -> 20 fps, then the
@@ -26,7 +29,7 @@ import tarfile
 import numpy as np
 
 from training.data import captions as cap
-from training.data import skeleton
+from training.data import pack, skeleton
 from training.data.bvh import parse_bvh, world_positions
 
 VERSION = "bn-v3"  # v3: captions longer than the text encoder's 30 word pieces are not written  # bump when the processing changes, so caches rebuild
@@ -211,11 +214,13 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
     from training.data import describe
 
     cap.set_length_check(word_piece_counter())
-    datasets = locate_datasets(source, out_root)
-    clips = list_clips(datasets)
+    # A pack (training/data/pack.py) holds the clips' joints already read and resampled; its
+    # joints are rounded to 0.1 mm, so its build gets a folder of its own.
+    packed = pack.is_pack(source)
+    clips = pack.read_clips(source) if packed else list_clips(locate_datasets(source, out_root))
     key = hashlib.sha1(
         (VERSION + "|" + str(n_compositions) + "|" + str(n_stops) + "|" + str(seed) + "|"
-         + "|".join(c["take"] for c in clips)).encode()
+         + "|".join(c["take"] for c in clips) + ("|packed" if packed else "")).encode()
     ).hexdigest()[:12]  # fmt: skip
     out = out_root / f"{VERSION}-{key}"
     if (out / "index.json").exists():
@@ -238,7 +243,10 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
     # Pass 1: features and measured facts of every single motion (takes, windows, stands).
     pending = []  # (features, fields without captions, facts)
     for clip in tqdm(clips, desc="clips", unit="clip", file=sys.stdout):
-        joints = resample(bandai_to_smpl(parse_bvh(clip["path"])), SOURCE_FPS, TARGET_FPS)
+        if "joints" in clip:
+            joints = clip["joints"]
+        else:
+            joints = resample(bandai_to_smpl(parse_bvh(clip["path"])), SOURCE_FPS, TARGET_FPS)
         if len(joints) < MIN_FRAMES + 1:
             continue
         rare = takes_per_content[clip["content"]] < RARE_TAKES
