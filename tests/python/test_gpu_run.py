@@ -47,12 +47,32 @@ def test_pack_rebuilds_the_same_dataset(packed, tmp_path):
     assert [(i["id"], i["length"], i["captions"]) for i in ia] == [(i["id"], i["length"], i["captions"]) for i in ib]
     fa, fb = np.load(a / "features.npy"), np.load(b / "features.npy")
     # In the trainer's units (divided by the BVH build's std): measured on this sample, at most
-    # 0.25 and 0.02 on average. The root's yaw rate is the most sensitive (a 1 mm rounding moved
+    # 0.25 and 0.006 on average. The root's yaw rate is the most sensitive (a 1 mm rounding moved
     # it by 19). Foot contacts (0/1) may flip on a frame whose speed sits at the threshold.
     moved = np.abs(fa[:, :259] - fb[:, :259]) / np.load(a / "std.npy")[:259]
     print(f"normalised feature change: max {moved.max():.3g}, mean {moved.mean():.3g}")
     assert moved.max() < 0.5 and moved.mean() < 0.05
     assert np.mean(fa[:, 259:] != fb[:, 259:]) < 1e-3
+
+
+def test_packed_text_encoder_is_close_to_the_full_one(packed, tmp_path):
+    import random
+
+    import torch
+
+    from training.data.captions import clip_captions
+    from training.data.pack import unpack_encoder
+    from training.model.text_encoders import MiniLMEncoder
+
+    rng = random.Random(0)
+    texts = [t for c in ("walk", "kick", "raise-up-left-hand", "bow") for t in clip_captions(c, "happy", rng, count=8)]
+    full = MiniLMEncoder()
+    small = MiniLMEncoder(model_dir=unpack_encoder(packed[1], tmp_path / "minilm"))
+    a, mask = full.encode(texts)
+    b, _ = small.encode(texts)
+    cos = torch.nn.functional.cosine_similarity(a, b, dim=-1)[mask]
+    print(f"packed encoder: token cosine min {cos.min():.4f}, mean {cos.mean():.5f}")
+    assert cos.min() > 0.99 and cos.mean() > 0.999
 
 
 def _run(packed, work: pathlib.Path, procs: int) -> dict:

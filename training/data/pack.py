@@ -7,14 +7,14 @@ clip's 20 fps SMPL-22 joints and its labels, so the pack holds only those, plus 
 encoder that the build counts caption lengths with and the trainer encodes captions with:
 
 - `joints`: every clip's joints after the build's own BVH reading and resampling, rounded to
-  0.1 mm and stored as second differences along time within each clip (the first frame apart in
-  `first`, int32; the second a first difference), int16, one row per coordinate: a joint's position
-  changes smoothly, so the numbers are small and zlib stores them in under a byte. Rounding to
-  a millimetre would halve the joints' share, but the features are differences of positions
-  (the root's yaw rate most of all, from the hips and shoulders) and moved by up to 19 standard
-  deviations; at 0.1 mm the rebuilt set has the same motions and captions and its features stay
-  within a fraction of a standard deviation of a BVH build (measured by
-  tests/python/test_gpu_run.py).
+  0.1 mm, each joint relative to its parent (the root absolute), then as second differences
+  along time within each clip (the first frame apart in `first`, int32; the second a first
+  difference), int16, one row per coordinate: positions change smoothly, so the numbers are
+  small and zlib stores them in under a byte. Rounding to a millimetre would save a third of the
+  joints' share, but the features are differences of positions (the root's yaw rate most of
+  all, from the hips and shoulders) and moved by up to 19 standard deviations; at 0.1 mm the
+  rebuilt set has the same motions and captions and its features stay within a fraction of a
+  standard deviation of a BVH build (tests/python/test_gpu_run.py measures both).
 - `clips`: JSON, one entry per clip in the build's order: take, content, style, frames.
 - `minilm.*`: all-MiniLM-L6-v2. The layers' matrices are int8 with a float32 scale per output row
   (float16 would be 20 MiB, too much beside the joints and the tree); embeddings, biases and
@@ -22,9 +22,9 @@ encoder that the build counts caption lengths with and the trainer encodes capti
   (`caption_token_ids`): the other 29,000 rows are zero and cost nothing once compressed.
   `minilm.files` holds its config and vocabulary files. The unpack step checks that every
   caption of the rebuilt set uses kept rows only; the encoder's features differ from the full
-  model's by the int8 rounding (measured in the test).
+  model's by the int8 rounding (cosine at least 0.998 per token, tests/python/test_gpu_run.py).
 
-`unpack` writes the encoder folder (pointed at by MOTIONCLR_MINILM_DIR) and returns the pack
+`unpack_encoder` writes the encoder folder (pointed at by MOTIONCLR_MINILM_DIR) and returns the pack
 path, which `build_dataset.build` takes as its source.
 """
 
@@ -38,9 +38,13 @@ import sys
 
 import numpy as np
 
-PACK_VERSION = 1
+from training.data.skeleton import PARENTS
+
+PACK_VERSION = 2  # 2: joints relative to their parents
 UNIT = 1e-4  # metres per stored unit (0.1 mm)
-ENCODER_FILES = ("config.json", "vocab.txt", "tokenizer_config.json", "special_tokens_map.json", "tokenizer.json")
+# vocab.txt is the whole word-piece tokenizer (BertTokenizer reads no tokenizer.json).
+ENCODER_FILES = ("config.json", "vocab.txt", "tokenizer_config.json", "special_tokens_map.json")
+
 EMBEDDINGS = "embeddings.word_embeddings.weight"
 
 
@@ -100,7 +104,12 @@ def write_pack(out: pathlib.Path, clips: list, joints: list, encoder_dir: pathli
     lengths = np.array([len(j) for j in joints], np.int64)
     coded, first = [], []
     for j in joints:
-        v = np.round(j.reshape(len(j), -1) / UNIT).astype(np.int64)
+        # Each joint relative to its parent (the root stays absolute), exactly, in integers: a
+        # hand then moves by its forearm's turn alone, not the whole body's path, so its
+        # differences are smaller (the joints take 12 % fewer bytes).
+        v = np.round(j / UNIT).astype(np.int64)
+        v[:, 1:] -= v[:, PARENTS[1:]]
+        v = v.reshape(len(j), -1)
         d = np.zeros_like(v)  # row 0 stays 0: the first frame is stored apart, as int32
         d[1:] = v[1:] - v[:-1]  # first differences: velocity
         d[2:] -= (v[1:-1] - v[:-2]).copy()  # second differences from the third frame: acceleration
@@ -175,8 +184,10 @@ def read_clips(path: pathlib.Path) -> list:
         d[0] = first[k]
         start += n
         d[1:] = np.cumsum(d[1:], axis=0)  # accelerations -> velocities (the second row is one)
-        v = np.cumsum(d, axis=0)  # velocities -> positions
-        joints = (v.astype(np.float64) * meta["unit_m"]).reshape(n, 22, 3)
+        v = np.cumsum(d, axis=0).reshape(n, 22, 3)  # velocities -> positions
+        for child, parent in enumerate(PARENTS[1:], start=1):  # parents come before their children
+            v[:, child] += v[:, parent]
+        joints = v.astype(np.float64) * meta["unit_m"]
         out.append({"take": entry["take"], "content": entry["content"], "style": entry["style"], "joints": joints})
     return out
 
