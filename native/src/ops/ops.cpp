@@ -247,12 +247,41 @@ void group_norm_frames(float* x, int64_t rows, int64_t c, int64_t ldx, int group
       row_grain(c));
 }
 
+void layer_norm_exact(const float* x, int64_t rows, int64_t c, int64_t ldx, const float* gamma,
+                      const float* beta, float eps, float* y, int64_t ldy) {
+  for (int64_t r = 0; r < rows; ++r) {
+    const float* xr = x + r * ldx;
+    float* yr = y + r * ldy;
+    double mean = 0;
+    for (int64_t i = 0; i < c; ++i) mean += xr[i];
+    mean /= static_cast<double>(c);
+    double var = 0;
+    for (int64_t i = 0; i < c; ++i) {
+      const double d = xr[i] - mean;
+      var += d * d;
+    }
+    var /= static_cast<double>(c);
+    const double inv = 1.0 / std::sqrt(var + static_cast<double>(eps));
+    for (int64_t i = 0; i < c; ++i)
+      yr[i] = static_cast<float>((xr[i] - mean) * inv) * gamma[i] + beta[i];
+  }
+}
+
 void mish_inplace(float* x, int64_t n) {
   for (int64_t i = 0; i < n; ++i) x[i] = mish1(x[i]);
 }
 
 void gelu_inplace(float* x, int64_t n) {
   for (int64_t i = 0; i < n; ++i) x[i] = gelu1(x[i]);
+}
+
+void gelu_erf_inplace(float* x, int64_t n) {
+  constexpr float kInvSqrt2 = 0.70710678118654752440f;
+  for (int64_t i = 0; i < n; ++i) x[i] = 0.5f * x[i] * (1.0f + std::erf(x[i] * kInvSqrt2));
+}
+
+void quick_gelu_inplace(float* x, int64_t n) {
+  for (int64_t i = 0; i < n; ++i) x[i] = x[i] * (1.0f / (1.0f + std::exp(-1.702f * x[i])));
 }
 
 void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld) {

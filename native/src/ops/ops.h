@@ -82,8 +82,16 @@ struct Film {
 void group_norm_frames(float* x, int64_t rows, int64_t c, int64_t ldx, int groups,
                        const float* gamma, const float* beta, float eps, const Film* film,
                        bool apply_mish, ThreadPool* pool);
+// The exact-statistics LayerNorm of the BERT encoder: mean and variance summed in order in double,
+// and the centred value scaled in double before rounding to float. Serial; y may equal x.
+void layer_norm_exact(const float* x, int64_t rows, int64_t c, int64_t ldx, const float* gamma,
+                      const float* beta, float eps, float* y, int64_t ldy);
 void mish_inplace(float* x, int64_t n);
 void gelu_inplace(float* x, int64_t n);
+// GELU through the C library's erf, 0.5 x (1 + erf(x / sqrt 2)): transformers' BERT "gelu".
+void gelu_erf_inplace(float* x, int64_t n);
+// CLIP's QuickGELU, x * sigmoid(1.702 x), through the C library's exp.
+void quick_gelu_inplace(float* x, int64_t n);
 // Row-wise softmax in place on [rows, cols] with stride ld.
 void softmax_inplace(float* x, int64_t rows, int64_t cols, int64_t ld);
 // softmax(x * scale) row-wise in place, scale > 0 (attention logits without a separate pass).

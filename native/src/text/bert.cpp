@@ -39,13 +39,6 @@ Mat load_mat(const SafeTensors& st, const std::string& name, int rows, int cols)
   return m;
 }
 
-RowVec load_vec(const SafeTensors& st, const std::string& name, int n) {
-  const std::vector<float> v = st.to_f32(name, {n});
-  RowVec r(n);
-  std::copy(v.begin(), v.end(), r.data());
-  return r;
-}
-
 }  // namespace
 
 BertConfig BertConfig::from_json(const std::string& text) {
@@ -97,11 +90,23 @@ BertEncoder::BertEncoder(const SafeTensors& st) {
     throw Error(where(st) + ": " + e.what());
   }
   const int h = cfg_.hidden_size, f = cfg_.intermediate_size;
+  // The kernels this encoder was verified with against transformers (layers/linear.h): dot-product
+  // linears, exact-statistics norms with the file's epsilon, coefficient attention with the scale
+  // on the logits, C library erf.
+  auto weight = [&](const std::string& prefix, int out, int in) {
+    return st.to_f32(prefix + ".weight", {out, in});
+  };
+  auto bias = [&](const std::string& prefix, int out) { return st.to_f32(prefix + ".bias", {out}); };
   auto lin = [&](const std::string& prefix, int out, int in) {
-    return Linear{load_mat(st, prefix + ".weight", out, in), load_vec(st, prefix + ".bias", out)};
+    return layers::Linear::dot(weight(prefix, out, in).data(), out, in, bias(prefix, out));
   };
   auto norm = [&](const std::string& prefix) {
-    return Norm{load_vec(st, prefix + ".weight", h), load_vec(st, prefix + ".bias", h)};
+    layers::LayerNorm n;
+    n.gamma = st.to_f32(prefix + ".weight", {h});
+    n.beta = st.to_f32(prefix + ".bias", {h});
+    n.eps = cfg_.layer_norm_eps;
+    n.kernel = layers::NormKernel::Exact;
+    return n;
   };
   word_emb_ = load_mat(st, "embeddings.word_embeddings.weight", cfg_.vocab_size, h);
   pos_emb_ = load_mat(st, "embeddings.position_embeddings.weight", cfg_.max_positions, h);
@@ -110,47 +115,28 @@ BertEncoder::BertEncoder(const SafeTensors& st) {
   layers_.reserve(static_cast<size_t>(cfg_.num_layers));
   for (int i = 0; i < cfg_.num_layers; ++i) {
     const std::string p = "encoder.layer." + std::to_string(i) + ".";
-    Layer l;
-    l.query = lin(p + "attention.self.query", h, h);
-    l.key = lin(p + "attention.self.key", h, h);
-    l.value = lin(p + "attention.self.value", h, h);
-    l.attn_out = lin(p + "attention.output.dense", h, h);
-    l.attn_norm = norm(p + "attention.output.LayerNorm");
-    l.intermediate = lin(p + "intermediate.dense", f, h);
-    l.output = lin(p + "output.dense", h, f);
-    l.out_norm = norm(p + "output.LayerNorm");
+    layers::TransformerEncoderLayer l;
+    l.options.norm = layers::NormPlacement::Post;
+    l.options.heads = cfg_.num_heads;
+    l.options.attention = layers::AttentionKernel::Exact;
+    l.options.scale_at = layers::ScaleAt::Logits;
+    // query, key and value stacked along the output, as nn.MultiheadAttention's in_proj: each
+    // output is still its own dot product, so stacking changes no value.
+    std::vector<float> qkv_w, qkv_b;
+    for (const char* part : {"query", "key", "value"}) {
+      const std::string name = p + "attention.self." + part;
+      const std::vector<float> wi = weight(name, h, h), bi = bias(name, h);
+      qkv_w.insert(qkv_w.end(), wi.begin(), wi.end());
+      qkv_b.insert(qkv_b.end(), bi.begin(), bi.end());
+    }
+    l.qkv = layers::Linear::dot(qkv_w.data(), 3 * h, h, std::move(qkv_b));
+    l.out = lin(p + "attention.output.dense", h, h);
+    l.norm1 = norm(p + "attention.output.LayerNorm");
+    l.ffn.lin1 = lin(p + "intermediate.dense", f, h);
+    l.ffn.lin2 = lin(p + "output.dense", h, f);
+    l.ffn.activation = layers::Activation::GeluErf;
+    l.norm2 = norm(p + "output.LayerNorm");
     layers_.push_back(std::move(l));
-  }
-}
-
-// Products are coefficient-based (lazyProduct) rather than Eigen's blocked GEMM: at these
-// sizes (tens of rows) each coefficient is one contiguous dot product, which is fast enough,
-// and it keeps this file clear of GCC 12's false -Wmaybe-uninitialized inside Eigen's AVX-512
-// GEMM kernel (GCC PR 105593).
-Mat BertEncoder::linear(const Mat& x, const Linear& l) {
-  Mat y = x.lazyProduct(l.w.transpose());
-  y.rowwise() += l.b;
-  return y;
-}
-
-void BertEncoder::layer_norm(Mat& x, const Norm& n) const {
-  // Statistics in double: cheap at these sizes and keeps our own rounding far below the
-  // reference's, so the comparison measures the reference's error, not a sum of both.
-  for (Eigen::Index r = 0; r < x.rows(); ++r) {
-    auto row = x.row(r);
-    double mean = 0;
-    for (Eigen::Index c = 0; c < row.size(); ++c) mean += row[c];
-    mean /= static_cast<double>(row.size());
-    double var = 0;
-    for (Eigen::Index c = 0; c < row.size(); ++c) {
-      const double d = row[c] - mean;
-      var += d * d;
-    }
-    var /= static_cast<double>(row.size());
-    const double inv = 1.0 / std::sqrt(var + static_cast<double>(cfg_.layer_norm_eps));
-    for (Eigen::Index c = 0; c < row.size(); ++c) {
-      row[c] = static_cast<float>((row[c] - mean) * inv) * n.gamma[c] + n.beta[c];
-    }
   }
 }
 
@@ -186,46 +172,12 @@ Mat BertEncoder::encode(const std::vector<int32_t>& ids,
     // Same summation order as the reference: (word + token type) + position.
     x.row(i) = (word_emb_.row(id) + type_emb_.row(0)) + pos_emb_.row(i);
   }
-  layer_norm(x, emb_norm_);
-
-  const int heads = cfg_.num_heads, hd = h / heads;
-  const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
-  Mat ctx(n, h);
-  Mat scores(n, n);
-  for (const Layer& l : layers_) {
-    const Mat q = linear(x, l.query), k = linear(x, l.key), v = linear(x, l.value);
-    for (int hh = 0; hh < heads; ++hh) {
-      const int c0 = hh * hd;
-      scores.noalias() = q.middleCols(c0, hd).lazyProduct(k.middleCols(c0, hd).transpose()) * scale;
-      for (int i = 0; i < n; ++i) {
-        auto row = scores.row(i);
-        float mx = -std::numeric_limits<float>::infinity();
-        for (int j = 0; j < n; ++j) {
-          if (keep[static_cast<size_t>(j)]) mx = std::max(mx, row[j]);
-        }
-        float sum = 0;
-        for (int j = 0; j < n; ++j) {
-          // Masked keys get exactly zero weight (the reference adds -inf / dtype-min before
-          // the softmax, which underflows to the same zero).
-          const float e = keep[static_cast<size_t>(j)] ? std::exp(row[j] - mx) : 0.0f;
-          row[j] = e;
-          sum += e;
-        }
-        row /= sum;
-      }
-      ctx.middleCols(c0, hd).noalias() = scores.lazyProduct(v.middleCols(c0, hd));
-    }
-    Mat a = linear(ctx, l.attn_out);
-    a += x;
-    layer_norm(a, l.attn_norm);
-    Mat inter = linear(a, l.intermediate);
-    constexpr float kInvSqrt2 = 0.70710678118654752440f;
-    inter = inter.unaryExpr([](float t) { return 0.5f * t * (1.0f + std::erf(t * kInvSqrt2)); });
-    Mat out = linear(inter, l.output);
-    out += a;
-    layer_norm(out, l.out_norm);
-    x = std::move(out);
-  }
+  emb_norm_.forward(x.data(), n, h, x.data(), h, nullptr);
+  // Masked keys (padding, hidden words) are read by no token; padded rows still get states.
+  layers::AttentionMask mask;
+  mask.keep_keys = keep.data();
+  layers::EncoderScratch scratch;
+  for (const layers::TransformerEncoderLayer& l : layers_) l.forward(x, mask, scratch, nullptr);
   return x;
 }
 

@@ -12,6 +12,8 @@
 #include <vector>
 
 #include "core/tensor.h"
+#include "layers/norms.h"
+#include "layers/transformer_encoder_layer.h"
 #include "motionclr/safetensors.h"
 #include "text/wordpiece.h"
 
@@ -49,27 +51,13 @@ class BertEncoder {
              const std::vector<uint8_t>& attention_mask = {}) const;
 
  private:
-  struct Linear {
-    Mat w;  // [out, in], as stored by PyTorch
-    RowVec b;
-  };
-  struct Norm {
-    RowVec gamma, beta;
-  };
-  struct Layer {
-    Linear query, key, value, attn_out;
-    Norm attn_norm;
-    Linear intermediate, output;
-    Norm out_norm;
-  };
-
-  static Mat linear(const Mat& x, const Linear& l);
-  void layer_norm(Mat& x, const Norm& n) const;
-
   BertConfig cfg_;
   Mat word_emb_, pos_emb_, type_emb_;
-  Norm emb_norm_;
-  std::vector<Layer> layers_;
+  layers::LayerNorm emb_norm_;
+  // Post-norm layers: attention.self.{query,key,value} stacked as qkv, attention.output.dense as
+  // out, attention.output.LayerNorm norm1, intermediate/output.dense the GELU feed-forward,
+  // output.LayerNorm norm2.
+  std::vector<layers::TransformerEncoderLayer> layers_;
 };
 
 // The whole text path of the default model from one converted file: WordPiece tokenizer with

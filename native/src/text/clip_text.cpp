@@ -67,25 +67,35 @@ ClipTextTransformer::ClipTextTransformer(const SafeTensors& st, const std::strin
   auto vec = [&](const std::string& name, int n) { return st.to_f32(prefix + name, {n}); };
   auto lin = [&](const std::string& name, int out, int in) {
     const std::vector<float> v = st.to_f32(prefix + name + ".weight", {out, in});
-    return Linear{ops::pack_linear(v.data(), out, in), vec(name + ".bias", out)};
+    return layers::Linear::packed(v.data(), out, in, vec(name + ".bias", out));
   };
   auto norm = [&](const std::string& name) {
-    return Norm{vec(name + ".weight", w), vec(name + ".bias", w)};
+    layers::LayerNorm n;
+    n.gamma = vec(name + ".weight", w);
+    n.beta = vec(name + ".bias", w);
+    return n;
   };
   token_embedding_ = mat("token_embedding.weight", cfg_.vocab_size, w);
   positional_embedding_ = mat("positional_embedding", cfg_.context_length, w);
   for (int i = 0; i < cfg_.layers; ++i) {
     const std::string p = "transformer.resblocks." + std::to_string(i) + ".";
-    Block b;
-    b.ln_1 = norm(p + "ln_1");
-    b.ln_2 = norm(p + "ln_2");
+    layers::TransformerEncoderLayer b;
+    b.options.norm = layers::NormPlacement::Pre;
+    b.options.heads = cfg_.heads;
+    // The kernel this encoder was verified with: coefficient products with the queries scaled
+    // before the logits, as the reference scales them.
+    b.options.attention = layers::AttentionKernel::Exact;
+    b.options.scale_at = layers::ScaleAt::Queries;
+    b.norm1 = norm(p + "ln_1");
+    b.norm2 = norm(p + "ln_2");
     // in_proj stacks q, k and v rows; one GEMM yields all three.
     const std::vector<float> qkv_w = st.to_f32(prefix + p + "attn.in_proj_weight", {3 * w, w});
-    b.qkv = Linear{ops::pack_linear(qkv_w.data(), 3 * w, w), vec(p + "attn.in_proj_bias", 3 * w)};
+    b.qkv = layers::Linear::packed(qkv_w.data(), 3 * w, w, vec(p + "attn.in_proj_bias", 3 * w));
     b.out = lin(p + "attn.out_proj", w, w);
     const int hidden = static_cast<int>(dim_of(st, prefix + p + "mlp.c_fc.weight", 0));
-    b.fc = lin(p + "mlp.c_fc", hidden, w);
-    b.proj = lin(p + "mlp.c_proj", w, hidden);
+    b.ffn.lin1 = lin(p + "mlp.c_fc", hidden, w);
+    b.ffn.lin2 = lin(p + "mlp.c_proj", w, hidden);
+    b.ffn.activation = layers::Activation::QuickGelu;
     blocks_.push_back(std::move(b));
   }
   ln_final_ = norm("ln_final");
@@ -93,8 +103,9 @@ ClipTextTransformer::ClipTextTransformer(const SafeTensors& st, const std::strin
 
 size_t ClipTextTransformer::weight_bytes() const {
   size_t n = static_cast<size_t>(token_embedding_.size() + positional_embedding_.size()) * 4;
-  for (const Block& b : blocks_) {
-    n += b.qkv.w.bytes() + b.out.w.bytes() + b.fc.w.bytes() + b.proj.w.bytes();
+  for (const layers::TransformerEncoderLayer& b : blocks_) {
+    n += b.qkv.packed_weight().bytes() + b.out.packed_weight().bytes() +
+         b.ffn.lin1.packed_weight().bytes() + b.ffn.lin2.packed_weight().bytes();
   }
   return n;
 }
@@ -105,7 +116,7 @@ Mat ClipTextTransformer::encode(const std::vector<int32_t>& ids, ThreadPool* poo
     throw Error("CLIP text: " + std::to_string(n) + " tokens; expected 1 to " +
                 std::to_string(cfg_.context_length));
   }
-  const int w = cfg_.width, heads = cfg_.heads, hd = w / heads;
+  const int w = cfg_.width;
   Mat x(n, w);
   for (int i = 0; i < n; ++i) {
     const int32_t id = ids[static_cast<size_t>(i)];
@@ -116,45 +127,13 @@ Mat ClipTextTransformer::encode(const std::vector<int32_t>& ids, ThreadPool* poo
     }
     x.row(i) = token_embedding_.row(id) + positional_embedding_.row(i);
   }
-  const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
-  Mat h(n, w), qkv(n, 3 * w), ctx(n, w), scores(n, n);
-  for (const Block& b : blocks_) {
-    // x = x + out_proj(causal_attention(ln_1(x)))
-    ops::layer_norm(x.data(), n, w, w, b.ln_1.gamma.data(), b.ln_1.beta.data(), ops::kNormEps,
-                    h.data(), w, pool);
-    ops::linear(h.data(), n, w, b.qkv.w, b.qkv.b.data(), qkv.data(), 3 * w, false, pool);
-    for (int hh = 0; hh < heads; ++hh) {
-      const auto q = qkv.middleCols(hh * hd, hd);
-      const auto k = qkv.middleCols(w + hh * hd, hd);
-      const auto v = qkv.middleCols(2 * w + hh * hd, hd);
-      scores.noalias() = (q * scale).lazyProduct(k.transpose());
-      for (int i = 0; i < n; ++i) {
-        // Keys after the query are masked (-inf in the reference): exactly zero weight.
-        float mx = -std::numeric_limits<float>::infinity();
-        for (int j = 0; j <= i; ++j) mx = std::max(mx, scores(i, j));
-        float sum = 0.0f;
-        for (int j = 0; j < n; ++j) {
-          const float e = j <= i ? std::exp(scores(i, j) - mx) : 0.0f;
-          scores(i, j) = e;
-          sum += e;
-        }
-        scores.row(i) /= sum;
-      }
-      ctx.middleCols(hh * hd, hd).noalias() = scores.lazyProduct(v);
-    }
-    ops::linear(ctx.data(), n, w, b.out.w, b.out.b.data(), x.data(), w, true, pool);
-    // x = x + c_proj(quick_gelu(c_fc(ln_2(x))))
-    ops::layer_norm(x.data(), n, w, w, b.ln_2.gamma.data(), b.ln_2.beta.data(), ops::kNormEps,
-                    h.data(), w, pool);
-    const int hidden = static_cast<int>(b.fc.w.n());
-    Mat f(n, hidden);
-    ops::linear(h.data(), n, w, b.fc.w, b.fc.b.data(), f.data(), hidden, false, pool);
-    f = f.unaryExpr([](float t) { return t * (1.0f / (1.0f + std::exp(-1.702f * t))); });
-    ops::linear(f.data(), n, hidden, b.proj.w, b.proj.b.data(), x.data(), w, true, pool);
-  }
+  // Position i attends to positions <= i (the reference's -inf mask above the diagonal).
+  layers::AttentionMask causal;
+  causal.causal = true;
+  layers::EncoderScratch scratch;
+  for (const layers::TransformerEncoderLayer& b : blocks_) b.forward(x, causal, scratch, pool);
   Mat out(n, w);
-  ops::layer_norm(x.data(), n, w, w, ln_final_.gamma.data(), ln_final_.beta.data(), ops::kNormEps,
-                  out.data(), w, pool);
+  ln_final_.forward(x.data(), n, w, out.data(), w, pool);
   return out;
 }
 

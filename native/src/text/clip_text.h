@@ -18,7 +18,8 @@
 
 #include "core/tensor.h"
 #include "motionclr/safetensors.h"
-#include "ops/gemm.h"
+#include "layers/norms.h"
+#include "layers/transformer_encoder_layer.h"
 #include "text/clip_tokenizer.h"
 
 namespace motionclr {
@@ -46,22 +47,12 @@ class ClipTextTransformer {
   size_t weight_bytes() const;
 
  private:
-  struct Linear {
-    PackedWeight w;
-    std::vector<float> b;
-  };
-  struct Norm {
-    std::vector<float> gamma, beta;
-  };
-  struct Block {
-    Norm ln_1, ln_2;
-    Linear qkv, out, fc, proj;
-  };
-
   ClipTextConfig cfg_;
   Mat token_embedding_, positional_embedding_;
-  std::vector<Block> blocks_;
-  Norm ln_final_;
+  // Pre-norm layers: ln_1/ln_2 are norm1/norm2, attn.in_proj/out_proj qkv/out, mlp c_fc/c_proj
+  // the feed-forward with QuickGELU.
+  std::vector<layers::TransformerEncoderLayer> blocks_;
+  layers::LayerNorm ln_final_;
 };
 
 // The whole CLIP text path from one converted model file: the tokenizer (vocabulary from the

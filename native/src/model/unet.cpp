@@ -1,16 +1,17 @@
-#include "model/motionclr.h"
-
+// The MotionCLR U-Net of CLR blocks (spec section 1.2): the conditional denoiser's forward, guided
+// and unguided, batched or row-parallel over the pool. Weights come from model/loader.cpp; the
+// sub-layers (linear, norms, attention with the controller hook, feed-forward) from layers/.
 #include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <functional>
-#include <stdexcept>
 #include <string>
 #include <utility>
 
 #include "core/threading.h"
+#include "layers/attention.h"
+#include "model/weights.h"
 #include "motionclr/error.h"
-#include "motionclr/safetensors.h"
+#include "ops/gemm.h"
 #include "ops/ops.h"
 
 namespace motionclr {
@@ -18,116 +19,6 @@ namespace motionclr {
 namespace {
 
 using Buf = std::vector<float, Eigen::aligned_allocator<float>>;
-
-struct Linear {
-  PackedWeight w;
-  std::vector<float> b;
-  const float* bias() const { return b.empty() ? nullptr : b.data(); }
-};
-
-struct Norm {
-  std::vector<float> g, b;
-};
-
-struct Block {
-  int64_t cin = 0, cout = 0;
-  Linear time;  // Mish(temb) -> [scale | shift], [2*cout, time_dim]
-  Linear conv1, conv2;
-  Norm gn1, gn2;
-  bool has_res = false;
-  Linear res;  // 1x1 residual conv when cin != cout
-  Norm sa_norm;
-  Linear sa_qkv;  // query, key, value stacked: [3*cout, cout]
-  Norm ca_norm, ca_text_norm;
-  Linear ca_q;   // [cout, cout]
-  Linear ca_kv;  // key, value stacked: [2*cout, text_latent_dim]
-  Linear ffn1, ffn2;
-};
-
-struct TextLayer {
-  Linear in_proj, out_proj, lin1, lin2;
-  Norm n1, n2;
-};
-
-std::string shape_str(const std::vector<int64_t>& s) {
-  std::string r = "[";
-  for (size_t i = 0; i < s.size(); ++i) r += (i ? ", " : "") + std::to_string(s[i]);
-  return r + "]";
-}
-
-// Reads tensors by name with their expected shapes; the reader's errors name file and tensor.
-class Reader {
- public:
-  explicit Reader(const SafeTensors& st) : st_(st) {}
-
-  std::vector<float> get(const std::string& name, const std::vector<int64_t>& shape) const {
-    if (!st_.has(name))
-      throw Error(st_.path() + ": missing tensor '" + name + "' (expected shape " +
-                  shape_str(shape) + ")");
-    return st_.to_f32(name, shape);
-  }
-  Norm norm(const std::string& p, int64_t n) const {
-    return Norm{get(p + ".weight", {n}), get(p + ".bias", {n})};
-  }
-  // Keeps a packed weight in 16 bits when every tensor it came from is stored so (the file's
-  // precision is all the weight has, and it halves the resident size of the model; the GEMM
-  // widens it back exactly). Float32 files, mixed sources and values that somehow do not fit
-  // (e.g. a NaN payload) stay float32, which computes the same numbers.
-  PackedWeight compact(PackedWeight w, const std::vector<std::string>& names) const {
-    const DType d = st_.info(names.front()).dtype;
-    for (const auto& n : names)
-      if (st_.info(n).dtype != d) return w;
-    if (d == DType::F32) return w;
-    try {
-      return w.narrowed(d == DType::F16 ? PackedType::F16 : PackedType::BF16);
-    } catch (const std::invalid_argument&) {
-      return w;
-    }
-  }
-  PackedWeight packed_linear(const std::string& name, int64_t out, int64_t in) const {
-    return compact(ops::pack_linear(get(name, {out, in}).data(), out, in), {name});
-  }
-  Linear linear(const std::string& p, int64_t out, int64_t in) const {
-    Linear l;
-    l.w = packed_linear(p + ".weight", out, in);
-    l.b = get(p + ".bias", {out});
-    return l;
-  }
-  Linear conv(const std::string& p, int64_t out, int64_t in, int k) const {
-    Linear l;
-    l.w = compact(ops::pack_conv1d(get(p + ".weight", {out, in, k}).data(), out, in, k),
-                  {p + ".weight"});
-    l.b = get(p + ".bias", {out});
-    return l;
-  }
-  Linear conv_transpose(const std::string& p, int64_t in, int64_t out, int k) const {
-    Linear l;
-    l.w = compact(ops::pack_conv_transpose1d(get(p + ".weight", {in, out, k}).data(), in, out, k),
-                  {p + ".weight"});
-    l.b = get(p + ".bias", {out});
-    return l;
-  }
-  // Several Linear layers with the same input, stacked along the output (one GEMM for all).
-  Linear stacked(const std::vector<std::string>& prefixes, int64_t out, int64_t in) const {
-    std::vector<float> w, b;
-    std::vector<std::string> names;
-    for (const auto& p : prefixes) {
-      names.push_back(p + ".weight");
-      auto wi = get(p + ".weight", {out, in});
-      auto bi = get(p + ".bias", {out});
-      w.insert(w.end(), wi.begin(), wi.end());
-      b.insert(b.end(), bi.begin(), bi.end());
-    }
-    Linear l;
-    l.w =
-        compact(ops::pack_linear(w.data(), out * static_cast<int64_t>(prefixes.size()), in), names);
-    l.b = std::move(b);
-    return l;
-  }
-
- private:
-  const SafeTensors& st_;
-};
 
 // Workspace slots; each is sized for the whole forward before any pointer is taken.
 enum Slot {
@@ -168,43 +59,6 @@ struct Workspace::Impl {
 Workspace::Workspace() : impl_(new Impl) {}
 Workspace::~Workspace() = default;
 
-struct Model::Weights {
-  Linear embed_text;
-  std::vector<TextLayer> text;
-  Norm text_ln;
-  Mat pe;
-  Linear time1, time2;
-  std::vector<Block> blocks;  // forward order: downs (2 per level), mid (2), ups (2 per level)
-  std::vector<Linear> down;   // per level, Conv1d(k3, s2, p1)
-  std::vector<Linear> up;     // per up level, ConvTranspose1d(k4, s2, p1)
-  std::vector<int64_t> up_width;
-  Linear final_conv;
-  int64_t final_in = 0;
-
-  size_t bytes() const {
-    size_t n = 0;
-    auto add = [&](const Linear& l) { n += l.w.bytes() + l.b.size() * sizeof(float); };
-    add(embed_text);
-    for (const auto& t : text) {
-      add(t.in_proj);
-      add(t.out_proj);
-      add(t.lin1);
-      add(t.lin2);
-    }
-    add(time1);
-    add(time2);
-    for (const auto& b : blocks) {
-      for (const Linear* l :
-           {&b.time, &b.conv1, &b.conv2, &b.res, &b.sa_qkv, &b.ca_q, &b.ca_kv, &b.ffn1, &b.ffn2})
-        add(*l);
-    }
-    for (const auto& l : down) add(l);
-    for (const auto& l : up) add(l);
-    add(final_conv);
-    return n;
-  }
-};
-
 // One forward's batch description (rows are batch rows of the U-Net).
 struct Model::Batch {
   int rows = 0;
@@ -223,200 +77,6 @@ struct Model::Batch {
   // all-unconditional batch, which is a property of the whole batch, not of a slice of its rows.
   bool any_cond = false;
 };
-
-Model::Model() = default;
-Model::~Model() = default;
-
-size_t Model::weight_bytes() const { return w_ ? w_->bytes() : 0; }
-
-std::unique_ptr<Model> Model::load(const std::string& path, ThreadPool* pool) {
-  auto st = SafeTensors::open(path);
-  return load(*st, pool);
-}
-
-std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
-  const auto& meta = st.metadata();
-  auto fmt = meta.find("format");
-  if (fmt == meta.end() || fmt->second != "motionclr")
-    throw Error(st.path() + ": not a MotionCLR model file (metadata 'format' is " +
-                (fmt == meta.end() ? std::string("missing") : "'" + fmt->second + "'") + ")");
-  auto cfg_it = meta.find("config");
-  if (cfg_it == meta.end()) throw Error(st.path() + ": metadata has no 'config'");
-  std::unique_ptr<Model> m(new Model);
-  try {
-    m->config_ = ModelConfig::from_json(cfg_it->second);
-  } catch (const Error& e) {
-    throw Error(st.path() + ": " + e.what());
-  }
-  m->metadata_ = meta;
-  const ModelConfig& c = m->config_;
-  Reader rd(st);
-  m->mean_ = rd.get("meta.mean", {c.input_feats});
-  m->std_ = rd.get("meta.std", {c.input_feats});
-
-  auto w = std::make_unique<Weights>();
-  const int64_t D = c.text_latent_dim;
-  const int64_t td = c.time_dim;
-  const int k = c.kernel_size;
-  const std::vector<int> dims = c.dims();
-  const int L = c.levels();
-  // Converting and packing ~500 M weights is the cost of a load; the tensors are independent, so
-  // every slot is laid out first and then filled by one job each, in parallel when a pool is given.
-  std::vector<std::function<void()>> jobs;
-  jobs.push_back([&, W = w.get()] { W->embed_text = rd.linear("embed_text", D, c.text_dim); });
-  w->text.resize(static_cast<size_t>(c.text_layers));
-  for (int i = 0; i < c.text_layers; ++i) {
-    jobs.push_back([&, i, t = &w->text[static_cast<size_t>(i)]] {
-      const std::string p = "textTransEncoder.layers." + std::to_string(i);
-      // nn.MultiheadAttention keeps q, k, v stacked in in_proj; that is already our GEMM layout.
-      t->in_proj.w = rd.packed_linear(p + ".self_attn.in_proj_weight", 3 * D, D);
-      t->in_proj.b = rd.get(p + ".self_attn.in_proj_bias", {3 * D});
-      t->out_proj = rd.linear(p + ".self_attn.out_proj", D, D);
-      t->lin1 = rd.linear(p + ".linear1", c.text_ff, D);
-      t->lin2 = rd.linear(p + ".linear2", D, c.text_ff);
-      t->n1 = rd.norm(p + ".norm1", D);
-      t->n2 = rd.norm(p + ".norm2", D);
-    });
-  }
-  jobs.push_back([&, W = w.get()] {
-    W->text_ln = rd.norm("text_ln", D);
-    W->pe = ops::timestep_table(c.pe_len, c.time_dim);  // not stored in the file: regenerated
-    W->time1 = rd.linear("unet.time_mlp.1", 4 * td, td);
-    W->time2 = rd.linear("unet.time_mlp.3", td, 4 * td);
-  });
-
-  auto block = [&](Block& b, const std::string& p) {
-    const int64_t cin = b.cin, cout = b.cout;
-    b.time = rd.linear(p + ".conv1d.time_mlp.1", 2 * cout, td);
-    b.conv1 = rd.conv(p + ".conv1d.blocks.0.block", cout, cin, k);
-    b.gn1 = rd.norm(p + ".conv1d.blocks.0.group_norm", cout);
-    b.conv2 = rd.conv(p + ".conv1d.blocks.1.block", cout, cout, k);
-    b.gn2 = rd.norm(p + ".conv1d.blocks.1.norm", cout);
-    b.has_res = cin != cout;
-    if (b.has_res) b.res = rd.conv(p + ".conv1d.residual_conv", cout, cin, 1);
-    const std::string sa = p + ".clr_attn.self_attention";
-    b.sa_norm = rd.norm(sa + ".norm", cout);
-    b.sa_qkv = rd.stacked({sa + ".query", sa + ".key", sa + ".value"}, cout, cout);
-    const std::string ca = p + ".clr_attn.cross_attention";
-    b.ca_norm = rd.norm(ca + ".norm", cout);
-    b.ca_text_norm = rd.norm(ca + ".text_norm", D);
-    b.ca_q = rd.linear(ca + ".query", cout, cout);
-    b.ca_kv = rd.stacked({ca + ".key", ca + ".value"}, cout, D);
-    b.ffn1 = rd.linear(p + ".ffn.linear1", 4 * cout, cout);
-    b.ffn2 = rd.linear(p + ".ffn.linear2", cout, 4 * cout);
-  };
-  // Block prefixes and widths in forward order.
-  std::vector<std::pair<std::string, std::pair<int64_t, int64_t>>> plan;
-  for (int i = 0; i < L; ++i) {
-    const std::string p = "unet.downs." + std::to_string(i);
-    plan.push_back({p + ".0", {dims[i], dims[i + 1]}});
-    plan.push_back({p + ".1", {dims[i + 1], dims[i + 1]}});
-  }
-  plan.push_back({"unet.mid_block1", {dims[L], dims[L]}});
-  plan.push_back({"unet.mid_block2", {dims[L], dims[L]}});
-  w->down.resize(static_cast<size_t>(L));
-  w->up.resize(static_cast<size_t>(L));
-  for (int i = 0; i < L; ++i) {
-    // Mirrors down level L-1-i; the reference keeps the hidden width where the pair's input is
-    // the feature width (compared by value, reproduced as is).
-    const int lvl = L - 1 - i;
-    const int64_t cin = dims[lvl], cout = dims[lvl + 1];
-    const int64_t target = cin == dims[0] ? cout : cin;
-    const std::string p = "unet.ups." + std::to_string(i);
-    w->up_width.push_back(cout);
-    plan.push_back({p + ".1", {2 * cout, target}});
-    plan.push_back({p + ".2", {target, target}});
-    jobs.push_back([&, p, cout, u = &w->up[static_cast<size_t>(i)]] {
-      *u = rd.conv_transpose(p + ".0.conv", cout, cout, 4);
-    });
-    const int64_t dw = dims[i + 1];
-    jobs.push_back([&, i, dw, d = &w->down[static_cast<size_t>(i)]] {
-      *d = rd.conv("unet.downs." + std::to_string(i) + ".2.conv", dw, dw, 3);
-    });
-  }
-  w->blocks.resize(plan.size());
-  for (size_t j = 0; j < plan.size(); ++j) {
-    Block& b = w->blocks[j];
-    b.cin = plan[j].second.first;
-    b.cout = plan[j].second.second;
-    jobs.push_back([&, j, bp = &b] { block(*bp, plan[j].first); });
-  }
-  w->final_in = w->blocks.back().cout;
-  jobs.push_back([&, W = w.get()] {
-    W->final_conv = rd.conv("unet.final_conv", c.input_feats, W->final_in, 1);
-  });
-  parallel_for(pool, 0, static_cast<int64_t>(jobs.size()), [&](int64_t a, int64_t b, int) {
-    for (int64_t j = a; j < b; ++j) jobs[static_cast<size_t>(j)]();
-  });
-  m->w_ = std::move(w);
-  return m;
-}
-
-// ---------------------------------------------------------------------------------------------
-// Text head
-
-Mat Model::encode_text(const Mat& features, ThreadPool* pool,
-                       const std::vector<int>& hidden_tokens) const {
-  ScopedFlushDenormals flush;
-  const ModelConfig& c = config_;
-  if (features.cols() != c.text_dim)
-    throw Error("encode_text: token features have " + std::to_string(features.cols()) +
-                " channels, the model expects " + std::to_string(c.text_dim));
-  if (features.rows() < 1) throw Error("encode_text: no tokens");
-  const int64_t n = features.rows();
-  std::vector<uint8_t> keep(static_cast<size_t>(n), 1);
-  for (int p : hidden_tokens)
-    if (p >= 0 && p < n) keep[static_cast<size_t>(p)] = 0;
-  const bool masked = std::find(keep.begin(), keep.end(), uint8_t{1}) != keep.end() &&
-                      std::find(keep.begin(), keep.end(), uint8_t{0}) != keep.end();
-  const int64_t D = c.text_latent_dim;
-  const int heads = c.text_heads;
-  const int dh = static_cast<int>(D / heads);
-  const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
-  const Weights& w = *w_;
-  Mat x(n, D);
-  ops::linear(features.data(), n, features.cols(), w.embed_text.w, w.embed_text.bias(), x.data(), D,
-              false, pool);
-  Mat qkv(n, 3 * D), att(n, D), hidden(n, c.text_ff);
-  std::vector<float> probs(static_cast<size_t>(heads * n * n));
-  for (const TextLayer& t : w.text) {
-    // Post-norm encoder layer: x = norm1(x + SA(x)); x = norm2(x + FF(x)).
-    ops::linear(x.data(), n, D, t.in_proj.w, t.in_proj.bias(), qkv.data(), 3 * D, false, pool);
-    parallel_for(pool, 0, heads, [&](int64_t h0, int64_t h1, int) {
-      for (int64_t h = h0; h < h1; ++h) {
-        float* p = probs.data() + h * n * n;
-        ops::head_probs(qkv.data() + h * dh, 3 * D, qkv.data() + D + h * dh, 3 * D,
-                        static_cast<int>(n), static_cast<int>(n), dh, scale, p);
-        if (masked) {
-          // A masked key is a -inf logit: its probability is 0 and the row renormalises.
-          for (int64_t i = 0; i < n; ++i) {
-            float* row = p + i * n;
-            double sum = 0.0;
-            for (int64_t j = 0; j < n; ++j) {
-              if (!keep[static_cast<size_t>(j)]) row[j] = 0.0f;
-              sum += row[j];
-            }
-            const float inv = static_cast<float>(1.0 / sum);
-            for (int64_t j = 0; j < n; ++j) row[j] *= inv;
-          }
-        }
-        ops::head_apply(p, qkv.data() + 2 * D + h * dh, 3 * D, static_cast<int>(n),
-                        static_cast<int>(n), dh, att.data() + h * dh, D, false);
-      }
-    });
-    ops::linear(att.data(), n, D, t.out_proj.w, t.out_proj.bias(), x.data(), D, true, pool);
-    ops::layer_norm(x.data(), n, D, D, t.n1.g.data(), t.n1.b.data(), ops::kNormEps, x.data(), D,
-                    pool);
-    ops::linear(x.data(), n, D, t.lin1.w, t.lin1.bias(), hidden.data(), c.text_ff, false, pool);
-    ops::gelu_inplace(hidden.data(), hidden.size());
-    ops::linear(hidden.data(), n, c.text_ff, t.lin2.w, t.lin2.bias(), x.data(), D, true, pool);
-    ops::layer_norm(x.data(), n, D, D, t.n2.g.data(), t.n2.b.data(), ops::kNormEps, x.data(), D,
-                    pool);
-  }
-  ops::layer_norm(x.data(), n, D, D, w.text_ln.g.data(), w.text_ln.b.data(), ops::kNormEps,
-                  x.data(), D, pool);
-  return x;
-}
 
 // ---------------------------------------------------------------------------------------------
 // U-Net forward
@@ -444,49 +104,32 @@ struct Pass {
   float *h1, *normed, *qkv, *ffn, *cross_q, *text_normed, *cross_kv, *probs, *film;
 };
 
-// Attention over every attention row and head, with the controller hooks in between.
-// q/k/v of row r start at q + r*tq*ldq (etc.); the output of row r is added to out[r].
-void attend(const Pass& ps, AttentionContext& ctx, float* q, int64_t ldq, float* k, int64_t ldk,
-            float* v, int64_t ldv, const std::vector<float*>& out, int64_t ldo) {
-  const int R = ctx.num_rows();
-  const int H = ctx.heads;
-  const int d = ctx.head_dim;
-  const int tq = ctx.tq;
-  const int tk = ctx.tk;
-  const unsigned hooks = ps.controller ? ps.controller->hooks(ctx) : kHookNone;
-  if (hooks & kHookQKV)
-    ps.controller->on_qkv(ctx, AttentionQKV(q, ldq, k, ldk, v, ldv, tq, tk, H * d));
-  const float scale = 1.0f / std::sqrt(static_cast<float>(d));
-  const int64_t map = static_cast<int64_t>(tq) * tk;
-  // Both paths use the same buffers, kernels and addresses, so a hook that leaves the
-  // probabilities untouched gives bit-identical results to no hook at all.
-  auto probs_task = [&](int64_t task) {
-    const int64_t r = task / H, h = task % H;
-    ops::head_probs(q + r * tq * ldq + h * d, ldq, k + r * tk * ldk + h * d, ldk, tq, tk, d, scale,
-                    ps.probs + task * map);
-  };
-  auto apply_task = [&](int64_t task) {
-    const int64_t r = task / H, h = task % H;
-    ops::head_apply(ps.probs + task * map, v + r * tk * ldv + h * d, ldv, tq, tk, d,
-                    out[static_cast<size_t>(r)] + h * d, ldo, true);
-  };
-  const int64_t tasks = static_cast<int64_t>(R) * H;
-  if (hooks & kHookProbs) {
-    parallel_for(ps.pool, 0, tasks, [&](int64_t a, int64_t b, int) {
-      for (int64_t t = a; t < b; ++t) probs_task(t);
-    });
-    ps.controller->on_probs(ctx, AttentionProbs(ps.probs, R, H, tq, tk));
-    parallel_for(ps.pool, 0, tasks, [&](int64_t a, int64_t b, int) {
-      for (int64_t t = a; t < b; ++t) apply_task(t);
-    });
-  } else {
-    parallel_for(ps.pool, 0, tasks, [&](int64_t a, int64_t b, int) {
-      for (int64_t t = a; t < b; ++t) {
-        probs_task(t);
-        apply_task(t);
-      }
-    });
-  }
+// Attention over every attention row and head, with the controller hooks in between
+// (layers/attention.h). q/k/v of row r start at q + r*tq*ldq (etc.); row r's output is added
+// to out[r].
+void attend(const Pass& ps, const AttentionContext& ctx, float* q, int64_t ldq, float* k,
+            int64_t ldk, float* v, int64_t ldv, const std::vector<float*>& out, int64_t ldo) {
+  layers::AttentionCall call;
+  call.q = q;
+  call.ldq = ldq;
+  call.k = k;
+  call.ldk = ldk;
+  call.v = v;
+  call.ldv = ldv;
+  call.rows = ctx.num_rows();
+  call.heads = ctx.heads;
+  call.head_dim = ctx.head_dim;
+  call.tq = ctx.tq;
+  call.tk = ctx.tk;
+  call.out = out;
+  call.ldo = ldo;
+  call.accumulate = true;
+  call.kernel = layers::AttentionKernel::Fused;
+  call.probs = ps.probs;
+  call.pool = ps.pool;
+  call.controller = ps.controller;
+  call.ctx = &ctx;
+  layers::attend(call);
 }
 
 void add_inplace(float* y, const float* x, int64_t n, ThreadPool* pool) {
@@ -496,11 +139,6 @@ void add_inplace(float* y, const float* x, int64_t n, ThreadPool* pool) {
         for (int64_t i = a; i < b; ++i) y[i] += x[i];
       },
       1 << 15);
-}
-
-void gelu_parallel(float* x, int64_t n, ThreadPool* pool) {
-  parallel_for(
-      pool, 0, n, [&](int64_t a, int64_t b, int) { ops::gelu_inplace(x + a, b - a); }, 1 << 14);
 }
 
 // One CLR block: x [rows*t, cin] (row stride ldx) -> y [rows*t, cout] (contiguous, y != x).
@@ -518,8 +156,7 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
   // rows up to here: compute the first half and copy it.
   const int Rconv = (layer == 0 && ps.pairs > 0 && 2 * ps.pairs == R) ? ps.pairs : R;
   const int64_t Mc = Rconv * t;
-  ops::linear(ps.mish_temb, ps.unique_t, c.time_dim, b.time.w, b.time.bias(), ps.film, 2 * C, false,
-              pool);
+  b.time.forward(ps.mish_temb, ps.unique_t, c.time_dim, ps.film, 2 * C, false, pool);
   ops::conv1d(x, Rconv, t, b.cin, ldx, b.conv1.w, k, 1, k / 2, b.conv1.bias(), ps.h1, C, false,
               pool);
   ops::Film film;
@@ -528,11 +165,9 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
   film.ld = 2 * C;
   film.film_of_segment = ps.film_of_row.data();
   film.frames_per_segment = t;
-  ops::group_norm_frames(ps.h1, Mc, C, C, c.n_groups, b.gn1.g.data(), b.gn1.b.data(), ops::kNormEps,
-                         &film, true, pool);
+  b.gn1.forward_inplace(ps.h1, Mc, C, &film, true, pool);
   ops::conv1d(ps.h1, Rconv, t, C, C, b.conv2.w, k, 1, k / 2, b.conv2.bias(), y, C, false, pool);
-  ops::group_norm_frames(y, Mc, C, C, c.n_groups, b.gn2.g.data(), b.gn2.b.data(), ops::kNormEps,
-                         nullptr, true, pool);
+  b.gn2.forward_inplace(y, Mc, C, nullptr, true, pool);
   if (b.has_res) {
     ops::linear(x, Mc, ldx, b.res.w, b.res.bias(), y, C, true, pool);
   } else {
@@ -556,9 +191,8 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
     std::vector<float*> out;
 
     // Self-attention on every row; q, k, v from one shared LayerNorm, one GEMM.
-    ops::layer_norm(y, M, C, C, b.sa_norm.g.data(), b.sa_norm.b.data(), ops::kNormEps, ps.normed, C,
-                    pool);
-    ops::linear(ps.normed, M, C, b.sa_qkv.w, b.sa_qkv.bias(), ps.qkv, 3 * C, false, pool);
+    b.sa_norm.forward(y, M, C, ps.normed, C, pool);
+    b.sa_qkv.forward(ps.normed, M, C, ps.qkv, 3 * C, false, pool);
     ctx.kind = AttentionKind::Self;
     ctx.tq = ctx.tk = static_cast<int>(t);
     ctx.rows = &ps.self_rows;
@@ -571,13 +205,11 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
     const int64_t D = c.text_latent_dim;
     const int64_t N = ps.tokens;
     for (int i = 0; i < Rc; ++i)
-      ops::layer_norm(y + cond[static_cast<size_t>(i)] * t * C, t, C, C, b.ca_norm.g.data(),
-                      b.ca_norm.b.data(), ops::kNormEps, ps.normed + i * t * C, C, pool);
-    ops::linear(ps.normed, Rc * t, C, b.ca_q.w, b.ca_q.bias(), ps.cross_q, C, false, pool);
-    ops::layer_norm(ps.text, Rc * N, D, D, b.ca_text_norm.g.data(), b.ca_text_norm.b.data(),
-                    ops::kNormEps, ps.text_normed, D, pool);
-    ops::linear(ps.text_normed, Rc * N, D, b.ca_kv.w, b.ca_kv.bias(), ps.cross_kv, 2 * C, false,
-                pool);
+      b.ca_norm.forward(y + cond[static_cast<size_t>(i)] * t * C, t, C, ps.normed + i * t * C, C,
+                        pool);
+    b.ca_q.forward(ps.normed, Rc * t, C, ps.cross_q, C, false, pool);
+    b.ca_text_norm.forward(ps.text, Rc * N, D, ps.text_normed, D, pool);
+    b.ca_kv.forward(ps.text_normed, Rc * N, D, ps.cross_kv, 2 * C, false, pool);
     ctx.kind = AttentionKind::Cross;
     ctx.tq = static_cast<int>(t);
     ctx.tk = static_cast<int>(N);
@@ -588,9 +220,7 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
   }
 
   // (c) FFN with residual (no norm before it).
-  ops::linear(y, M, C, b.ffn1.w, b.ffn1.bias(), ps.ffn, 4 * C, false, pool);
-  gelu_parallel(ps.ffn, M * 4 * C, pool);
-  ops::linear(ps.ffn, M, 4 * C, b.ffn2.w, b.ffn2.bias(), y, C, true, pool);
+  b.ffn.forward_add(y, M, C, ps.ffn, y, C, pool);
 }
 
 // Sizes the per-forward scratch (every slot before any pointer is taken: a later resize would
@@ -748,9 +378,9 @@ std::vector<Mat> Model::run_rows(const Batch& batch, const ForwardOptions& opt) 
   for (int u = 0; u < U; ++u)
     std::memcpy(time_in + u * td, w.pe.row(uniq[static_cast<size_t>(u)]).data(),
                 sizeof(float) * td);
-  ops::linear(time_in, U, td, w.time1.w, w.time1.bias(), time_hidden, 4 * td, false, pool);
+  w.time1.forward(time_in, U, td, time_hidden, 4 * td, false, pool);
   ops::mish_inplace(time_hidden, U * 4 * td);
-  ops::linear(time_hidden, U, 4 * td, w.time2.w, w.time2.bias(), temb, td, false, pool);
+  w.time2.forward(time_hidden, U, 4 * td, temb, td, false, pool);
   // Every block's time MLP starts with Mish; it is the same input for all of them.
   ops::mish_inplace(temb, U * td);
   ps.mish_temb = temb;
@@ -777,7 +407,7 @@ std::vector<Mat> Model::run_rows(const Batch& batch, const ForwardOptions& opt) 
     clr_block(ps, b2, layer, other, b2.cin, s, t);
     ++layer;
     width = b2.cout;
-    const Linear& dn = w.down[static_cast<size_t>(l)];
+    const ConvWeights& dn = w.down[static_cast<size_t>(l)];
     ops::conv1d(s, R, t, width, width, dn.w, 3, 2, 1, dn.bias(), cur, width, false, pool);
     t = ops::conv1d_out_len(t, 3, 2, 1);
   }
@@ -791,7 +421,7 @@ std::vector<Mat> Model::run_rows(const Batch& batch, const ForwardOptions& opt) 
   for (int i = 0; i < L; ++i) {
     const int lvl = L - 1 - i;
     const int64_t cu = w.up_width[static_cast<size_t>(i)];
-    const Linear& up = w.up[static_cast<size_t>(i)];
+    const ConvWeights& up = w.up[static_cast<size_t>(i)];
     const int64_t t_up = ops::conv_transpose1d_out_len(t, 4, 2, 1);
     // torch.cat([upsampled, skip], dim=channels): upsample writes the left half directly.
     ops::conv_transpose1d(cur, R, t, width, up.w, 4, 2, 1, up.bias(), concat, 2 * cu, up_scratch,
