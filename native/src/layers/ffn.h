@@ -27,8 +27,8 @@ struct FeedForward {
   int64_t hidden() const { return lin1.out(); }
   // y[rows, lin2.out()] (stride ldy) += lin2(act(lin1(x))); scratch holds [rows, hidden()].
   // y may equal x (the residual stream updated in place).
-  void forward_add(const float* x, int64_t rows, int64_t ldx, float* scratch, float* y,
-                   int64_t ldy, ThreadPool* pool) const;
+  void forward_add(const float* x, int64_t rows, int64_t ldx, float* scratch, float* y, int64_t ldy,
+                   ThreadPool* pool) const;
 };
 
 }  // namespace motionclr::layers

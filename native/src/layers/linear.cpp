@@ -31,7 +31,8 @@ Linear Linear::dot(const float* w, int64_t out, int64_t in, std::vector<float> b
   l.in_ = in;
   l.out_ = out;
   l.dense_ = ConstMatMap(w, out, in);
-  l.dense_b_ = bias.empty() ? RowVec::Zero(out) : RowVec(Eigen::Map<const RowVec>(bias.data(), out));
+  l.dense_b_ =
+      bias.empty() ? RowVec::Zero(out) : RowVec(Eigen::Map<const RowVec>(bias.data(), out));
   l.b_ = std::move(bias);
   return l;
 }

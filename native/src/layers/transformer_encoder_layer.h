@@ -1,5 +1,5 @@
-// One transformer encoder layer, the shape torch.nn.TransformerEncoderLayer, transformers' BertLayer
-// and CLIP's ResidualAttentionBlock share:
+// One transformer encoder layer, the shape torch.nn.TransformerEncoderLayer, transformers'
+// BertLayer and CLIP's ResidualAttentionBlock share:
 //   post-norm: x = norm1(x + out(attn(qkv(x))));  x = norm2(x + ffn(x))
 //   pre-norm:  x = x + out(attn(qkv(norm1(x))));  x = x + ffn(norm2(x))
 // with a causal and/or key-padding mask and the activation of the feed-forward as options.

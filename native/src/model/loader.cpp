@@ -117,7 +117,8 @@ size_t Model::Weights::bytes() const {
   add(time1);
   add(time2);
   for (const auto& b : blocks) {
-    for (const layers::Linear* l : {&b.time, &b.sa_qkv, &b.ca_q, &b.ca_kv, &b.ffn.lin1, &b.ffn.lin2})
+    for (const layers::Linear* l :
+         {&b.time, &b.sa_qkv, &b.ca_q, &b.ca_kv, &b.ffn.lin1, &b.ffn.lin2})
       add(*l);
     for (const ConvWeights* l : {&b.conv1, &b.conv2, &b.res}) conv(*l);
   }

@@ -33,8 +33,8 @@ struct Block {
   layers::LayerNorm sa_norm;
   layers::Linear sa_qkv;  // query, key, value stacked: [3*cout, cout]
   layers::LayerNorm ca_norm, ca_text_norm;
-  layers::Linear ca_q;   // [cout, cout]
-  layers::Linear ca_kv;  // key, value stacked: [2*cout, text_latent_dim]
+  layers::Linear ca_q;      // [cout, cout]
+  layers::Linear ca_kv;     // key, value stacked: [2*cout, text_latent_dim]
   layers::FeedForward ffn;  // GELU, [4*cout] hidden, no norm before it
 };
 

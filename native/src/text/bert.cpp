@@ -96,7 +96,9 @@ BertEncoder::BertEncoder(const SafeTensors& st) {
   auto weight = [&](const std::string& prefix, int out, int in) {
     return st.to_f32(prefix + ".weight", {out, in});
   };
-  auto bias = [&](const std::string& prefix, int out) { return st.to_f32(prefix + ".bias", {out}); };
+  auto bias = [&](const std::string& prefix, int out) {
+    return st.to_f32(prefix + ".bias", {out});
+  };
   auto lin = [&](const std::string& prefix, int out, int in) {
     return layers::Linear::dot(weight(prefix, out, in).data(), out, in, bias(prefix, out));
   };
