@@ -155,7 +155,7 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
   } else {
     throw Error("start must be \"rig\", \"world\" or \"convention\", got \"" + start + "\"");
   }
-  const RowMat src = Eigen::Map<const RowMat>(joints.data(), joints.shape(0), 66);
+  const Mat src = Eigen::Map<const Mat>(joints.data(), joints.shape(0), 66);
   retarget::Result r;
   double seconds = 0;
   {

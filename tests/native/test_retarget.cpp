@@ -138,9 +138,9 @@ SourcePose pose_source(const std::array<Matrix3d, 22>& local, const Vector3d& ro
   return s;
 }
 
-motionclr::RowMat random_motion(int frames, uint32_t seed, double max_angle) {
+motionclr::Mat random_motion(int frames, uint32_t seed, double max_angle) {
   std::mt19937 rng(seed);
-  motionclr::RowMat m(frames, 66);
+  motionclr::Mat m(frames, 66);
   for (int t = 0; t < frames; ++t) {
     std::array<Matrix3d, 22> local;
     for (auto& r : local) r = random_rotation(rng, max_angle);
@@ -287,7 +287,7 @@ Vector3d world_head(const rt::Rig& rig, const std::vector<Matrix4d>& pose, const
   return rig.object_matrix.block<3, 3>(0, 0) * h + rig.object_matrix.block<3, 1>(0, 3) + off;
 }
 
-Vector3d to_blender(const motionclr::RowMat& m, int t, int j) {
+Vector3d to_blender(const motionclr::Mat& m, int t, int j) {
   return {m(t, j * 3), -m(t, j * 3 + 2), m(t, j * 3 + 1)};
 }
 
@@ -299,7 +299,7 @@ const std::vector<std::pair<int, int>> kSegments = {
 
 // Max direction error (degrees) over frames and the segments whose two ends are mapped, with
 // positions from Blender's own pose formula; also checks them against the result's FK.
-double max_direction_error(const rt::Rig& rig, const rt::Result& r, const motionclr::RowMat& src,
+double max_direction_error(const rt::Rig& rig, const rt::Result& r, const motionclr::Mat& src,
                            const std::vector<int>& skip_joints = {}) {
   double worst = 0;
   const Matrix3d yaw = Eigen::AngleAxisd(r.facing_yaw, Vector3d::UnitZ()).toRotationMatrix();
@@ -475,7 +475,7 @@ TEST(Retarget, FootLockPinsContactsAndKeepsBoneLengths) {
   // Standing with bent knees while the whole body slides 4 mm per frame and bobs: both feet are
   // in contact and skate; locking must pin them (every pin stays within reach).
   const int T = 40;
-  motionclr::RowMat src(T, 66);
+  motionclr::Mat src(T, 66);
   std::array<Matrix3d, 22> local;
   for (auto& r : local) r.setIdentity();
   local[16] = Eigen::AngleAxisd(0.3, Vector3d::UnitZ()).toRotationMatrix();
@@ -544,7 +544,7 @@ TEST(Retarget, MissingRequiredBonesAreNamed) {
   auto dup = map_by_name(rig, humanoid_names(true, 3));
   dup[19] = dup[18];
   EXPECT_THROW(rt::retarget(random_motion(2, 1, 0.1), rig, dup, {}), motionclr::Error);
-  motionclr::RowMat bad = random_motion(2, 1, 0.1);
+  motionclr::Mat bad = random_motion(2, 1, 0.1);
   bad(1, 5) = std::nanf("");
   EXPECT_THROW(rt::retarget(bad, rig, map_by_name(rig, humanoid_names(true, 3)), {}),
                motionclr::Error);

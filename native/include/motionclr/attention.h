@@ -23,13 +23,14 @@
 #include <utility>
 #include <vector>
 
+#include "motionclr/types.h"
+
 namespace motionclr {
 
-using AttnMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 // A [frames, channels] view inside a larger buffer (rows may be strided).
-using AttnMap = Eigen::Map<AttnMatrix, 0, Eigen::OuterStride<>>;
+using AttnMap = Eigen::Map<Mat, 0, Eigen::OuterStride<>>;
 // A contiguous [Tq, Tk] probability map.
-using ProbMap = Eigen::Map<AttnMatrix>;
+using ProbMap = Eigen::Map<Mat>;
 
 enum class AttentionKind { Self, Cross };
 

@@ -195,20 +195,19 @@ struct CountResult {
   double count = 0.0;      // mean number of peaks per row
   int rounded = 0;         // count rounded to the nearest integer
   std::vector<int> peaks;  // peaks found in each row of the processed map
-  AttnMatrix processed;    // the smoothed, pooled, row-normalised map
+  Mat processed;           // the smoothed, pooled, row-normalised map
 };
-CountResult count_actions(const AttnMatrix& self_map, const CountOptions& options = {});
+CountResult count_actions(const Mat& self_map, const CountOptions& options = {});
 
 enum class ActivityKind { RootVelocity, JointEnergy };
 // Per-frame activity of a motion from joints [T, 66] (22 x xyz): the root's speed (m/s) or the
 // summed squared joint speeds; T values (central differences, one-sided at the ends).
-std::vector<double> motion_activity(const AttnMatrix& joints, ActivityKind kind, double fps = 20.0);
+std::vector<double> motion_activity(const Mat& joints, ActivityKind kind, double fps = 20.0);
 
 // A word's attention over time from a head-averaged cross map [Tq, Tk] of one layer: the sum of
 // its columns, mapped from the layer's (padded) frames to `frames` clip frames.
-std::vector<double> word_attention_curve(const AttnMatrix& cross_map,
-                                         const std::vector<int>& columns, int frames,
-                                         int padded_frames = -1);
+std::vector<double> word_attention_curve(const Mat& cross_map, const std::vector<int>& columns,
+                                         int frames, int padded_frames = -1);
 
 struct AlignmentResult {
   double iou = 0.0;

@@ -119,7 +119,7 @@ struct Result {
 // Validates the rig and the map (throws Error naming the problem), then solves every frame.
 // Rest rotations off orthonormal by float noise (up to 5e-3) are orthonormalised first.
 // joints: [frames, 66] (22 x xyz, HumanML3D: metres, Y up, facing +Z at frame 0).
-Result retarget(const RowMat& joints, const Rig& rig, const BoneMap& map, const Options& opt);
+Result retarget(const Mat& joints, const Rig& rig, const BoneMap& map, const Options& opt);
 
 // The joint's name as motionclr.JOINT_NAMES spells it ("pelvis", "left_hip", ...).
 const char* joint_name(int joint);

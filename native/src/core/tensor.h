@@ -2,17 +2,12 @@
 // Activations are row-major [rows, cols] matrices: rows are frames (or tokens), cols are channels.
 // This matches PyTorch's [T, C] view of one batch row, so comparisons need no transposes.
 #pragma once
-#include <Eigen/Core>
 #include <cstdint>
 #include <vector>
 
-namespace motionclr {
+#include "motionclr/types.h"  // Mat, Vec, RowVec, MatMap, ConstMatMap
 
-using Mat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using Vec = Eigen::VectorXf;
-using RowVec = Eigen::RowVectorXf;
-using MatMap = Eigen::Map<Mat>;
-using ConstMatMap = Eigen::Map<const Mat>;
+namespace motionclr {
 
 // A float32 tensor of any rank, row-major, owning its data. Used for weights after
 // conversion from the file's dtype and for arrays handed across the Python/CLI boundary.

@@ -122,7 +122,7 @@ std::vector<uint8_t> active(const std::vector<double>& v, double threshold) {
 
 }  // namespace
 
-CountResult count_actions(const AttnMatrix& self_map, const CountOptions& o) {
+CountResult count_actions(const Mat& self_map, const CountOptions& o) {
   if (self_map.rows() < 1 || self_map.cols() < 1)
     throw Error("count_actions: the self-attention map is empty");
   if (o.downsample < 1) throw Error("count_actions: downsample must be >= 1");
@@ -151,7 +151,7 @@ CountResult count_actions(const AttnMatrix& self_map, const CountOptions& o) {
   return res;
 }
 
-std::vector<double> motion_activity(const AttnMatrix& joints, ActivityKind kind, double fps) {
+std::vector<double> motion_activity(const Mat& joints, ActivityKind kind, double fps) {
   if (joints.cols() != 66) throw Error("motion_activity: joints must be [T, 66] (22 joints x xyz)");
   if (!(fps > 0)) throw Error("motion_activity: fps must be > 0");
   const Eigen::Index T = joints.rows();
@@ -176,9 +176,8 @@ std::vector<double> motion_activity(const AttnMatrix& joints, ActivityKind kind,
   return out;
 }
 
-std::vector<double> word_attention_curve(const AttnMatrix& cross_map,
-                                         const std::vector<int>& columns, int frames,
-                                         int padded_frames) {
+std::vector<double> word_attention_curve(const Mat& cross_map, const std::vector<int>& columns,
+                                         int frames, int padded_frames) {
   const int tq = static_cast<int>(cross_map.rows());
   if (tq < 1 || frames < 1) throw Error("word_attention_curve: empty map or no frames");
   for (int c : columns)

@@ -41,7 +41,7 @@ void Variations::on_qkv(const AttentionContext& ctx, const AttentionQKV& qkv) {
   if (ctx.kind != AttentionKind::Self || !gate.open(ctx)) return;
   for (const RowPair& p : rows.resolve(ctx)) {
     const std::vector<int> perm = permutation(ctx.tq, p.tag);
-    const AttnMatrix example = qkv.q(p.src);
+    const Mat example = qkv.q(p.src);
     AttnMap dst = qkv.q(p.dst);
     for (int i = 0; i < ctx.tq; ++i) dst.row(i) = example.row(perm[static_cast<size_t>(i)]);
   }

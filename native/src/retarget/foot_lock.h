@@ -16,7 +16,7 @@ struct JointPose {
 };
 
 struct FootLockInput {
-  const RowMat& joints;  // source, HumanML3D
+  const Mat& joints;  // source, HumanML3D
   const Prepared& prep;
   const Options& opt;
   const Eigen::Matrix4d& object_matrix;

@@ -25,7 +25,7 @@ double smoothstep(double x) {
 
 // MoMask's floor estimate: the mean of the per-frame lowest foot heights between their 25th and
 // 50th percentiles (robust to a few frames of penetration and to jumps).
-double estimate_floor(const RowMat& j) {
+double estimate_floor(const Mat& j) {
   std::vector<double> low;
   low.reserve(j.rows());
   for (Eigen::Index t = 0; t < j.rows(); ++t) {
@@ -61,7 +61,7 @@ std::vector<Vector3d> remove_drift(const std::vector<Vector3d>& h, int window) {
 }
 
 // Thigh plus shin of the source, median over frames and mean of both sides (metres).
-double source_leg_length(const RowMat& j) {
+double source_leg_length(const Mat& j) {
   std::vector<double> len;
   len.reserve(j.rows());
   auto p = [&](Eigen::Index t, int k) -> Vector3d {
@@ -81,7 +81,7 @@ double source_leg_length(const RowMat& j) {
 
 }  // namespace
 
-Result retarget(const RowMat& joints, const Rig& rig_in, const BoneMap& map, const Options& opt) {
+Result retarget(const Mat& joints, const Rig& rig_in, const BoneMap& map, const Options& opt) {
   if (joints.cols() != kJoints * 3) throw Error("joints must have 66 columns (22 joints x xyz)");
   if (joints.rows() < 1) throw Error("joints need at least one frame");
   if (!joints.allFinite()) throw Error("joints contain NaN or infinite values");
