@@ -94,7 +94,9 @@ if(EXISTS ${CMAKE_SOURCE_DIR}/native/cli/main.cpp)
   add_executable(motionclr_cli ${MOTIONCLR_CLI_SOURCES})
   set_target_properties(motionclr_cli PROPERTIES OUTPUT_NAME motionclr)
   target_link_libraries(motionclr_cli PRIVATE motionclr_core)
-  target_include_directories(motionclr_cli PRIVATE ${CMAKE_SOURCE_DIR}/native/src ${CMAKE_SOURCE_DIR}/native)
+  # The public headers (motionclr_usage) and its own folder only: a front end of the library
+  # reaches nothing under native/src.
+  target_include_directories(motionclr_cli PRIVATE ${CMAKE_SOURCE_DIR}/native)
   target_compile_options(motionclr_cli PRIVATE ${MOTIONCLR_OPT_FLAGS})
 endif()
 
@@ -103,8 +105,8 @@ if(MOTIONCLR_BUILD_PYTHON AND EXISTS ${CMAKE_SOURCE_DIR}/native/python/module.cp
   find_package(pybind11 CONFIG REQUIRED)
   file(GLOB MOTIONCLR_PY_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/python/*.cpp)
   pybind11_add_module(_motionclr ${MOTIONCLR_PY_SOURCES})
+  # Public headers only (through motionclr_usage), like the CLI.
   target_link_libraries(_motionclr PRIVATE motionclr_core)
-  target_include_directories(_motionclr PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
   target_compile_options(_motionclr PRIVATE ${MOTIONCLR_OPT_FLAGS})
   set_target_properties(_motionclr PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/python/motionclr)
   # The pure-Python part of the package is copied next to the extension.
@@ -113,6 +115,16 @@ if(MOTIONCLR_BUILD_PYTHON AND EXISTS ${CMAKE_SOURCE_DIR}/native/python/module.cp
     get_filename_component(n ${f} NAME)
     configure_file(${f} ${CMAKE_BINARY_DIR}/python/motionclr/${n} COPYONLY)
   endforeach()
+  # Bindings only the tests use (parity checks of internals), in their own module beside the
+  # package, so the product module carries none of them and packaging never picks them up.
+  if(MOTIONCLR_BUILD_TESTS)
+    file(GLOB MOTIONCLR_PY_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/python/testing/*.cpp)
+    pybind11_add_module(_motionclr_testing ${MOTIONCLR_PY_TEST_SOURCES})
+    target_link_libraries(_motionclr_testing PRIVATE motionclr_core)
+    target_include_directories(_motionclr_testing PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
+    target_compile_options(_motionclr_testing PRIVATE ${MOTIONCLR_OPT_FLAGS})
+    set_target_properties(_motionclr_testing PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/python)
+  endif()
 endif()
 
 if(MOTIONCLR_BUILD_TESTS)

@@ -11,9 +11,8 @@
 #include <nlohmann/json.hpp>
 
 #include "cli/subprocess.h"
-#include "core/threading.h"  // resolve_threads
 #include "motionclr/engine.h"
-#include "ops/gemm.h"  // bf16_dot_instruction
+#include "motionclr/platform.h"  // resolve_threads, bf16_dot_instruction
 
 #if defined(_WIN32)
 #include <windows.h>
@@ -134,7 +133,7 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   threads = resolve_threads(threads, &note);  // what both sides really run with
   if (!note.empty()) std::cerr << "motionclr: warning: " << note << "\n";
   auto engine = Engine::load(model);
-  GenerateRequest req;
+  Request req;
   req.prompts = {"a person walks forward, then waves the right hand."};
   req.frames = frames;
   req.steps = steps;
@@ -145,7 +144,7 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   req.guidance = 2.5f;
   req.seed = 1;
   {
-    GenerateRequest warm = req;
+    Request warm = req;
     warm.steps = 1;
     engine->generate(warm);  // page in the weights and size the workspace once
   }

@@ -17,9 +17,9 @@
 #include <nlohmann/json.hpp>
 
 #include "cli/bench.h"
-#include "core/numbers.h"
-#include "motion/export.h"
 #include "motionclr/engine.h"
+#include "motionclr/motion.h"
+#include "motionclr/platform.h"
 
 using namespace motionclr;
 
@@ -33,10 +33,14 @@ usage:
                      [--frames 120] [--seed 0] [--steps 10] [--sampler auto|ddim|dpmpp|dpmpp-sde]
                      [--guidance G] [--threads 0] [--no-smooth] [--text-encoder E]
                      [--precision fp32|bf16] [--edit-json PLAN.json] [--emphasize WORD=WEIGHT ...]
+                     [--request REQUEST.json] [--save-request FILE.json]
   motionclr bench --model M [--frames 196] [--steps 10] [--threads 2] [--sampler dpmpp] [--vs-torch]
                   [--precision fp32|bf16] [--python python3]
 
 Several --prompt flags generate several rows; FILE then gets a _<row> suffix per row.
+--request reads a whole request (the JSON a take stores: docs/architecture.md); the options
+given beside it override its keys. --save-request writes the request as run, every default
+resolved from the model, so `--request` replays the same take.
 --edit-json reads an edit plan (docs/editing.md); --emphasize adds weight to a word's
 cross-attention in every row whose prompt has it (negative de-emphasizes), after the plan's edits.
 --precision bf16 rounds the matrix products' operands to bfloat16 (float32 accumulation; slightly
@@ -95,7 +99,8 @@ const std::map<std::string, std::vector<std::string>>& known_options() {
       {"info", {"model", "text-encoder", "help"}},
       {"generate",
        {"model", "prompt", "out", "frames", "seed", "steps", "sampler", "guidance", "threads",
-        "no-smooth", "text-encoder", "precision", "edit-json", "emphasize", "help"}},
+        "no-smooth", "text-encoder", "precision", "edit-json", "emphasize", "request",
+        "save-request", "help"}},
       {"bench",
        {"model", "frames", "steps", "threads", "sampler", "vs-torch", "precision", "python",
         "help"}},
@@ -162,17 +167,21 @@ Args parse(int argc, char** argv) {
   return a;
 }
 
-// --edit-json FILE, then one emphasis edit per --emphasize WORD=WEIGHT.
-EditPlan edit_plan(const Args& a) {
-  EditPlan plan;
+std::string read_text(const std::string& path, const char* what) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw Error(std::string("cannot open the ") + what + " '" + path + "'");
+  std::stringstream text;
+  text << in.rdbuf();
+  return text.str();
+}
+
+// --edit-json FILE (else the request file's plan), then one emphasis edit per --emphasize
+// WORD=WEIGHT.
+EditPlan edit_plan(const Args& a, EditPlan plan) {
   const std::string path = a.get("edit-json");
   if (!path.empty()) {
-    std::ifstream in(path, std::ios::binary);
-    if (!in) throw Error("cannot open the edit plan '" + path + "'");
-    std::stringstream text;
-    text << in.rdbuf();
     try {
-      plan = EditPlan::from_json(text.str());
+      plan = EditPlan::from_json(read_text(path, "edit plan"));
     } catch (const Error& e) {
       throw Error(path + ": " + e.what());
     }
@@ -245,13 +254,40 @@ int cmd_info(const Args& a) {
   return 0;
 }
 
+// The generate options as one Request: the request file (if any), then each option over the
+// key of the same name. Every option of a request is set here and nowhere else.
+Request request_of(const Args& a) {
+  Request req;
+  const std::string path = a.get("request");
+  if (!path.empty()) {
+    try {
+      req = Request::from_json(read_text(path, "request"));
+    } catch (const Error& e) {
+      throw Error(path + ": " + e.what());
+    }
+  }
+  if (!a.prompts.empty()) req.prompts = a.prompts;
+  req.frames = a.get_int("frames", req.frames);
+  req.seed = a.get_u64("seed", req.seed);
+  req.steps = a.get_int("steps", req.steps);
+  req.sampler = a.get("sampler", req.sampler);
+  if (a.values.count("guidance") != 0)
+    req.guidance = static_cast<float>(a.get_double("guidance", 0.0));
+  req.threads = a.get_int("threads", req.threads);
+  req.precision = a.get("precision", req.precision);
+  if (a.flag("no-smooth")) req.smooth = false;
+  req.edits = edit_plan(a, req.edits);
+  return req;
+}
+
 int cmd_generate(const Args& a) {
   const std::string out = require(a, "out");
   const std::string ext = extension(out);
   if (ext != "bvh" && ext != "npy" && ext != "json") {
     throw Error("--out must end in .bvh, .npy or .json, got '" + out + "'");
   }
-  if (a.prompts.empty()) throw Error("missing --prompt");
+  const Request req = request_of(a);
+  if (req.prompts.empty()) throw Error("missing --prompt");
   // The folder must exist before minutes of generation, not only when the take is written.
   {
     const std::filesystem::path dir = std::filesystem::path(out).parent_path();
@@ -260,24 +296,19 @@ int cmd_generate(const Args& a) {
       throw Error("the folder of --out does not exist: '" + dir.string() + "'");
   }
   auto engine = Engine::load(require(a, "model"), a.get("text-encoder"));
-  GenerateRequest req;
-  req.prompts = a.prompts;
-  req.frames = a.get_int("frames", 120);
-  req.seed = a.get_u64("seed", 0);
-  req.steps = a.get_int("steps", 10);
-  req.sampler = a.get("sampler", "auto");
-  if (a.values.count("guidance") != 0)
-    req.guidance = static_cast<float>(a.get_double("guidance", 0.0));
-  req.threads = a.get_int("threads", 0);
-  req.precision = a.get("precision", "fp32");
-  req.smooth = !a.flag("no-smooth");
-  req.edits = edit_plan(a);
-  req.progress = [](int done, int total) {
+  RunOptions opts;
+  opts.progress = [](int done, int total) {
     std::fprintf(stderr, "\rdenoising %d/%d", done, total);
     if (done == total) std::fprintf(stderr, "\n");
     return true;
   };
-  GenerateResult res = engine->generate(req);
+  GenerateResult res = engine->generate(req, opts);
+  const std::string saved = a.get("save-request");
+  if (!saved.empty()) {
+    std::ofstream f(saved, std::ios::binary);
+    f << res.request.to_json(2) << "\n";
+    if (!f) throw Error("cannot write the request to '" + saved + "'");
+  }
   for (const std::string& w : res.warnings) std::cerr << "motionclr: warning: " << w << "\n";
   // A prompt the model does not know still generates (the artist may want to try), but never
   // silently: one warning line per flagged prompt.

@@ -73,14 +73,25 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     if (motionclr::EditPlan::from_json(once).to_json() != once) __builtin_trap();
 
     auto bound = motionclr::edit::bind(plan, tokens, run);
+    // Every stage hook the plan bound, on a small canvas (the text stage's encoder is the
+    // identity here: the hooks' index arithmetic is what is under test).
     const int feats = 7;
+    const motionclr::edit::Canvas canvas{run.prompts, run.frames, feats};
     std::vector<float> x(static_cast<size_t>(run.prompts) * run.frames * feats, 0.5f);
-    bound->move_noise(x.data(), run.frames, feats);
-    bound->apply_anchors(x.data(), run.frames, feats);
-    for (int r = 0; r < run.prompts; ++r) {
-      (void)bound->hidden_tokens(r);
-      (void)bound->anchor_root(r);
-      (void)bound->anchored_share(r, run.frames);
+    const motionclr::Mat base = motionclr::Mat::Ones(run.max_tokens, 4);
+    const motionclr::edit::EncodeRow encode = [&](const std::vector<int>&) { return base; };
+    std::vector<motionclr::Mat> joints(static_cast<size_t>(run.prompts),
+                                       motionclr::Mat::Zero(run.frames, 66));
+    std::vector<uint8_t> placed(joints.size(), 0);
+    for (const motionclr::edit::StageHook* h : bound->stage_hooks()) {
+      for (int r = 0; r < run.prompts; ++r) {
+        const std::vector<int> hidden = bound->hidden_tokens(r);
+        motionclr::Mat cond = base;
+        h->on_text(r, base, hidden, encode, cond);
+      }
+      h->on_noise(x.data(), canvas);
+      h->on_sample(0, x.data(), canvas);
+      h->post_process(joints, placed, true);
     }
   } catch (const motionclr::Error&) {
   }

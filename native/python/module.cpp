@@ -1,5 +1,8 @@
 // pybind11 bindings: a thin layer over motionclr::Engine and the motion writers. NumPy in and out;
 // the GIL is released while the engine works and re-acquired only to call the progress callback.
+// A request crosses as the Request's JSON form (a dict or a JSON string, motionclr/request.h);
+// the keyword generate() builds the same Request. Bindings only the tests need live in the
+// separate _motionclr_testing module (native/python/testing/), built with the tests only.
 #include <pybind11/functional.h>
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
@@ -11,18 +14,14 @@
 #include <string>
 #include <vector>
 
-#include "motion/export.h"
-#include "motion/features.h"
 #include "motionclr/edit.h"
 #include "motionclr/engine.h"
-#include "text/bert.h"
-#include "text/coverage.h"
+#include "motionclr/motion.h"
 
 namespace py = pybind11;
 using namespace motionclr;
 
 void bind_retarget(py::module_& m);  // bind_retarget.cpp
-void bind_clip(py::module_& m);      // bind_clip.cpp
 
 namespace {
 
@@ -31,20 +30,20 @@ struct CancelToken {
   std::atomic<bool> flag{false};
 };
 
-py::array_t<float> to_numpy(const RowMat& m, std::vector<py::ssize_t> shape) {
+py::array_t<float> to_numpy(const Mat& m, std::vector<py::ssize_t> shape) {
   py::array_t<float> a(shape);
   std::copy_n(m.data(), m.size(), a.mutable_data());
   return a;
 }
 
 py::array_t<float> stack_rows(const std::vector<GeneratedRow>& rows,
-                              const RowMat GeneratedRow::*member, std::vector<py::ssize_t> inner) {
+                              const Mat GeneratedRow::*member, std::vector<py::ssize_t> inner) {
   std::vector<py::ssize_t> shape{static_cast<py::ssize_t>(rows.size())};
   shape.insert(shape.end(), inner.begin(), inner.end());
   py::array_t<float> a(shape);
   float* out = a.mutable_data();
   for (const auto& r : rows) {
-    const RowMat& m = r.*member;
+    const Mat& m = r.*member;
     out = std::copy_n(m.data(), m.size(), out);
   }
   return a;
@@ -162,23 +161,42 @@ std::vector<std::string> prompts_arg(const py::object& prompts) {
   return out;
 }
 
-// An edit plan from Python: a JSON string, or a dict / list that json.dumps can write.
-EditPlan plan_from_python(const py::object& edits) {
-  if (edits.is_none()) return {};
-  if (py::isinstance<py::str>(edits)) return EditPlan::from_json(utf8_arg(edits, "edits"));
+// JSON text of a value from Python: a str as it is, else what json.dumps writes of a dict or list.
+// `what` names the argument and `kind` what it should read as, in the messages.
+std::string json_from_python(const py::object& value, const char* what, const char* kind) {
+  if (py::isinstance<py::str>(value)) return utf8_arg(value, what);
   py::object dumps = py::module_::import("json").attr("dumps");
   py::object text;
   try {
-    // allow_nan=False: NaN is no JSON number, and a NaN weight would spoil the whole take.
-    text = dumps(edits, py::arg("allow_nan") = false);
+    // allow_nan=False: NaN is no JSON number, and a NaN knob would spoil the whole take.
+    text = dumps(value, py::arg("allow_nan") = false);
   } catch (py::error_already_set& e) {
     // ValueError: NaN or infinity; TypeError: an object json cannot write; RecursionError.
     if (e.matches(PyExc_ValueError))
-      throw Error("edits: NaN or infinite numbers cannot be knobs of an edit plan (" +
-                  std::string(e.what()) + ")");
-    throw Error("edits: cannot be read as an edit plan (" + std::string(e.what()) + ")");
+      throw Error(std::string(what) + ": NaN or infinite numbers cannot be knobs of " + kind +
+                  " (" + std::string(e.what()) + ")");
+    throw Error(std::string(what) + ": cannot be read as " + kind + " (" + std::string(e.what()) +
+                ")");
   }
-  return EditPlan::from_json(utf8_arg(text, "edits"));
+  return utf8_arg(text, what);
+}
+
+// An edit plan from Python: a JSON string, or a dict / list that json.dumps can write.
+EditPlan plan_from_python(const py::object& edits) {
+  if (edits.is_none()) return {};
+  return EditPlan::from_json(json_from_python(edits, "edits", "an edit plan"));
+}
+
+// A request from Python: a dict with the Request's keys, or its JSON text.
+Request request_from_python(const py::object& request) {
+  if (request.is_none()) return {};
+  if (!py::isinstance<py::str>(request) && !py::isinstance<py::dict>(request))
+    throw Error("request must be a dict or a JSON string, got " + type_name(request));
+  return Request::from_json(json_from_python(request, "request", "a request"));
+}
+
+py::object request_to_python(const Request& r) {
+  return py::module_::import("json").attr("loads")(r.to_json());
 }
 
 WordRef word_from_python(const py::object& word, int occurrence) {
@@ -192,10 +210,10 @@ WordRef word_from_python(const py::object& word, int occurrence) {
   return w;
 }
 
-AttnMatrix matrix_from_numpy(const py::array_t<float, py::array::c_style | py::array::forcecast>& a,
-                             const char* what) {
+Mat matrix_from_numpy(const py::array_t<float, py::array::c_style | py::array::forcecast>& a,
+                      const char* what) {
   if (a.ndim() != 2) throw Error(std::string(what) + " must be a 2-D array");
-  return Eigen::Map<const AttnMatrix>(a.data(), a.shape(0), a.shape(1));
+  return Eigen::Map<const Mat>(a.data(), a.shape(0), a.shape(1));
 }
 
 py::array_t<double> to_numpy(const std::vector<double>& v) {
@@ -204,32 +222,32 @@ py::array_t<double> to_numpy(const std::vector<double>& v) {
   return a;
 }
 
-RowMat joints_from_numpy(const py::array_t<float, py::array::c_style | py::array::forcecast>& a) {
+Mat joints_from_numpy(const py::array_t<float, py::array::c_style | py::array::forcecast>& a) {
   if (!(a.ndim() == 3 && a.shape(1) == 22 && a.shape(2) == 3) &&
       !(a.ndim() == 2 && a.shape(1) == 66)) {
     throw Error("joints must have shape [T, 22, 3] or [T, 66]");
   }
   if (a.shape(0) < 1) throw Error("joints need at least one frame");
-  return Eigen::Map<const RowMat>(a.data(), a.shape(0), 66);
+  return Eigen::Map<const Mat>(a.data(), a.shape(0), 66);
 }
 
-// A real motion for GenerateRequest::reference_motions: HumanML3D features [frames, feats], or
+// A real motion for RunOptions::reference_motions: HumanML3D features [frames, feats], or
 // joints [frames + 1, 22, 3] (features have one frame less than joints) or [frames, 22, 3] (the
 // last feature frame is repeated). Other lengths are an error: cropping silently would move edits.
-RowMat reference_motion_from_python(
+Mat reference_motion_from_python(
     const py::array_t<float, py::array::c_style | py::array::forcecast>& a, int frames, int feats,
     int row) {
   const std::string what = "reference_motions[" + std::to_string(row) + "]";
   if (a.ndim() == 2 && a.shape(1) == feats) {
-    return Eigen::Map<const RowMat>(a.data(), a.shape(0), feats);
+    return Eigen::Map<const Mat>(a.data(), a.shape(0), feats);
   }
   if (a.ndim() == 3 && a.shape(1) == 22 && a.shape(2) == 3) {
     if (a.shape(0) != frames && a.shape(0) != frames + 1) {
       throw Error(what + " has " + std::to_string(a.shape(0)) + " frames of joints; expected " +
                   std::to_string(frames) + " or " + std::to_string(frames + 1));
     }
-    Mat f = motion::joints_to_features(Eigen::Map<const RowMat>(a.data(), a.shape(0), 66));
-    RowMat out(frames, f.cols());
+    Mat f = motion::joints_to_features(Eigen::Map<const Mat>(a.data(), a.shape(0), 66));
+    Mat out(frames, f.cols());
     for (int t = 0; t < frames; ++t) out.row(t) = f.row(std::min<Eigen::Index>(t, f.rows() - 1));
     return out;
   }
@@ -237,70 +255,56 @@ RowMat reference_motion_from_python(
               "] or joints [frames(+1), 22, 3]");
 }
 
-py::dict generate(const Engine& engine, const py::object& prompts, const py::object& frames_arg,
-                  const py::object& seed, const py::object& steps, const std::string& sampler,
-                  std::optional<float> guidance, const py::object& threads, bool smooth,
-                  const py::object& progress, CancelToken* cancel, bool capture_attention,
-                  std::vector<int> capture_layers, std::vector<int> capture_steps,
-                  bool capture_self, bool capture_cross, const py::object& initial_noise,
-                  const py::object& step_noise, const py::object& edits,
-                  const py::object& reference_motions, const std::string& precision) {
-  GenerateRequest req;
-  req.precision = precision;
-  req.edits = plan_from_python(edits);
-  req.prompts = prompts_arg(prompts);
-  // Only the int32 range here; the engine checks the real ranges and names them.
-  const int frames = int_arg<int>(frames_arg, "frames", INT32_MIN, INT32_MAX);
-  req.frames = frames;
-  req.seed = int_arg<uint64_t>(seed, "seed", 0, UINT64_MAX);
-  req.steps = int_arg<int>(steps, "steps", INT32_MIN, INT32_MAX);
-  req.sampler = sampler;
-  req.guidance = guidance;
-  req.threads = int_arg<int>(threads, "threads", INT32_MIN, INT32_MAX);
-  req.smooth = smooth;
-  req.capture_attention = capture_attention;
-  req.capture.layers = std::move(capture_layers);
-  req.capture.steps = std::move(capture_steps);
-  req.capture.self = capture_self;
-  req.capture.cross = capture_cross;
-  if (cancel) req.cancel = &cancel->flag;
+// What a run gets besides its Request (RunOptions), from the keyword arguments every entry
+// point shares.
+RunOptions run_options(const Engine& engine, int frames, const py::object& progress,
+                       CancelToken* cancel, const py::object& initial_noise,
+                       const py::object& step_noise, const py::object& reference_motions) {
+  RunOptions opts;
+  if (cancel) opts.cancel = &cancel->flag;
   if (!initial_noise.is_none()) {
     auto a = initial_noise.cast<py::array_t<float, py::array::c_style | py::array::forcecast>>();
-    req.initial_noise.assign(a.data(), a.data() + a.size());
+    opts.initial_noise.assign(a.data(), a.data() + a.size());
   }
   if (!step_noise.is_none()) {
     auto a = step_noise.cast<py::array_t<float, py::array::c_style | py::array::forcecast>>();
     if (a.ndim() < 1) throw Error("step_noise must have a leading step axis");
     const auto per = static_cast<size_t>(a.size() / std::max<py::ssize_t>(1, a.shape(0)));
     for (py::ssize_t s = 0; s < a.shape(0); ++s) {
-      req.step_noise.emplace_back(a.data() + s * static_cast<py::ssize_t>(per),
-                                  a.data() + (s + 1) * static_cast<py::ssize_t>(per));
+      opts.step_noise.emplace_back(a.data() + s * static_cast<py::ssize_t>(per),
+                                   a.data() + (s + 1) * static_cast<py::ssize_t>(per));
     }
   }
   if (!reference_motions.is_none()) {
     for (const auto& [key, value] : reference_motions.cast<py::dict>()) {
       const int row = key.cast<int>();
-      req.reference_motions[row] = reference_motion_from_python(
+      opts.reference_motions[row] = reference_motion_from_python(
           value.cast<py::array_t<float, py::array::c_style | py::array::forcecast>>(), frames,
           engine.feature_dim(), row);
     }
   }
   if (!progress.is_none()) {
-    py::function fn = progress.cast<py::function>();
-    req.progress = [fn](int done, int total) {
+    // The run owns its options and may release them on a thread without the GIL (generate()
+    // runs with it released): the Python callable is shared through a C++ reference count and
+    // dropped under the GIL.
+    std::shared_ptr<py::function> fn(new py::function(progress.cast<py::function>()),
+                                     [](py::function* f) {
+                                       py::gil_scoped_acquire gil;
+                                       delete f;
+                                     });
+    opts.progress = [fn](int done, int total) {
       py::gil_scoped_acquire gil;
-      py::object r = fn(done, total);
+      py::object r = (*fn)(done, total);
       return r.is_none() || r.cast<bool>();
     };
   }
-  GenerateResult res;
-  {
-    py::gil_scoped_release nogil;
-    res = engine.generate(req);
-  }
+  return opts;
+}
+
+py::dict result_to_python(const Engine& engine, GenerateResult& res) {
   for (const std::string& w : res.warnings)
     if (PyErr_WarnEx(PyExc_RuntimeWarning, w.c_str(), 1) != 0) throw py::error_already_set();
-  const auto T = static_cast<py::ssize_t>(frames);
+  const auto T = static_cast<py::ssize_t>(res.request.frames);
   const auto F = static_cast<py::ssize_t>(engine.feature_dim());
   py::dict out;
   out["features"] = stack_rows(res.rows, &GeneratedRow::features, {T, F});
@@ -329,8 +333,78 @@ py::dict generate(const Engine& engine, const py::object& prompts, const py::obj
     maps.append(d);
   }
   out["attention"] = maps;
+  // The request as run, every default resolved: store it whole, replay it with run().
+  out["request"] = request_to_python(res.request);
   return out;
 }
+
+py::dict run_and_convert(const Engine& engine, const Request& req, RunOptions opts) {
+  GenerateResult res;
+  {
+    py::gil_scoped_release nogil;
+    res = engine.generate(req, std::move(opts));
+  }
+  return result_to_python(engine, res);
+}
+
+// The keyword form: builds the Request (and its RunOptions) from the arguments.
+py::dict generate(const Engine& engine, const py::object& prompts, const py::object& frames_arg,
+                  const py::object& seed, const py::object& steps, const std::string& sampler,
+                  std::optional<float> guidance, const py::object& threads, bool smooth,
+                  const py::object& progress, CancelToken* cancel, bool capture_attention,
+                  std::vector<int> capture_layers, std::vector<int> capture_steps,
+                  bool capture_self, bool capture_cross, const py::object& initial_noise,
+                  const py::object& step_noise, const py::object& edits,
+                  const py::object& reference_motions, const std::string& precision) {
+  Request req;
+  req.precision = precision;
+  req.edits = plan_from_python(edits);
+  req.prompts = prompts_arg(prompts);
+  // Only the int32 range here; the engine checks the real ranges and names them.
+  const int frames = int_arg<int>(frames_arg, "frames", INT32_MIN, INT32_MAX);
+  req.frames = frames;
+  req.seed = int_arg<uint64_t>(seed, "seed", 0, UINT64_MAX);
+  req.steps = int_arg<int>(steps, "steps", INT32_MIN, INT32_MAX);
+  req.sampler = sampler;
+  req.guidance = guidance;
+  req.threads = int_arg<int>(threads, "threads", INT32_MIN, INT32_MAX);
+  req.smooth = smooth;
+  req.capture_attention = capture_attention;
+  req.capture.layers = std::move(capture_layers);
+  req.capture.steps = std::move(capture_steps);
+  req.capture.self = capture_self;
+  req.capture.cross = capture_cross;
+  RunOptions opts =
+      run_options(engine, frames, progress, cancel, initial_noise, step_noise, reference_motions);
+  return run_and_convert(engine, req, std::move(opts));
+}
+
+// One run driven from Python a step at a time (Engine.prepare). The GIL is released inside
+// step(), so another thread (Blender's UI) can call cancel() while a step runs; the engine
+// checks it between the U-Net's blocks.
+class PyRun {
+ public:
+  PyRun(std::shared_ptr<const Engine> engine, Run run, py::object token)
+      : engine_(std::move(engine)), run_(std::move(run)), token_(std::move(token)) {}
+  void step() {
+    py::gil_scoped_release nogil;
+    run_.step();
+  }
+  py::dict finish() {
+    GenerateResult res;
+    {
+      py::gil_scoped_release nogil;
+      res = run_.finish();
+    }
+    return result_to_python(*engine_, res);
+  }
+  Run& run() { return run_; }
+
+ private:
+  std::shared_ptr<const Engine> engine_;  // a Run reads its Engine: keep it alive
+  Run run_;
+  py::object token_;  // the CancelToken the run polls, kept alive as long as the run
+};
 
 }  // namespace
 
@@ -359,6 +433,25 @@ PYBIND11_MODULE(_motionclr, m) {
       .def("cancel", [](CancelToken& c) { c.flag.store(true); })
       .def("reset", [](CancelToken& c) { c.flag.store(false); })
       .def_property_readonly("cancelled", [](const CancelToken& c) { return c.flag.load(); });
+
+  py::class_<PyRun>(m, "Run", "One generation in progress (Engine.prepare).")
+      .def("step", &PyRun::step,
+           "One denoising step; raises motionclr.Cancelled once cancel() was called.")
+      .def("finish", &PyRun::finish, "The take (generate()'s result), after the last step.")
+      .def(
+          "cancel", [](PyRun& r) { r.run().cancel(); },
+          "Stops the run at its next check, between two U-Net blocks at the latest (any thread).")
+      .def_property_readonly("done", [](PyRun& r) { return r.run().done(); })
+      .def_property_readonly("cancelled", [](PyRun& r) { return r.run().cancelled(); })
+      .def_property_readonly(
+          "progress",
+          [](PyRun& r) {
+            const Run::Progress p = r.run().progress();
+            return py::make_tuple(p.step, p.steps);
+          },
+          "(steps done, steps in all)")
+      .def_property_readonly("request",
+                             [](PyRun& r) { return request_to_python(r.run().request()); });
 
   py::class_<Engine, std::shared_ptr<Engine>>(m, "Engine")
       .def(py::init([](const py::object& model, const py::object& text_encoder) {
@@ -418,6 +511,53 @@ PYBIND11_MODULE(_motionclr, m) {
           },
           py::arg("reference"), py::arg("edited"),
           "For each token position of `edited`, the matching position in `reference` or -1.")
+      .def(
+          "request",
+          [](const Engine& e, const py::object& request) {
+            return request_to_python(e.resolve(request_from_python(request)));
+          },
+          py::arg("request") = py::none(),
+          "The request (a dict or JSON string; None: every default) with the model's defaults "
+          "filled in (sampler, guidance): what run() would run. Unknown keys raise "
+          "motionclr.Error naming them.")
+      .def(
+          "run",
+          [](const Engine& e, const py::object& request, const py::object& progress,
+             CancelToken* cancel, const py::object& initial_noise, const py::object& step_noise,
+             const py::object& reference_motions) {
+            const Request req = request_from_python(request);
+            RunOptions opts = run_options(e, req.frames, progress, cancel, initial_noise,
+                                          step_noise, reference_motions);
+            return run_and_convert(e, req, std::move(opts));
+          },
+          py::arg("request"), py::arg("progress") = py::none(), py::arg("cancel") = nullptr,
+          py::arg("initial_noise") = py::none(), py::arg("step_noise") = py::none(),
+          py::arg("reference_motions") = py::none(),
+          "Generates from a request (a dict or JSON string with the keys of generate()'s "
+          "arguments); the result is generate()'s, with result[\"request\"] resolved.")
+      .def(
+          "prepare",
+          [](const std::shared_ptr<Engine>& e, const py::object& request,
+             const py::object& progress, const py::object& cancel, const py::object& initial_noise,
+             const py::object& step_noise, const py::object& reference_motions) {
+            const Request req = request_from_python(request);
+            CancelToken* token = cancel.is_none() ? nullptr : cancel.cast<CancelToken*>();
+            RunOptions opts = run_options(*e, req.frames, progress, token, initial_noise,
+                                          step_noise, reference_motions);
+            std::unique_ptr<PyRun> run;
+            {
+              py::gil_scoped_release nogil;
+              Run prepared = e->prepare(req, std::move(opts));
+              py::gil_scoped_acquire gil;  // the token's reference count
+              run = std::make_unique<PyRun>(e, std::move(prepared), cancel);
+            }
+            return run;
+          },
+          py::arg("request"), py::arg("progress") = py::none(), py::arg("cancel") = py::none(),
+          py::arg("initial_noise") = py::none(), py::arg("step_noise") = py::none(),
+          py::arg("reference_motions") = py::none(),
+          "Validates and prepares a run (tokens, text, edits, noise) without denoising: a Run "
+          "to step() until done, then finish().")
       .def_property_readonly("default_guidance", &Engine::default_guidance)
       .def_property_readonly("min_frames", &Engine::min_frames)
       .def_property_readonly("max_frames", &Engine::max_frames)
@@ -533,30 +673,5 @@ PYBIND11_MODULE(_motionclr, m) {
         return motion::joints_to_json(joints_from_numpy(j), fps);
       },
       py::arg("joints"), py::arg("fps") = 20.0);
-  // The coverage check's parts, for the parity tests against training/coverage_score.py.
-  m.def("_split_clauses", &text::split_clauses, py::arg("prompt"));
-  m.def(
-      "_detect_language",
-      [](const std::string& p) {
-        const text::LanguageGuess g = text::detect_language(p);
-        return py::make_tuple(g.non_english, g.reason);
-      },
-      py::arg("prompt"));
-  m.def(
-      "_sentence_embeddings",
-      [](const std::string& text_encoder, const std::vector<std::string>& texts) {
-        RowMat out;
-        {
-          py::gil_scoped_release nogil;
-          const text::BertTextEncoder enc(text_encoder);
-          out.resize(static_cast<Eigen::Index>(texts.size()), enc.dim());
-          for (size_t i = 0; i < texts.size(); ++i)
-            out.row(static_cast<Eigen::Index>(i)) = text::sentence_embedding(enc, texts[i]);
-        }
-        return to_numpy(out, {out.rows(), out.cols()});
-      },
-      py::arg("text_encoder"), py::arg("texts"),
-      "Unit sentence embeddings [len(texts), 384] as the coverage check computes them.");
   bind_retarget(m);
-  bind_clip(m);
 }

@@ -823,7 +823,7 @@ TEST_F(EditModel, OfficialEditsOnlyRowOne) {
 TEST(EditUnderstanding, CountsRepetitionsInAPeriodicSelfMap) {
   for (int reps : {1, 2, 3, 4, 6}) {
     const int T = 120;
-    AttnMatrix m(T, T);
+    Mat m(T, T);
     const double two_pi = 6.283185307179586;
     for (int i = 0; i < T; ++i)
       for (int j = 0; j < T; ++j)
@@ -836,14 +836,14 @@ TEST(EditUnderstanding, CountsRepetitionsInAPeriodicSelfMap) {
     EXPECT_NEAR(r.count, reps, 0.35);
     EXPECT_EQ(r.processed.rows(), 60);
   }
-  AttnMatrix flat = AttnMatrix::Constant(30, 30, 0.2f);
+  Mat flat = Mat::Constant(30, 30, 0.2f);
   EXPECT_EQ(count_actions(flat).rounded, 0);
-  EXPECT_THROW(count_actions(AttnMatrix(0, 0)), Error);
+  EXPECT_THROW(count_actions(Mat(0, 0)), Error);
 }
 
 TEST(EditUnderstanding, ActivityAndAlignmentIoU) {
   const int T = 40;
-  AttnMatrix joints = AttnMatrix::Zero(T, 66);
+  Mat joints = Mat::Zero(T, 66);
   for (int t = 0; t < T; ++t) {
     // The root moves only in frames 10..19 (1 cm per frame), other joints follow it.
     const double x = 0.01 * std::clamp(t - 10, 0, 10);
@@ -857,7 +857,7 @@ TEST(EditUnderstanding, ActivityAndAlignmentIoU) {
   EXPECT_NEAR(energy[15], 22 * 0.04, 1e-6);
 
   // A word attending over frames 8..19 of a 40-frame clip, seen at a layer of half resolution.
-  AttnMatrix cross = AttnMatrix::Constant(20, 8, 0.01f);
+  Mat cross = Mat::Constant(20, 8, 0.01f);
   for (int i = 4; i < 10; ++i) cross(i, 3) = 0.5f;
   const auto curve = word_attention_curve(cross, {3}, T, 40);
   ASSERT_EQ(curve.size(), 40u);

@@ -52,6 +52,16 @@ def motionclr_module():
 
 
 @pytest.fixture(scope="session")
+def motionclr_testing(motionclr_module):
+    """The test-only bindings (internals for parity checks), built beside the package with the tests."""
+    try:
+        import _motionclr_testing
+    except ImportError as exc:
+        pytest.fail(f"the test-only module is not importable ({exc}); build with the tests (native/tools/build.sh)")
+    return _motionclr_testing
+
+
+@pytest.fixture(scope="session")
 def small_model_file(tmp_path_factory, minilm_path):
     """A small random MotionCLR exported as float32 next to a copy-free link to the encoder."""
     import numpy as np

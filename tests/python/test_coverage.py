@@ -53,16 +53,16 @@ def nmse(a, b) -> float:
     return float(((a - b) ** 2).sum() / (b**2).sum())
 
 
-def test_clauses_and_language_match_the_reference(motionclr_module):
-    native = motionclr_module._motionclr
+def test_clauses_and_language_match_the_reference(motionclr_testing):
+    native = motionclr_testing
     for prompt in TRICKY + [s for s, _ in IN_DATA + OUT_OF_DATA]:
         assert native._split_clauses(prompt) == ref.split_clauses(prompt), prompt
         assert tuple(native._detect_language(prompt)) == ref.detect_language(prompt), prompt
 
 
-def test_sentence_embeddings_match_the_reference(motionclr_module, minilm_path, encoder):
+def test_sentence_embeddings_match_the_reference(motionclr_testing, minilm_path, encoder):
     texts = [s for s, _ in IN_DATA[:12] + OUT_OF_DATA[:12]] + ["kicks", "a", "waves the right hand"]
-    native = motionclr_module._motionclr._sentence_embeddings(str(minilm_path), texts)
+    native = motionclr_testing._sentence_embeddings(str(minilm_path), texts)
     python = ref.sentence_embeddings(encoder, texts)
     err = nmse(native, python)
     print(f"sentence embeddings: normalised error {err:.3e}")

@@ -200,7 +200,9 @@ def test_engine_tokens_match_reference(motionclr_module, small):
 
 def _parts_check(motionclr_module, path, model, clip, frames, tol, label):
     """CLIP features, text head and one guided forward of the native file vs the reference."""
-    parts = motionclr_module._motionclr._OfficialParts(str(path), 2)
+    import _motionclr_testing  # the test-only bindings, built beside the package
+
+    parts = _motionclr_testing._OfficialParts(str(path), 2)
     feats_ref, cond_ref = reference_cond(model, clip, PROMPTS)
     errs = {}
     feats = [parts.clip_features(p) for p in PROMPTS]

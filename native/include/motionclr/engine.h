@@ -3,15 +3,23 @@
 // module and (through Python) the Blender add-on.
 //
 //   auto engine = motionclr::Engine::load("models/motionclr-default.safetensors");
-//   motionclr::GenerateRequest req;
+//   motionclr::Request req;                    // motionclr/request.h: one serialisable value
 //   req.prompts = {"a person walks forward, then waves the right hand."};
 //   req.frames = 120;  // 6 s at 20 fps
 //   motionclr::GenerateResult res = engine->generate(req);
 //   // res.rows[0].joints: [frames, 66] (22 joints x xyz, metres, Y up, facing +Z at frame 0)
 //
-// An Engine is immutable after load; several generate() calls may run concurrently. Every
-// failure is a motionclr::Error with a message that names the bad input; a cancelled run throws
-// motionclr::Cancelled and returns nothing partial.
+// The same run, a stage at a time (what generate() does):
+//   motionclr::Run run = engine->prepare(req);  // validates, tokenizes, encodes, binds edits
+//   while (!run.done()) run.step();             // one denoising step; run.progress() after it
+//   res = run.finish();                         // de-normalise, joints, floor, smoothing
+//
+// The Engine is the context (immutable weights, tokenizer, vocabulary) and a Run is one
+// generation's state (noise, sample, bound edits, captured maps), as whisper.cpp splits a
+// context from its states: one Engine serves any number of Runs, concurrently from several
+// threads; one Run is driven by one thread at a time (cancel() may come from any thread).
+// Every failure is a motionclr::Error with a message that names the bad input; a cancelled run
+// throws motionclr::Cancelled and returns nothing partial.
 #pragma once
 #include <atomic>
 #include <cstdint>
@@ -22,15 +30,13 @@
 #include <string>
 #include <vector>
 
-#include <Eigen/Core>
-
 #include "motionclr/attention.h"
 #include "motionclr/edit.h"
 #include "motionclr/error.h"
+#include "motionclr/request.h"
+#include "motionclr/types.h"
 
 namespace motionclr {
-
-using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 // One word of a prompt and the token positions it covers (edits address words, not tokens).
 struct Word {
@@ -46,33 +52,16 @@ struct Tokens {
   int length = 0;  // real tokens including special tokens
 };
 
-struct GenerateRequest {
-  std::vector<std::string> prompts;  // one generated motion per prompt (a row)
-  int frames = 120;                  // 20 fps; [min_frames(), max_frames()]
-  uint64_t seed = 0;
-  int steps = 10;
-  // auto (the model's default_sampler metadata, else dpmpp) | ddim | dpmpp | dpmpp-sde
-  std::string sampler = "auto";
-  // Classifier-free guidance scale on x0; unset: the model's default (default_guidance()).
-  std::optional<float> guidance;
-  // Arithmetic of the matrix products: "fp32" (exact float32, the default) or "bf16" (operands
-  // rounded to bfloat16, float32 accumulation, about 1e-4 normalised error on a whole run; faster
-  // only where the CPU runs bf16 dot products faster than float32 FMAs, which the development
-  // machine does not: docs/official-model.md, "Choosing the precision").
-  std::string precision = "fp32";
-  int threads = 0;     // 0: all hardware threads; more than the hardware has: capped (a warning)
-  bool smooth = true;  // Gaussian sigma 1 over time on the joints, as the reference
+// What a caller attaches to one run besides the Request: how it watches and stops the run, and
+// arrays that are data of this run only (a take stores its Request, not these).
+struct RunOptions {
   // Called after every denoising step with (steps done, total); return false to cancel.
   std::function<bool(int, int)> progress;
-  const std::atomic<bool>* cancel = nullptr;  // polled between steps
-  // Training-free edits addressed by words (motionclr/edit.h); bound to the prompts before any
-  // denoising work, so a plan that does not fit the request fails early with a message.
-  EditPlan edits;
+  // Polled between denoising steps and between the U-Net's blocks inside a step, so a raised
+  // flag stops a run within one block's time rather than one step's.
+  const std::atomic<bool>* cancel = nullptr;
   // Extra attention controller; runs after the plan's edits and before the capture controller.
   AttentionController* controller = nullptr;
-  // Head-averaged attention maps to return (see AttentionCapture); off by default.
-  bool capture_attention = false;
-  AttentionCapture::Options capture;
   // Injected noise for comparisons with the reference: x_T [rows * frames * feats] row-major, and
   // per-step noise for the stochastic sampler (same size per step). Empty: drawn from the seed.
   std::vector<float> initial_noise;
@@ -82,7 +71,7 @@ struct GenerateRequest {
   // At every step the row's sample is that motion forward-noised to the step's level (its noise is
   // the row's x_T), so the network's attention on it drives the plan's edits; the row's result
   // is the motion itself. The row still needs a prompt (describe the clip, or any text).
-  std::map<int, RowMat> reference_motions;
+  std::map<int, Mat> reference_motions;
 };
 
 // An action of the model's training data (the vocabulary its file carries, training/coverage.py).
@@ -121,12 +110,13 @@ struct GeneratedRow {
   std::string prompt;
   Tokens tokens;
   Coverage coverage;
-  RowMat normalized;  // [frames, feats] the sampler's output in model space
-  RowMat features;    // [frames, feats] de-normalised HumanML3D features
-  RowMat joints;      // [frames, 66] post-processed joint positions (metres)
+  Mat normalized;  // [frames, feats] the sampler's output in model space
+  Mat features;    // [frames, feats] de-normalised HumanML3D features
+  Mat joints;      // [frames, 66] post-processed joint positions (metres)
 };
 
 struct GenerateResult {
+  Request request;  // the request as run, resolved (Engine::resolve): replaying it gives this take
   std::vector<GeneratedRow> rows;
   std::vector<AttentionCapture::Record> attention;  // when capture_attention
   std::vector<int64_t> timesteps;                   // the sampler's timesteps
@@ -147,6 +137,44 @@ struct EngineInfo {
   std::vector<KnownAction> known_actions;
 };
 
+class Engine;
+
+// One generation in progress (see the example at the top). Made by Engine::prepare, which has
+// done every check, so step() and finish() fail only on cancellation or a numeric blow-up.
+class Run {
+ public:
+  Run(Run&&) noexcept;
+  Run& operator=(Run&&) noexcept;
+  ~Run();
+
+  // One denoising step. Throws Cancelled when cancel() or the options' flag was raised (before
+  // the step or between two of its U-Net blocks) or the progress callback returned false; a
+  // cancelled run stays cancelled.
+  void step();
+  bool done() const;
+  // The post-processed take; after the last step only (throws otherwise), once.
+  GenerateResult finish();
+  // Thread-safe: the next check (between two U-Net blocks at the latest) throws Cancelled.
+  void cancel();
+  bool cancelled() const;
+
+  struct Progress {
+    int step = 0;   // steps done
+    int steps = 0;  // steps in all
+  };
+  Progress progress() const;
+  const Request& request() const;  // resolved
+  // The sample x_t after the steps done so far, [rows * frames * feats] in model space.
+  const std::vector<float>& sample() const;
+
+  struct State;
+
+ private:
+  friend class Engine;
+  explicit Run(std::unique_ptr<State> state);
+  std::unique_ptr<State> s_;
+};
+
 class Engine {
  public:
   // Loads a model; the text encoder file is found from text_encoder_path, else the model's
@@ -157,7 +185,15 @@ class Engine {
   Engine(const Engine&) = delete;
   Engine& operator=(const Engine&) = delete;
 
-  GenerateResult generate(const GenerateRequest& request) const;
+  // The request with every model-dependent default filled in from the model file: sampler "auto"
+  // -> the model's default_sampler, guidance unset -> default_guidance(). Validates nothing.
+  Request resolve(Request request) const;
+  // Validates the request (every check before any work), tokenizes and encodes the prompts,
+  // binds the edit plan and draws the initial noise. The Engine must outlive the Run.
+  Run prepare(const Request& request, RunOptions options = {}) const;
+  // prepare(), every step(), finish(). The options are moved into the run, which owns them
+  // until it ends (a binding's callback is released there, not copied).
+  GenerateResult generate(const Request& request, RunOptions options = {}) const;
   // Validates and tokenizes one prompt (throws on empty, over-long, non-UTF-8 or unknown-word
   // prompts).
   Tokens tokenize(const std::string& prompt) const;

@@ -4,6 +4,8 @@
     engine = motionclr.Engine("models/motionclr-default.safetensors")
     out = engine.generate("a person walks forward, then waves the right hand.", frames=120, seed=1)
     out["joints"]  # float32 [rows, frames, 22, 3], metres, Y up, facing +Z at frame 0
+    out["request"]  # the request as run (a dict, every default resolved): store it, replay it
+    engine.run({**out["request"], "seed": 2})  # a variation: the same request, one key changed
 
 Errors are motionclr.Error (a ValueError) with a message naming the bad input; a run stopped
 through a CancelToken or a progress callback returning False raises motionclr.Cancelled.
@@ -14,6 +16,7 @@ from ._motionclr import (  # noqa: F401
     CancelToken,
     Engine,
     Error,
+    Run,
     features_to_joints,
     joints_to_bvh,
     joints_to_features,

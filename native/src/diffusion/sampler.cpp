@@ -217,22 +217,34 @@ NoiseSource noise_from_list(std::vector<std::vector<float>> per_step) {
   };
 }
 
+SamplerLoop::SamplerLoop(Sampler& sampler, std::vector<float>& x)
+    : sampler_(sampler), x_(x), x0_(x.size()) {}
+
+void SamplerLoop::step(const X0Model& model, const float* noise) {
+  if (done())
+    throw Error("SamplerLoop::step: all " + std::to_string(sampler_.num_steps()) +
+                " steps are done");
+  const size_t n = x_.size();
+  model(i_, sampler_.timesteps()[static_cast<size_t>(i_)], x_.data(), x0_.data(), n);
+  sampler_.step(i_, x0_.data(), x_.data(), noise, x_.data(), n);
+  ++i_;
+}
+
 void run_sampler(Sampler& sampler, std::vector<float>& x, const X0Model& model,
                  const NoiseSource& noise, std::vector<std::vector<float>>* trajectory) {
   if (!model) throw Error("run_sampler: no model callback");
   sampler.reset();
-  const size_t n = x.size();
-  std::vector<float> x0(n), z;
+  SamplerLoop loop(sampler, x);
+  std::vector<float> z;
   if (trajectory) trajectory->clear();
-  for (int i = 0; i < sampler.num_steps(); ++i) {
-    model(i, sampler.timesteps()[static_cast<size_t>(i)], x.data(), x0.data(), n);
+  while (!loop.done()) {
     const float* zp = nullptr;
     if (sampler.needs_noise() && noise) {
-      z.resize(n);
-      noise(i, z.data(), n);
+      z.resize(x.size());
+      noise(loop.step_index(), z.data(), z.size());
       zp = z.data();
     }
-    sampler.step(i, x0.data(), x.data(), zp, x.data(), n);
+    loop.step(model, zp);
     if (trajectory) trajectory->push_back(x);
   }
 }

@@ -105,6 +105,26 @@ NoiseSource noise_from_rng(Rng& rng);  // rng must outlive the returned function
 // Pre-drawn noise, one vector per step; throws at use if a step is missing or has the wrong size.
 NoiseSource noise_from_list(std::vector<std::vector<float>> per_step);
 
+// The sampler loop, a step at a time: x0 = model(x_t), then x moves to the next step's sample.
+// Generation (Run::step, pipeline/run.cpp) and run_sampler below both drive this one loop, so
+// what the sampler tests check is what production runs.
+class SamplerLoop {
+ public:
+  // x holds x_T and is updated in place; both must outlive the loop. The sampler is used as it
+  // is (a fresh one, or reset()).
+  SamplerLoop(Sampler& sampler, std::vector<float>& x);
+  int step_index() const { return i_; }  // steps done
+  bool done() const { return i_ >= sampler_.num_steps(); }
+  // noise: x.size() standard normals for the stochastic sampler (nullptr: the sampler's RNG).
+  void step(const X0Model& model, const float* noise = nullptr);
+
+ private:
+  Sampler& sampler_;
+  std::vector<float>& x_;
+  std::vector<float> x0_;
+  int i_ = 0;
+};
+
 // Runs every step of `sampler` (after reset()) starting from x = x_T, in place. noise may be
 // empty (the sampler's own RNG is used). If trajectory is given it receives x after each step.
 void run_sampler(Sampler& sampler, std::vector<float>& x, const X0Model& model,

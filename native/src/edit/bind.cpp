@@ -1,36 +1,28 @@
-// EditPlan -> controllers for one run: rows, words, frames and steps are resolved against the
-// run's prompts and canvas here, once, so every problem is reported before any denoising work
-// and the controllers themselves only move numbers.
+// EditPlan -> controllers and stage hooks for one run: rows, words, frames and steps are
+// resolved against the run's prompts and canvas here, once, so every problem is reported before
+// any denoising work and the controllers and hooks themselves only move numbers. Each edit kind
+// has one entry in the table at the end (edit/binding.h); its position is its composition order.
 #include <algorithm>
 #include <climits>
 #include <cmath>
+#include <iterator>
 #include <string>
 
-#include "edit/controllers.h"
+#include "edit/binding.h"
 #include "motionclr/error.h"
 
 namespace motionclr::edit {
 
+using Ctx = BindContext;
+
+void fail(const std::string& at, const std::string& what) { throw Error(at + ": " + what); }
+
 namespace {
-
-struct Ctx {
-  const EditPlan& plan;
-  const std::vector<Tokens>& tokens;
-  const RunInfo& run;
-};
-
-std::string label(size_t i, const Edit& e) {
-  return "edits[" + std::to_string(i) + "] (" + to_string(e.kind) + ")";
-}
-
-[[noreturn]] void fail(const std::string& at, const std::string& what) {
-  throw Error(at + ": " + what);
-}
-
 std::string range_text(const IndexRange& r) {
   return "[" + std::to_string(r.begin) + ", " +
          (r.end < 0 ? std::string("end") : std::to_string(r.end)) + ")";
 }
+}  // namespace
 
 // False when the range can never be active (so the edit is dropped); an error when it lies past
 // the run, since that is almost certainly a mistake about the step or layer count.
@@ -41,28 +33,6 @@ bool check_range(const IndexRange& r, int count, const std::string& at, const ch
                  std::to_string(count) + " " + what + " (0.." + std::to_string(count - 1) + ")");
   }
   return true;
-}
-
-// Every number an edit carries must be finite: one NaN weight turns the whole take into NaN, and
-// that would only show after the last step, without saying which edit did it. Plans parsed from
-// JSON are finite already; this covers edits built in code (the C++ API, the CLI's --emphasize).
-void check_finite(const Edit& e, const std::string& at) {
-  auto need = [&](double v, const char* knob) {
-    if (!std::isfinite(v))
-      fail(at, std::string(knob) + " is " + std::to_string(v) + ", not a finite number");
-  };
-  need(e.weight, "weight");
-  need(e.scale, "scale");
-  need(e.inside, "inside");
-  need(e.outside, "outside");
-  need(e.ratio, "ratio");
-  need(e.offset, "offset");
-  need(e.feather, "feather");
-  need(e.frames.begin, "frames/window begin");
-  need(e.frames.end, "frames/window end");
-  need(e.official.time_start, "time_start");
-  need(e.official.time_end, "time_end");
-  for (float v : e.curve) need(v, "a curve value");
 }
 
 // A frames/window range that starts at or after the clip's end covers no frame of it: the edit
@@ -84,14 +54,6 @@ void check_prompt(int p, const RunInfo& run, const std::string& at, const char* 
   if (p < 0 || p >= run.prompts) {
     fail(at, std::string(what) + " " + std::to_string(p) +
                  " is not a prompt of this request (it has " + std::to_string(run.prompts) + ")");
-  }
-}
-
-std::vector<int> positions(const Tokens& t, const WordRef& w, const std::string& at, int row) {
-  try {
-    return word_positions(t, w);
-  } catch (const Error& e) {
-    fail(at, "row " + std::to_string(row) + ": " + e.what());
   }
 }
 
@@ -124,6 +86,83 @@ std::vector<double> window_indicator(const FrameWindow& w, const RunInfo& run) {
   return ind;
 }
 
+// Default and explicit edited rows of a paired edit (replace, shift, style).
+std::vector<int> paired_rows(const Edit& e, const RunInfo& run, const std::string& at,
+                             bool allow_self) {
+  std::vector<int> rows = e.rows;
+  if (rows.empty()) {
+    if (run.prompts < 2) {
+      fail(at, "needs two prompts: the reference (row " + std::to_string(e.reference) +
+                   ") and the edited row (default row 1); or name the edited row with \"rows\"");
+    }
+    rows = {e.reference == 1 ? 0 : 1};
+  }
+  check_prompt(e.reference, run, at, "reference");
+  for (int r : rows) {
+    check_prompt(r, run, at, "row");
+    if (!allow_self && r == e.reference)
+      fail(at, "row " + std::to_string(r) + " is its own reference");
+  }
+  return rows;
+}
+
+void add_pairs(RowSet& set, const std::vector<int>& rows, int ref, const Edit& e,
+               const RunInfo& run) {
+  for (size_t k = 0; k < rows.size(); ++k) {
+    set.pairs.push_back({rows[k], ref, static_cast<int>(k)});
+    if (e.unconditional && run.cfg)
+      set.pairs.push_back({run.prompts + rows[k], run.prompts + ref, static_cast<int>(k)});
+  }
+}
+
+// The released code indexes self-attention rows [p0 .. pB-1 conditional, then unconditional] and
+// cross-attention rows [p0 .. pB-1]; "row 1" is position 1 in those lists.
+int self_rows_of(const RunInfo& run) { return run.cfg ? 2 * run.prompts : run.prompts; }
+
+void need_rows(int have, int need, const std::string& at, const char* which) {
+  if (have < need) {
+    fail(at, std::string("official mode edits ") + which + " row " + std::to_string(need - 1) +
+                 " but this run has " + std::to_string(have) +
+                 " such rows (the released code raises IndexError here; give more prompts)");
+  }
+}
+
+namespace {
+
+std::string label(size_t i, const Edit& e) {
+  return "edits[" + std::to_string(i) + "] (" + to_string(e.kind) + ")";
+}
+
+// Every number an edit carries must be finite: one NaN weight turns the whole take into NaN, and
+// that would only show after the last step, without saying which edit did it. Plans parsed from
+// JSON are finite already; this covers edits built in code (the C++ API, the CLI's --emphasize).
+void check_finite(const Edit& e, const std::string& at) {
+  auto need = [&](double v, const char* knob) {
+    if (!std::isfinite(v))
+      fail(at, std::string(knob) + " is " + std::to_string(v) + ", not a finite number");
+  };
+  need(e.weight, "weight");
+  need(e.scale, "scale");
+  need(e.inside, "inside");
+  need(e.outside, "outside");
+  need(e.ratio, "ratio");
+  need(e.offset, "offset");
+  need(e.feather, "feather");
+  need(e.frames.begin, "frames/window begin");
+  need(e.frames.end, "frames/window end");
+  need(e.official.time_start, "time_start");
+  need(e.official.time_end, "time_end");
+  for (float v : e.curve) need(v, "a curve value");
+}
+
+std::vector<int> positions(const Tokens& t, const WordRef& w, const std::string& at, int row) {
+  try {
+    return word_positions(t, w);
+  } catch (const Error& e) {
+    fail(at, "row " + std::to_string(row) + ": " + e.what());
+  }
+}
+
 // A curve over the clip, linearly resampled to its frames; padding frames repeat the last value.
 std::vector<double> clip_curve(const std::vector<float>& curve, const RunInfo& run) {
   std::vector<double> out(static_cast<size_t>(run.padded));
@@ -153,35 +192,6 @@ int py_index(int c, int n, const std::string& at) {
                  " text positions (the released code raises IndexError here)");
   }
   return r;
-}
-
-// Default and explicit edited rows of a paired edit (replace, shift, style).
-std::vector<int> paired_rows(const Edit& e, const RunInfo& run, const std::string& at,
-                             bool allow_self) {
-  std::vector<int> rows = e.rows;
-  if (rows.empty()) {
-    if (run.prompts < 2) {
-      fail(at, "needs two prompts: the reference (row " + std::to_string(e.reference) +
-                   ") and the edited row (default row 1); or name the edited row with \"rows\"");
-    }
-    rows = {e.reference == 1 ? 0 : 1};
-  }
-  check_prompt(e.reference, run, at, "reference");
-  for (int r : rows) {
-    check_prompt(r, run, at, "row");
-    if (!allow_self && r == e.reference)
-      fail(at, "row " + std::to_string(r) + " is its own reference");
-  }
-  return rows;
-}
-
-void add_pairs(RowSet& set, const std::vector<int>& rows, int ref, const Edit& e,
-               const RunInfo& run) {
-  for (size_t k = 0; k < rows.size(); ++k) {
-    set.pairs.push_back({rows[k], ref, static_cast<int>(k)});
-    if (e.unconditional && run.cfg)
-      set.pairs.push_back({run.prompts + rows[k], run.prompts + ref, static_cast<int>(k)});
-  }
 }
 
 // ---- clean mode --------------------------------------------------------------------------
@@ -284,35 +294,6 @@ std::unique_ptr<AttentionController> clean_replace(const Ctx& c, const Edit& e,
   return ctl;
 }
 
-std::unique_ptr<AttentionController> clean_shift(const Ctx& c, const Edit& e,
-                                                 const std::string& at) {
-  const std::vector<int> rows = paired_rows(e, c.run, at, true);
-  check_window_in_clip(e, c.run, at);
-  if (!check_range(e.steps, c.run.steps, at, "steps") ||
-      !check_range(e.layers, c.run.num_layers, at, "layers"))
-    return nullptr;
-  auto ctl = std::make_unique<Shift>();
-  ctl->gate = clean_gate(e, e.steps, c.run);
-  ctl->padded = c.run.padded;
-  ctl->offset = e.by_ratio ? e.ratio * c.run.frames : e.offset;
-  if (!std::isfinite(ctl->offset))
-    fail(at, "ratio " + std::to_string(e.ratio) + " times the clip's frames overflows");
-  ctl->cross = e.shift_cross;
-  if (e.frames.set) {
-    const double unit = e.frames.fraction ? c.run.frames : 1.0;
-    ctl->segment = true;
-    ctl->seg_begin = e.frames.begin * unit;
-    ctl->seg_end = e.frames.end < 0 ? c.run.padded : e.frames.end * unit;
-  }
-  std::vector<int> edited;
-  for (int r : rows)
-    if (!(r == e.reference && ctl->offset == 0.0))
-      edited.push_back(r);  // rolling a row onto itself by 0
-  if (edited.empty()) return nullptr;
-  add_pairs(ctl->rows, edited, e.reference, e, c.run);
-  return ctl;
-}
-
 std::unique_ptr<AttentionController> clean_variations(const Ctx& c, const Edit& e,
                                                       const std::string& at) {
   check_prompt(e.reference, c.run, at, "example");
@@ -353,18 +334,6 @@ std::unique_ptr<AttentionController> clean_style(const Ctx& c, const Edit& e,
 }
 
 // ---- official mode -----------------------------------------------------------------------
-
-// The released code indexes self-attention rows [p0 .. pB-1 conditional, then unconditional] and
-// cross-attention rows [p0 .. pB-1]; "row 1" is position 1 in those lists.
-int self_rows_of(const RunInfo& run) { return run.cfg ? 2 * run.prompts : run.prompts; }
-
-void need_rows(int have, int need, const std::string& at, const char* which) {
-  if (have < need) {
-    fail(at, std::string("official mode edits ") + which + " row " + std::to_string(need - 1) +
-                 " but this run has " + std::to_string(have) +
-                 " such rows (the released code raises IndexError here; give more prompts)");
-  }
-}
 
 // Official token index from a word: the word's first piece counted after [CLS], as the released
 // code counts BPE tokens.
@@ -438,34 +407,6 @@ std::unique_ptr<AttentionController> official_replace(const Ctx& c, const Edit& 
   return ctl;
 }
 
-std::unique_ptr<AttentionController> official_shift(const Ctx& c, const Edit& e,
-                                                    const std::string& at) {
-  need_rows(self_rows_of(c.run), 2, at, "self-attention");
-  for (int l = 0; l <= c.run.levels; ++l) {
-    const int t = c.run.padded >> l;
-    const double p1 = std::floor(t * e.ratio);
-    const double p2 = std::floor(t * (1.0 - e.ratio));
-    if (p1 < 0 || p2 <= 0 || p1 + p2 != t) {
-      // A huge ratio makes the parts infinite: cast only what fits (fuzz_edit_plan found it).
-      auto frames_text = [](double v) {
-        return std::fabs(v) < 1e15 ? std::to_string(static_cast<long long>(v)) : std::to_string(v);
-      };
-      fail(at, "with ratio " + std::to_string(e.ratio) + " a layer of " + std::to_string(t) +
-                   " frames splits into " + frames_text(p1) + " + " + frames_text(p2) +
-                   " frames, which the released code cannot reassemble (it raises an error); clean "
-                   "mode shifts "
-                   "any length by any ratio");
-    }
-  }
-  auto ctl = std::make_unique<Shift>();
-  ctl->official = true;
-  ctl->ratio = e.ratio;
-  ctl->gate = official_gate(Gate::Kind::OfficialAtMost, e.official.steps_end, c.run);
-  ctl->rows.positional = true;
-  ctl->rows.pairs = {{1, 0, 0}};
-  return ctl;
-}
-
 std::unique_ptr<AttentionController> official_variations(const Ctx& c, const Edit& e,
                                                          const std::string& at) {
   need_rows(self_rows_of(c.run), 2, at, "self-attention");
@@ -490,54 +431,63 @@ std::unique_ptr<AttentionController> official_style(const Ctx& c, const Edit& e,
   return ctl;
 }
 
-// The clean shift's initial-noise move: the same permutation as its q/k/v, at clip resolution
-// (offset and segment in clip frames, rotations clamped to the clip), for each conditional pair.
-void add_shift_noise(BoundPlan& bound, const Shift& shift, const RunInfo& run) {
-  Shift clip = shift;
-  clip.padded = run.frames;
-  const std::vector<int> perm = clip.permutation(run.frames);
-  for (const RowPair& p : shift.rows.pairs) {
-    if (p.dst < run.prompts) bound.add_noise_move({p.dst, p.src, perm});
+// ---- the kinds still bound here, as registry entries -----------------------------------------
+
+// Emphasize, erase and ground share one controller; around it, stage hooks: the anchor's
+// inpainting, the word hidden in the text encoders, a whole-take emphasis spread into the text.
+void bind_clean_reweight(const Ctx& c, const Edit& e, const std::string& at) {
+  std::unique_ptr<AttentionController> ctl = clean_reweight(c, e, at);
+  if (!ctl) return;
+  const auto& reweight = static_cast<const CrossReweight&>(*ctl);
+  if (e.anchor >= 0) add_anchors(c.bound, reweight, e, c.run);
+  if (e.isolate) {
+    auto hide = std::make_unique<HideTokens>();
+    for (const auto& t : reweight.targets) hide->rows.emplace_back(t.row, t.columns);
+    c.bound.add_hook(std::move(hide));
   }
+  if (spreads(e, at) && e.scale != 1.0f) {
+    auto spread = std::make_unique<SpreadEmphasis>();
+    for (const auto& t : reweight.targets)
+      spread->spreads.push_back({t.row, t.columns, e.scale - 1.0f});
+    c.bound.add_hook(std::move(spread));
+  }
+  c.bound.add(std::move(ctl));
 }
 
-// Anchored emphasis/erasing: keep = 1 outside the window (at clip frames), 0 inside, and a
-// linear ramp over `feather` frames on each side, so the regenerated window blends into the
-// anchor's frames instead of meeting them at a seam.
-void add_anchors(BoundPlan& bound, const CrossReweight& ctl, const Edit& e, const RunInfo& run) {
-  const std::vector<double> ind = window_indicator(e.frames, run);
-  std::vector<float> keep(static_cast<size_t>(run.frames));
-  for (int f = 0; f < run.frames; ++f) {
-    double edit = 0.0;  // how much frame f belongs to the edit
-    for (int g = 0; g < run.frames; ++g) {
-      const double d = std::abs(f - g);
-      const double reach = d == 0.0 ? 1.0 : std::max(0.0, 1.0 - d / (e.feather + 1.0));
-      edit = std::max(edit, ind[static_cast<size_t>(g)] * reach);
-    }
-    keep[static_cast<size_t>(f)] = static_cast<float>(1.0 - edit);
-  }
-  for (const auto& t : ctl.targets) bound.add_anchor({t.row, e.anchor, keep});
+// A kind whose binding is its controller alone.
+template <std::unique_ptr<AttentionController> (*Make)(const Ctx&, const Edit&, const std::string&)>
+void bind_controller(const Ctx& c, const Edit& e, const std::string& at) {
+  if (auto ctl = Make(c, e, at)) c.bound.add(std::move(ctl));
 }
 
-// Position of each kind in the composition order (see motionclr/edit.h).
-int stage(EditKind k) {
-  switch (k) {
-    case EditKind::Style:
-      return 0;
-    case EditKind::Variations:
-      return 1;
-    case EditKind::Shift:
-      return 2;
-    case EditKind::Emphasize:
-      return 3;
-    case EditKind::Ground:
-      return 4;
-    case EditKind::Erase:
-      return 5;
-    case EditKind::Replace:
-      return 6;
-  }
-  return 7;
+void refuse_official_ground(const Ctx&, const Edit&, const std::string& at) {
+  fail(at, "grounded generation is not in the released code (spec 5.7)");
+}
+
+const EditKindEntry kStyleEdit = {EditKind::Style, bind_controller<clean_style>,
+                                  bind_controller<official_style>};
+const EditKindEntry kVariationsEdit = {EditKind::Variations, bind_controller<clean_variations>,
+                                       bind_controller<official_variations>};
+const EditKindEntry kEmphasizeEdit = {EditKind::Emphasize, bind_clean_reweight,
+                                      bind_controller<official_reweight>};
+const EditKindEntry kGroundEdit = {EditKind::Ground, bind_clean_reweight, refuse_official_ground};
+const EditKindEntry kEraseEdit = {EditKind::Erase, bind_clean_reweight,
+                                  bind_controller<official_reweight>};
+const EditKindEntry kReplaceEdit = {EditKind::Replace, bind_controller<clean_replace>,
+                                    bind_controller<official_replace>};
+
+// The registry, in composition order (motionclr/edit.h): self-attention q/k/v edits first
+// (style -> variations -> shift), then the cross-attention map edits (emphasize -> ground ->
+// erase), then replace. Edits of one kind run in plan order.
+const EditKindEntry* const kEditKinds[] = {
+    &kStyleEdit,     &kVariationsEdit, &kShiftEdit,  // edit/shift.cpp
+    &kEmphasizeEdit, &kGroundEdit,     &kEraseEdit, &kReplaceEdit,
+};
+
+size_t stage(EditKind k) {
+  for (size_t i = 0; i < std::size(kEditKinds); ++i)
+    if (kEditKinds[i]->kind == k) return i;
+  return std::size(kEditKinds);
 }
 
 }  // namespace
@@ -548,71 +498,21 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
     throw Error("internal: edit binding needs one Tokens per prompt");
   if (run.prompts < 1 || run.padded < 1 || run.steps < 1)
     throw Error("internal: edit binding needs a run");
-  Ctx c{plan, tokens, run};
+  auto bound = std::make_unique<BoundPlan>();
+  Ctx c{plan, tokens, run, *bound};
   std::vector<size_t> order(plan.edits.size());
   for (size_t i = 0; i < order.size(); ++i) order[i] = i;
   std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) {
     return stage(plan.edits[a].kind) < stage(plan.edits[b].kind);
   });
-  auto bound = std::make_unique<BoundPlan>();
   for (size_t i : order) {
     const Edit& e = plan.edits[i];
     const std::string at = label(i, e);
     check_finite(e, at);
-    std::unique_ptr<AttentionController> ctl;
-    if (plan.mode == EditMode::Clean) {
-      switch (e.kind) {
-        case EditKind::Emphasize:
-        case EditKind::Erase:
-        case EditKind::Ground:
-          ctl = clean_reweight(c, e, at);
-          if (ctl) {
-            const auto& reweight = static_cast<const CrossReweight&>(*ctl);
-            if (e.anchor >= 0) add_anchors(*bound, reweight, e, run);
-            if (e.isolate)
-              for (const auto& t : reweight.targets) bound->hide_tokens(t.row, t.columns);
-            if (spreads(e, at) && e.scale != 1.0f)
-              for (const auto& t : reweight.targets)
-                bound->add_spread({t.row, t.columns, e.scale - 1.0f});
-          }
-          break;
-        case EditKind::Replace:
-          ctl = clean_replace(c, e, at);
-          break;
-        case EditKind::Shift:
-          ctl = clean_shift(c, e, at);
-          if (ctl && e.move_noise) add_shift_noise(*bound, static_cast<const Shift&>(*ctl), run);
-          break;
-        case EditKind::Variations:
-          ctl = clean_variations(c, e, at);
-          break;
-        case EditKind::Style:
-          ctl = clean_style(c, e, at);
-          break;
-      }
-    } else {
-      switch (e.kind) {
-        case EditKind::Emphasize:
-        case EditKind::Erase:
-          ctl = official_reweight(c, e, at);
-          break;
-        case EditKind::Replace:
-          ctl = official_replace(c, e, at);
-          break;
-        case EditKind::Shift:
-          ctl = official_shift(c, e, at);
-          break;
-        case EditKind::Variations:
-          ctl = official_variations(c, e, at);
-          break;
-        case EditKind::Style:
-          ctl = official_style(c, e, at);
-          break;
-        case EditKind::Ground:
-          fail(at, "grounded generation is not in the released code (spec 5.7)");
-      }
-    }
-    if (ctl) bound->add(std::move(ctl));
+    const size_t k = stage(e.kind);
+    if (k == std::size(kEditKinds)) fail(at, "internal: this edit kind has no binder");
+    const EditKindEntry& entry = *kEditKinds[k];
+    (plan.mode == EditMode::Clean ? entry.clean : entry.official)(c, e, at);
   }
   return bound;
 }

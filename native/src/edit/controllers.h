@@ -9,8 +9,10 @@
 // Each controller is independent of the others; the binder chains them in the documented order.
 #pragma once
 #include <memory>
+#include <utility>
 #include <vector>
 
+#include "edit/hooks.h"
 #include "motionclr/attention.h"
 #include "motionclr/edit.h"
 #include "motionclr/engine.h"
@@ -94,26 +96,6 @@ class Replace : public AttentionController {
   void on_probs(const AttentionContext& ctx, const AttentionProbs& probs) override;
 };
 
-// Sequence shifting: the edited row's self-attention q, k, v become the reference's, permuted
-// in time (whole-sequence circular roll or a segment moved within the canvas).
-class Shift : public AttentionController {
- public:
-  Gate gate;
-  RowSet rows;
-  bool official = false;
-  double ratio = 0.0;    // official: p1 = floor(T * ratio)
-  double offset = 0.0;   // clean: canvas frames, positive = later
-  bool segment = false;  // clean: move [seg_begin, seg_end) instead of the whole canvas
-  bool cross = false;    // clean: also move the cross-attention queries (Edit::shift_cross)
-  double seg_begin = 0.0, seg_end = 0.0;
-  int padded = 0;
-
-  unsigned hooks(const AttentionContext& ctx) override;
-  void on_qkv(const AttentionContext& ctx, const AttentionQKV& qkv) override;
-  // perm[i]: the reference frame that edited frame i reads, at a layer of length t.
-  std::vector<int> permutation(int t) const;
-};
-
 // Example-based variations: each target row's queries are the example row's queries cut into
 // chunks and shuffled with its own seed.
 class Variations : public AttentionController {
@@ -142,7 +124,8 @@ class Style : public AttentionController {
   void on_qkv(const AttentionContext& ctx, const AttentionQKV& qkv) override;
 };
 
-// A plan bound to one run: owns its controllers and calls them in the documented order.
+// A plan bound to one run: owns its controllers and calls them in the documented order, and
+// owns the stage hooks (edit/hooks.h) its edits act through outside attention.
 class BoundPlan : public AttentionController {
  public:
   unsigned hooks(const AttentionContext& ctx) override { return chain_.hooks(ctx); }
@@ -152,44 +135,27 @@ class BoundPlan : public AttentionController {
   void on_probs(const AttentionContext& ctx, const AttentionProbs& probs) override {
     chain_.on_probs(ctx, probs);
   }
-  bool empty() const {
-    return owned_.empty() && noise_moves_.empty() && anchors_.empty() && hidden_.empty() &&
-           spreads_.empty();
-  }
-  size_t size() const { return owned_.size(); }
+  bool empty() const { return owned_.empty() && stage_hooks_.empty(); }
+  size_t size() const { return owned_.size(); }  // controllers
   void add(std::unique_ptr<AttentionController> c);
+  void add_hook(std::unique_ptr<StageHook> h);
+  // The one hook of type T that every edit of the plan adds to (made on first use), for a stage
+  // whose effect depends on all those edits together (anchors of anchors: edit/anchor.cpp).
+  template <class T>
+  T& shared_hook() {
+    for (const auto& h : owned_hooks_)
+      if (auto* t = dynamic_cast<T*>(h.get())) return *t;
+    auto made = std::make_unique<T>();
+    T& ref = *made;
+    add_hook(std::move(made));
+    return ref;
+  }
+  // In the order the binder added them (the plan's composition order).
+  const std::vector<const StageHook*>& stage_hooks() const { return stage_hooks_; }
 
-  // Initial-noise edits, applied once to x_T before the first step (clean shift): row dst's
-  // noise becomes row src's with frame i taken from frame perm[i].
-  struct NoiseMove {
-    int dst = 0, src = 0;
-    std::vector<int> perm;  // clip frames
-  };
-  void add_noise_move(NoiseMove m) { noise_moves_.push_back(std::move(m)); }
-
-  // Temporal inpainting (anchored emphasis/erasing): before every step and on the result, row
-  // dst's frame f becomes keep[f] * row src + (1 - keep[f]) * row dst.
-  struct Anchor {
-    int dst = 0, src = 0;
-    std::vector<float> keep;  // clip frames, 1 = the anchor's, 0 = the edit's own
-  };
-  void add_anchor(Anchor a) { anchors_.push_back(std::move(a)); }
-  void apply_anchors(float* x, int frames, int feats) const;
-  // The row whose take row `row` keeps outside its windows (followed through anchors of
-  // anchors), or -1 when no anchor edits it.
-  int anchor_root(int row) const;
-  // How much of each clip frame of row `row` its anchors keep (0..1, several anchors combined);
-  // empty when no anchor edits the row.
-  std::vector<float> anchored_share(int row, int frames) const;
-  // x holds [rows][frames][feats]; moves run in plan order, each reading the noise as the
-  // previous ones left it.
-  void move_noise(float* x, int frames, int feats) const;
-
-  // Text-encoder edits (isolating erase): token positions of prompt `row` that the encoder's
-  // other tokens must not attend to. Sorted, without repeats; empty for a row without any.
-  void hide_tokens(int row, const std::vector<int>& positions);
+  // What the text stage will do (tests and diagnostics read it; the run calls the hooks):
+  // the token positions of prompt `row` hidden inside the encoders, sorted, without repeats.
   std::vector<int> hidden_tokens(int row) const;
-
   // Spread emphasis: prompt `row`'s condition tokens other than `positions` move by
   // amount * (c - c'), c' being the tokens encoded with `positions` hidden as well.
   struct Spread {
@@ -197,16 +163,27 @@ class BoundPlan : public AttentionController {
     std::vector<int> positions;
     float amount = 0.0f;
   };
-  void add_spread(Spread s) { spreads_.push_back(std::move(s)); }
-  const std::vector<Spread>& spreads() const { return spreads_; }
+  std::vector<Spread> spreads() const;
 
  private:
-  std::vector<NoiseMove> noise_moves_;
-  std::vector<Anchor> anchors_;
-  std::vector<std::pair<int, int>> hidden_;  // (row, token position)
-  std::vector<Spread> spreads_;
+  std::vector<std::unique_ptr<StageHook>> owned_hooks_;
+  std::vector<const StageHook*> stage_hooks_;
   std::vector<std::unique_ptr<AttentionController>> owned_;
   ControllerChain chain_;
+};
+
+// Text hooks of the cross-attention edits (edit/reweight.cpp): the isolating erase and
+// grounding hide their word inside the encoders; a whole-take emphasis spreads its scale.
+class HideTokens : public StageHook {
+ public:
+  std::vector<std::pair<int, std::vector<int>>> rows;  // (prompt, token positions)
+  void hide_tokens(int row, std::vector<int>& hidden) const override;
+};
+class SpreadEmphasis : public StageHook {
+ public:
+  std::vector<BoundPlan::Spread> spreads;
+  void on_text(int row, const Mat& base, const std::vector<int>& hidden, const EncodeRow& encode,
+               Mat& cond) const override;
 };
 
 // Resolves the plan against the run's prompts (tokens[p] for prompt p) and returns the chained
@@ -217,3 +194,5 @@ std::unique_ptr<BoundPlan> bind(const EditPlan& plan, const std::vector<Tokens>&
                                 const RunInfo& run);
 
 }  // namespace motionclr::edit
+
+#include "edit/shift.h"  // the shift controller, for its unit tests

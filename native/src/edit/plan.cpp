@@ -100,45 +100,12 @@ namespace {
   throw Error(where + ": " + what);
 }
 
-std::string show(const json& v) {
-  std::string s = v.dump();
-  return s.size() > 60 ? s.substr(0, 57) + "..." : s;
-}
-
-double get_number(const json& v, const std::string& where) {
-  if (!v.is_number()) fail(where, "expected a number, got " + show(v));
-  const double d = v.get<double>();
-  if (!std::isfinite(d)) fail(where, "expected a finite number");
-  return d;
-}
-
-// A knob stored as float: a finite double beyond float's range would become infinity there and
-// turn the whole take into NaN at the first step.
-float get_float(const json& v, const std::string& where) {
-  const double d = get_number(v, where);
-  if (std::fabs(d) > static_cast<double>(std::numeric_limits<float>::max()))
-    fail(where, "the number " + show(v) + " is too large (at most about 3.4e38)");
-  return static_cast<float>(d);
-}
-
-int get_int(const json& v, const std::string& where) {
-  if (!v.is_number()) fail(where, "expected an integer, got " + show(v));
-  const double d = v.get<double>();
-  if (d != std::floor(d) || d < -1e9 || d > 1e9) fail(where, "expected an integer, got " + show(v));
-  return static_cast<int>(d);
-}
-
-uint64_t get_u64(const json& v, const std::string& where) {
-  if (v.is_number_unsigned()) return v.get<uint64_t>();
-  const int i = get_int(v, where);
-  if (i < 0) fail(where, "expected a non-negative integer, got " + show(v));
-  return static_cast<uint64_t>(i);
-}
-
-bool get_bool(const json& v, const std::string& where) {
-  if (!v.is_boolean()) fail(where, "expected true or false, got " + show(v));
-  return v.get<bool>();
-}
+using json_knobs::get_bool;
+using json_knobs::get_float;
+using json_knobs::get_int;
+using json_knobs::get_number;
+using json_knobs::get_u64;
+using json_knobs::show;
 
 // [begin, end] with end null or -1 for "to the last one"; a single integer i means [i, i+1).
 IndexRange get_range(const json& v, const std::string& where) {

@@ -1,6 +1,7 @@
 // Emphasis, de-emphasis, erasing and grounding: one affine map of a word's cross-attention
 // columns per query frame. Probabilities are not renormalised afterwards, as in the released
 // code: the row sum then says how much more (or less) text the frame reads.
+#include <algorithm>
 #include <cmath>
 
 #include "edit/controllers.h"
@@ -61,6 +62,30 @@ void CrossReweight::on_probs(const AttentionContext& ctx, const AttentionProbs& 
         if (mi == 1.0f && ai == 0.0f) continue;
         for (int c : t.columns) p(i, c) = p(i, c) * mi + ai;
       }
+    }
+  }
+}
+
+void HideTokens::hide_tokens(int row, std::vector<int>& hidden) const {
+  for (const auto& [r, positions] : rows)
+    if (r == row) hidden.insert(hidden.end(), positions.begin(), positions.end());
+}
+
+// The word's share of the other tokens, c - c_without_word, is added again `amount` times: a
+// scale on the word's columns alone leaves that share, which carries most of the action on a
+// bidirectional encoder, untouched (Edit::spread).
+void SpreadEmphasis::on_text(int row, const Mat& base, const std::vector<int>& hidden,
+                             const EncodeRow& encode, Mat& cond) const {
+  for (const auto& sp : spreads) {
+    if (sp.row != row) continue;
+    std::vector<int> more = hidden;
+    more.insert(more.end(), sp.positions.begin(), sp.positions.end());
+    const Mat without = encode(more);
+    for (Eigen::Index t = 0; t < cond.rows(); ++t) {
+      if (std::find(sp.positions.begin(), sp.positions.end(), static_cast<int>(t)) !=
+          sp.positions.end())
+        continue;
+      cond.row(t) += sp.amount * (base.row(t) - without.row(t));
     }
   }
 }

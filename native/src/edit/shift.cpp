@@ -1,11 +1,16 @@
-// Sequence shifting. Attention is equivariant to permuting q, k and v together, so giving the
-// edited row the reference's q/k/v permuted in time makes its self-attention output the
-// reference's output permuted the same way: the motion's structure moves in time while the
-// residual stream keeps the edited row's own features.
+// Sequence shifting, the whole edit kind in one file: its binder (clean and official), its
+// attention controller and its noise hook, registered as kShiftEdit in edit/bind.cpp's table.
+//
+// Attention is equivariant to permuting q, k and v together, so giving the edited row the
+// reference's q/k/v permuted in time makes its self-attention output the reference's output
+// permuted the same way: the motion's structure moves in time while the residual stream keeps
+// the edited row's own features.
 #include <algorithm>
 #include <cmath>
+#include <string>
 
-#include "edit/controllers.h"
+#include "edit/binding.h"
+#include "edit/shift.h"
 
 namespace motionclr::edit {
 
@@ -74,10 +79,108 @@ void Shift::on_qkv(const AttentionContext& ctx, const AttentionQKV& qkv) {
     for (int which = 0; which < kinds; ++which) {
       AttnMap src = which == 0 ? qkv.q(p.src) : which == 1 ? qkv.k(p.src) : qkv.v(p.src);
       AttnMap dst = which == 0 ? qkv.q(p.dst) : which == 1 ? qkv.k(p.dst) : qkv.v(p.dst);
-      const AttnMatrix copy = src;  // the reference may be the edited row itself
+      const Mat copy = src;  // the reference may be the edited row itself
       for (int i = 0; i < ctx.tq; ++i) dst.row(i) = copy.row(perm[static_cast<size_t>(i)]);
     }
   }
 }
+
+namespace {
+
+// The clean shift's initial-noise move ("noise": "moved"): the edited row starts from the
+// reference's x_T moved by the same permutation as its q/k/v, at clip resolution (offset and
+// segment in clip frames, rotations clamped to the clip), so the result is the reference's take
+// with its content moved. A small model's timing follows its own noise, and without this the
+// shift barely shows.
+class MovedNoise : public StageHook {
+ public:
+  struct Move {
+    int dst = 0, src = 0;
+    std::vector<int> perm;  // clip frames: dst frame i takes src frame perm[i]
+  };
+  std::vector<Move> moves;
+
+  // Moves run in plan order, each reading the noise as the previous ones left it.
+  void on_noise(float* x, const Canvas& c) const override {
+    const size_t row = c.row_size();
+    std::vector<float> src(row);
+    for (const Move& m : moves) {
+      std::copy_n(x + static_cast<size_t>(m.src) * row, row, src.data());  // src may equal dst
+      float* dst = x + static_cast<size_t>(m.dst) * row;
+      for (int i = 0; i < c.frames; ++i) {
+        std::copy_n(src.data() + static_cast<size_t>(m.perm[static_cast<size_t>(i)]) * c.feats,
+                    c.feats, dst + static_cast<size_t>(i) * c.feats);
+      }
+    }
+  }
+};
+
+void bind_clean(const BindContext& c, const Edit& e, const std::string& at) {
+  const std::vector<int> rows = paired_rows(e, c.run, at, true);
+  check_window_in_clip(e, c.run, at);
+  if (!check_range(e.steps, c.run.steps, at, "steps") ||
+      !check_range(e.layers, c.run.num_layers, at, "layers"))
+    return;
+  auto ctl = std::make_unique<Shift>();
+  ctl->gate = clean_gate(e, e.steps, c.run);
+  ctl->padded = c.run.padded;
+  ctl->offset = e.by_ratio ? e.ratio * c.run.frames : e.offset;
+  if (!std::isfinite(ctl->offset))
+    fail(at, "ratio " + std::to_string(e.ratio) + " times the clip's frames overflows");
+  ctl->cross = e.shift_cross;
+  if (e.frames.set) {
+    const double unit = e.frames.fraction ? c.run.frames : 1.0;
+    ctl->segment = true;
+    ctl->seg_begin = e.frames.begin * unit;
+    ctl->seg_end = e.frames.end < 0 ? c.run.padded : e.frames.end * unit;
+  }
+  std::vector<int> edited;
+  for (int r : rows)
+    if (!(r == e.reference && ctl->offset == 0.0))
+      edited.push_back(r);  // rolling a row onto itself by 0
+  if (edited.empty()) return;
+  add_pairs(ctl->rows, edited, e.reference, e, c.run);
+  if (e.move_noise) {
+    Shift clip = *ctl;
+    clip.padded = c.run.frames;
+    const std::vector<int> perm = clip.permutation(c.run.frames);
+    auto noise = std::make_unique<MovedNoise>();
+    for (const RowPair& p : ctl->rows.pairs)
+      if (p.dst < c.run.prompts) noise->moves.push_back({p.dst, p.src, perm});
+    c.bound.add_hook(std::move(noise));
+  }
+  c.bound.add(std::move(ctl));
+}
+
+void bind_official(const BindContext& c, const Edit& e, const std::string& at) {
+  need_rows(self_rows_of(c.run), 2, at, "self-attention");
+  for (int l = 0; l <= c.run.levels; ++l) {
+    const int t = c.run.padded >> l;
+    const double p1 = std::floor(t * e.ratio);
+    const double p2 = std::floor(t * (1.0 - e.ratio));
+    if (p1 < 0 || p2 <= 0 || p1 + p2 != t) {
+      // A huge ratio makes the parts infinite: cast only what fits (fuzz_edit_plan found it).
+      auto frames_text = [](double v) {
+        return std::fabs(v) < 1e15 ? std::to_string(static_cast<long long>(v)) : std::to_string(v);
+      };
+      fail(at, "with ratio " + std::to_string(e.ratio) + " a layer of " + std::to_string(t) +
+                   " frames splits into " + frames_text(p1) + " + " + frames_text(p2) +
+                   " frames, which the released code cannot reassemble (it raises an error); clean "
+                   "mode shifts "
+                   "any length by any ratio");
+    }
+  }
+  auto ctl = std::make_unique<Shift>();
+  ctl->official = true;
+  ctl->ratio = e.ratio;
+  ctl->gate = official_gate(Gate::Kind::OfficialAtMost, e.official.steps_end, c.run);
+  ctl->rows.positional = true;
+  ctl->rows.pairs = {{1, 0, 0}};
+  c.bound.add(std::move(ctl));
+}
+
+}  // namespace
+
+extern const EditKindEntry kShiftEdit = {EditKind::Shift, bind_clean, bind_official};
 
 }  // namespace motionclr::edit

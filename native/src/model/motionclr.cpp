@@ -428,6 +428,7 @@ struct Pass {
   const ModelConfig* cfg = nullptr;
   ThreadPool* pool = nullptr;
   AttentionController* controller = nullptr;
+  const std::function<bool()>* cancelled = nullptr;  // ForwardOptions::cancelled, when set
   int step = -1;
   int rows = 0;
   int64_t frames = 0;  // padded top-level length
@@ -506,6 +507,7 @@ void gelu_parallel(float* x, int64_t n, ThreadPool* pool) {
 // One CLR block: x [rows*t, cin] (row stride ldx) -> y [rows*t, cout] (contiguous, y != x).
 void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_t ldx, float* y,
                int64_t t) {
+  if (ps.cancelled && (*ps.cancelled)()) throw Cancelled();
   const ModelConfig& c = *ps.cfg;
   const int R = ps.rows;
   const int64_t C = b.cout;
@@ -609,6 +611,7 @@ int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Mo
   ps.cfg = &c;
   ps.pool = opt.pool;
   ps.controller = opt.controller;
+  ps.cancelled = opt.cancelled ? &opt.cancelled : nullptr;
   ps.step = opt.step;
   ps.rows = R;
   ps.frames = Tp;
@@ -692,6 +695,7 @@ std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const
     for (int64_t g = g0; g < g1; ++g) {
       ForwardOptions o;
       o.step = opt.step;
+      o.cancelled = opt.cancelled;
       o.workspace = ws.parts[static_cast<size_t>(g)].get();
       outs[static_cast<size_t>(g)] = run_rows(parts[static_cast<size_t>(g)], o);
     }

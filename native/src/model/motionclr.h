@@ -17,6 +17,7 @@
 // controller that leaves q/k/v and the probabilities unchanged). Entry points compute with
 // denormals flushed to zero (restored on return, see ScopedFlushDenormals).
 #pragma once
+#include <functional>
 #include <map>
 #include <memory>
 #include <string>
@@ -52,6 +53,9 @@ struct ForwardOptions {
   AttentionController* controller = nullptr;  // null: no hooks, fused attention
   int step = -1;                   // reported to the controller as AttentionContext::step
   Workspace* workspace = nullptr;  // null: a temporary one per call
+  // Polled before every CLR block; true stops the forward with motionclr::Cancelled, so a run
+  // stops within one block's time instead of one step's (empty: never).
+  std::function<bool()> cancelled;
 };
 
 class Model {

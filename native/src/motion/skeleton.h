@@ -2,11 +2,9 @@
 #pragma once
 #include <array>
 
-namespace motionclr::motion {
+#include "motionclr/motion.h"  // kNumJoints, kFeatureDim, kFps, kJointNames, kParents
 
-constexpr int kNumJoints = 22;
-constexpr int kFeatureDim = 263;  // 4 + 21*3 + 21*6 + 22*3 + 4
-constexpr double kFps = 20.0;
+namespace motionclr::motion {
 
 // Feature slices (spec 4.1), as [begin, end) column ranges of a [T, 263] feature matrix.
 constexpr int kRootYawVel = 0;      // 1 value: half the yaw increment, rad/frame
@@ -17,10 +15,6 @@ constexpr int kRotBegin = 67;       // 126 values: joints 1..21, continuous 6-D 
 constexpr int kVelBegin = 193;      // 66 values: joints 0..21 velocities in the facing frame
 constexpr int kContactBegin = 259;  // 4 values: L ankle, L foot, R ankle, R foot
 
-// SMPL joint names in HumanML3D order.
-extern const std::array<const char*, kNumJoints> kJointNames;
-// Parent of each joint (-1 for the pelvis); parents precede children.
-extern const std::array<int, kNumJoints> kParents;
 // t2m_raw_offsets: unit rest direction of each bone (joint minus parent) in HumanML3D.
 extern const std::array<std::array<double, 3>, kNumJoints> kRawOffsets;
 // Target skeleton of the dataset (the bone offsets every clip is retargeted to in
@@ -41,6 +35,5 @@ constexpr int kFootLeft[2] = {7, 10};   // fid_l: ankle, foot
 constexpr int kFootRight[2] = {8, 11};  // fid_r
 // face_joint_indx = [r_hip, l_hip, r_shoulder, l_shoulder] as process_file unpacks it.
 constexpr int kFaceRightHip = 2, kFaceLeftHip = 1, kFaceRightShoulder = 17, kFaceLeftShoulder = 16;
-constexpr double kFootContactThreshold = 0.002;
 
 }  // namespace motionclr::motion
