@@ -12,7 +12,7 @@
 
 #include "cli/subprocess.h"
 #include "motionclr/engine.h"
-#include "motionclr/platform.h"  // resolve_threads, bf16_dot_instruction
+#include "motionclr/platform.h"  // resolve_threads, bf16_dot_instruction, check_precision
 
 #if defined(_WIN32)
 #include <windows.h>
@@ -128,7 +128,7 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
               const std::string& sampler, bool vs_torch, const std::string& python,
               const std::string& precision) {
   if (model.empty()) throw Error("missing --model");
-  precision_from_string(precision);  // a bad value fails before the model is loaded
+  check_precision(precision);  // a bad value fails before the model is loaded
   std::string note;
   threads = resolve_threads(threads, &note);  // what both sides really run with
   if (!note.empty()) std::cerr << "motionclr: warning: " << note << "\n";

@@ -97,7 +97,7 @@ TEST(EngineRun, StepwiseEqualsGenerateBitForBit) {
     reports.emplace_back(done, total);
     return true;
   };
-  Run run = engine()->prepare(req, opts);
+  motionclr::Run run = engine()->prepare(req, opts);
   EXPECT_EQ(run.progress().step, 0);
   EXPECT_EQ(run.progress().steps, 3);
   int steps = 0;
@@ -135,7 +135,7 @@ TEST(EngineRun, TheResolvedRequestReplaysTheTake) {
 
 TEST(EngineRun, FinishBeforeTheLastStepIsAnError) {
   NEED_ENGINE();
-  Run run = engine()->prepare(small_request(2));
+  motionclr::Run run = engine()->prepare(small_request(2));
   run.step();
   EXPECT_THROW(run.finish(), Error);
 }
@@ -143,7 +143,7 @@ TEST(EngineRun, FinishBeforeTheLastStepIsAnError) {
 TEST(EngineRun, CancelBetweenStepsStopsWithTheCancelError) {
   NEED_ENGINE();
   const Request req = small_request(4);
-  Run run = engine()->prepare(req);
+  motionclr::Run run = engine()->prepare(req);
   run.step();
   run.cancel();
   EXPECT_TRUE(run.cancelled());
@@ -191,7 +191,7 @@ TEST(EngineRun, CancelInsideAStepLandsBetweenTwoBlocks) {
   RunOptions opts;
   opts.cancel = &flag;
   opts.controller = &spy;
-  Run run = engine()->prepare(small_request(3), opts);
+  motionclr::Run run = engine()->prepare(small_request(3), opts);
   run.step();
   EXPECT_THROW(run.step(), Cancelled);
   // The flag went up in block 2's attention; the forward stopped before block 3 began.

@@ -17,6 +17,11 @@ int resolve_threads(int requested, std::string* note);
 // false when they use the portable kernel. (ops/gemm.cpp)
 bool bf16_dot_instruction();
 
+// Throws motionclr::Error naming the accepted values unless `name` is a precision a request
+// takes ("fp32", "bf16"), so a front end can refuse a bad one before loading a model.
+// (core/precision.cpp)
+void check_precision(const std::string& name);
+
 // strtod and std::stod follow the C locale's LC_NUMERIC, so a host application that set a comma
 // as its decimal separator could not read "1.25". These do not. (core/numbers.cpp)
 // The whole text must be one decimal number ("1.25", "-3e-2"), no spaces around it; the result

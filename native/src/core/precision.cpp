@@ -1,5 +1,7 @@
 #include "core/precision.h"
 
+#include "motionclr/platform.h"
+
 #include "motionclr/error.h"
 
 namespace motionclr {
@@ -13,6 +15,8 @@ Precision precision_from_string(const std::string& name) {
   if (name == "bf16") return Precision::BF16;
   throw Error("unknown precision '" + name + "': choose fp32 or bf16");
 }
+
+void check_precision(const std::string& name) { precision_from_string(name); }
 
 const char* to_string(Precision p) { return p == Precision::BF16 ? "bf16" : "fp32"; }
 
