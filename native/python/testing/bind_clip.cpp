@@ -1,4 +1,4 @@
-// Bindings for checking a converted official model piece by piece against the PyTorch reference
+// Test-only bindings for checking a converted official model piece by piece against the reference
 // (tests/python/test_official*.py): the CLIP tokenizer and text transformer, the text head and a
 // guided U-Net forward. Generation itself goes through motionclr.Engine like any other model.
 #include <pybind11/numpy.h>
