@@ -14,7 +14,11 @@ endif()
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 set(CMAKE_LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
 
-option(MOTIONCLR_NATIVE_ARCH "Tune for the build machine's CPU (-march=native where supported)" ON)
+# Off by default: the library is compiled for a baseline CPU and picks its kernels at load
+# (ops/kernels.h, docs/cpu-dispatch.md). On, every file is also tuned for the build machine
+# (-march=native), which makes the binary unfit for other CPUs: local experiments only;
+# native/tools/package_addon.py refuses such a build.
+option(MOTIONCLR_NATIVE_ARCH "Also tune every file for the build machine's CPU (-march=native; not portable)" OFF)
 option(MOTIONCLR_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(MOTIONCLR_BUILD_PYTHON "Build the pybind11 module" ON)
 option(MOTIONCLR_FUZZ "Build libFuzzer targets (needs clang; implies MOTIONCLR_SANITIZE)" OFF)
@@ -31,13 +35,28 @@ find_package(nlohmann_json 3 REQUIRED)
 find_package(Threads REQUIRED)
 
 # Compiler-specific flags are guarded so MSVC and Apple clang builds stay clean.
+#
+# Target: a baseline for the whole library (x86-64-v2 on x86-64: SSE4.2 and POPCNT, no AVX; the
+# compiler's default elsewhere, e.g. ARMv8-A with NEON), and the kernel families of ops/kernels.h
+# each compiled with their own flags below, chosen at load from cpuid.
 set(MOTIONCLR_OPT_FLAGS "")
+set(MOTIONCLR_X86_64 OFF)
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64|x64)$")
+  set(MOTIONCLR_X86_64 ON)
+endif()
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   include(CheckCXXCompilerFlag)
   if(MOTIONCLR_NATIVE_ARCH)
     check_cxx_compiler_flag(-march=native MOTIONCLR_HAS_MARCH_NATIVE)
     if(MOTIONCLR_HAS_MARCH_NATIVE)
       list(APPEND MOTIONCLR_OPT_FLAGS -march=native)
+    endif()
+  elseif(MOTIONCLR_X86_64)
+    check_cxx_compiler_flag(-march=x86-64-v2 MOTIONCLR_HAS_MARCH_V2)
+    if(MOTIONCLR_HAS_MARCH_V2)
+      list(APPEND MOTIONCLR_OPT_FLAGS -march=x86-64-v2)
+    else()
+      list(APPEND MOTIONCLR_OPT_FLAGS -msse4.2 -mpopcnt)  # older compilers: the same set by name
     endif()
   endif()
   list(APPEND MOTIONCLR_OPT_FLAGS -Wall -Wextra)
@@ -46,8 +65,44 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
     list(APPEND MOTIONCLR_OPT_FLAGS -Wno-maybe-uninitialized)
   endif()
 elseif(MSVC)
-  list(APPEND MOTIONCLR_OPT_FLAGS /W3 /bigobj /arch:AVX2)
+  # No /arch: the x64 default (SSE2) is the baseline; the kernel files get /arch:AVX2 or AVX512.
+  list(APPEND MOTIONCLR_OPT_FLAGS /W3 /bigobj)
 endif()
+# The kernel families beyond the baseline (x86-64 only): per-file flags and a define that
+# compiles the family in (ops/kernels_<family>.cpp compile to a null table without it).
+set(MOTIONCLR_KERNEL_FAMILIES "")
+if(MOTIONCLR_X86_64)
+  if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+    set(_k_avx2 -mavx2 -mfma -mf16c)
+    set(_k_avx512 ${_k_avx2} -mavx512f -mavx512bw -mavx512dq -mavx512vl)
+    set(MOTIONCLR_KERNEL_FLAGS_avx2 ${_k_avx2})
+    set(MOTIONCLR_KERNEL_FLAGS_avx512 ${_k_avx512})
+    list(APPEND MOTIONCLR_KERNEL_FAMILIES avx2 avx512)
+    check_cxx_compiler_flag(-mavx512bf16 MOTIONCLR_HAS_AVX512BF16_FLAG)
+    if(MOTIONCLR_HAS_AVX512BF16_FLAG)
+      set(MOTIONCLR_KERNEL_FLAGS_avx512bf16 ${_k_avx512} -mavx512bf16)
+      list(APPEND MOTIONCLR_KERNEL_FAMILIES avx512bf16)
+    endif()
+  elseif(MSVC)
+    # The bf16 dot kernel needs a GCC/Clang vector cast; MSVC builds run bf16 on avx512's
+    # portable rounding (ops/kernels_impl.h).
+    set(MOTIONCLR_KERNEL_FLAGS_avx2 /arch:AVX2)
+    set(MOTIONCLR_KERNEL_FLAGS_avx512 /arch:AVX512)
+    list(APPEND MOTIONCLR_KERNEL_FAMILIES avx2 avx512)
+  endif()
+endif()
+foreach(family ${MOTIONCLR_KERNEL_FAMILIES})
+  string(TOUPPER ${family} _up)
+  set_source_files_properties(${CMAKE_SOURCE_DIR}/native/src/ops/kernels_${family}.cpp PROPERTIES
+    COMPILE_OPTIONS "${MOTIONCLR_KERNEL_FLAGS_${family}}"
+    COMPILE_DEFINITIONS "MOTIONCLR_HAVE_${_up}_KERNELS=1")
+endforeach()
+if(MOTIONCLR_NATIVE_ARCH)
+  # Marks the binary (kernels::build_target()) so that the packaging script can refuse it.
+  set_source_files_properties(${CMAKE_SOURCE_DIR}/native/src/ops/dispatch.cpp PROPERTIES
+    COMPILE_DEFINITIONS "MOTIONCLR_NATIVE_BUILD=1")
+endif()
+message(STATUS "motionclr kernel families: generic ${MOTIONCLR_KERNEL_FAMILIES} (baseline: ${MOTIONCLR_OPT_FLAGS})")
 
 # Sanitizers apply to every target alike: instrumented and plain objects must not be mixed (ASan
 # container annotations differ), and UBSan stops at the first report so a test cannot pass over it.
@@ -76,7 +131,8 @@ target_link_libraries(motionclr_usage INTERFACE Eigen3::Eigen nlohmann_json::nlo
 # Eigen's own OpenMP threading is not used; we parallelise explicitly (core/threading).
 target_compile_definitions(motionclr_usage INTERFACE EIGEN_DONT_PARALLELIZE)
 # Architecture flags must be identical for every translation unit that shares Eigen types:
-# Eigen's allocation alignment depends on them, and a mismatch corrupts the heap.
+# Eigen's allocation alignment depends on them, and a mismatch corrupts the heap. (The kernel
+# files' own flags are safe: they include no Eigen, ops/kernels.h.)
 target_compile_options(motionclr_usage INTERFACE ${MOTIONCLR_OPT_FLAGS})
 
 add_library(motionclr_obj OBJECT ${MOTIONCLR_SOURCES})
@@ -115,8 +171,19 @@ if(MOTIONCLR_BUILD_PYTHON AND EXISTS ${CMAKE_SOURCE_DIR}/native/python/module.cp
   endforeach()
 endif()
 
+# GoogleTest from source (e.g. /usr/src/googletest) for cross builds, where the host's compiled
+# libgtest is for the wrong architecture (native/tools/cross_aarch64.sh).
+set(MOTIONCLR_GTEST_SOURCE "" CACHE PATH "Build GoogleTest from this source tree instead of find_package")
 if(MOTIONCLR_BUILD_TESTS)
-  find_package(GTest REQUIRED)
+  if(MOTIONCLR_GTEST_SOURCE)
+    set(INSTALL_GTEST OFF CACHE BOOL "" FORCE)
+    set(BUILD_GMOCK OFF CACHE BOOL "" FORCE)
+    add_subdirectory(${MOTIONCLR_GTEST_SOURCE} ${CMAKE_BINARY_DIR}/googletest EXCLUDE_FROM_ALL)
+    add_library(GTest::gtest ALIAS gtest)
+    add_library(GTest::gtest_main ALIAS gtest_main)
+  else()
+    find_package(GTest REQUIRED)
+  endif()
   enable_testing()
   file(GLOB MOTIONCLR_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/native/*.cpp)
   if(MOTIONCLR_TEST_SOURCES)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Builds everything and runs every test: native (GoogleTest against PyTorch fixtures), Python
 # (pytest), Blender (the add-on inside Debian's Blender 3.4 and PyPI's bpy), lint (clang-format,
-# clang-tidy, ruff), the native tests again under ASan + UBSan, and short libFuzzer runs. Installs missing dependencies first. Exit status
+# clang-tidy, ruff), the native tests again under ASan + UBSan, short libFuzzer runs, and the
+# native tests cross-built for aarch64 under qemu-user. Installs missing dependencies first. Exit status
 # is non-zero when anything fails.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -73,5 +74,9 @@ mkdir -p build/asan/corpus/prompt
 
 step "fuzz: BVH reader of the mocap import (Python mutation fuzzer, 20 s)"
 "$PY" native/fuzz/fuzz_bvh.py --seconds 20 --out build/fuzz-bvh
+
+step "aarch64: cross build (g++-aarch64-linux-gnu) + native tests under qemu-user (build/aarch64)"
+# Installs the toolchain and qemu when missing; prints SKIP and goes on where it cannot.
+bash native/tools/cross_aarch64.sh
 
 step "all tests passed"

@@ -13,6 +13,7 @@
 #include "cli/subprocess.h"
 #include "core/threading.h"  // resolve_threads
 #include "motionclr/engine.h"
+#include "ops/dispatch.h"
 #include "ops/gemm.h"  // bf16_dot_instruction
 
 #if defined(_WIN32)
@@ -47,15 +48,22 @@ double peak_rss_mb() {
 #endif
 }
 
-// Single-core float GEMM throughput with Eigen at a size typical of the model's layers.
+// Single-core float GEMM throughput of the engine's own GEMM (the kernel family in use) at a size
+// typical of the model's layers. (Eigen's product would measure the baseline target the library
+// is compiled for, not the dispatched kernels.)
 double gemm_peak_gflops() {
   const int n = 512;
-  Eigen::MatrixXf a = Eigen::MatrixXf::Random(n, n), b = Eigen::MatrixXf::Random(n, n), c(n, n);
-  c.noalias() = a * b;  // warm-up
+  const Eigen::MatrixXf a = Eigen::MatrixXf::Random(n, n), b = Eigen::MatrixXf::Random(n, n);
+  Eigen::MatrixXf c(n, n);
+  const PackedWeight w = PackedWeight::from_rows(b.data(), n, n);
+  auto product = [&] {
+    gemm(GemmA::matrix(a.data(), n, n, n), w, nullptr, c.data(), n, false, nullptr, Precision::F32);
+  };
+  product();  // warm-up
   double best = 1e30;
   for (int i = 0; i < 5; ++i) {
     double t = now();
-    c.noalias() = a * b;
+    product();
     best = std::min(best, now() - t);
   }
   volatile float sink = c(0, 0);
@@ -76,7 +84,25 @@ std::string run_capture(const std::vector<std::string>& argv) {
   return r.out;
 }
 
+std::string cpu_feature_list() {
+  std::string s;
+  for (const std::string& f : kernels::cpu_feature_names()) s += (s.empty() ? "" : " ") + f;
+  return s.empty() ? "no x86 vector extensions" : s;
+}
+
 }  // namespace
+
+nlohmann::json cpu_json() {
+  nlohmann::json j;
+  j["kernel"] = kernels::active_name();
+  j["chosen_by"] = kernels::active_reason();
+  nlohmann::json avail = nlohmann::json::array();
+  for (kernels::Isa isa : kernels::runnable_isas()) avail.push_back(kernels::isa_name(isa));
+  j["available"] = avail;
+  j["features"] = kernels::cpu_feature_names();
+  j["build"] = kernels::build_target();
+  return j;
+}
 
 double unet_flops(const std::string& config_json, int frames, int rows) {
   auto c = nlohmann::json::parse(config_json);
@@ -167,6 +193,8 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
       "C++              %.3f s  (%.1f GFLOP/s; single-core GEMM peak %.1f GFLOP/s, %.0f%% of %d x "
       "peak)\n",
       best, gflops, peak, 100.0 * gflops / (peak * threads), threads);
+  std::printf("kernel           %s (%s; cpu: %s)\n", kernels::active_name(),
+              kernels::active_reason(), cpu_feature_list().c_str());
   std::printf("precision        %s%s\n", precision.c_str(),
               precision == "bf16"
                   ? (bf16_dot_instruction() ? " (vdpbf16ps dot products)" : " (portable kernel)")
@@ -182,6 +210,8 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   j["gemm_peak_gflops_1core"] = peak;
   j["peak_rss_mb"] = rss;
   j["precision"] = precision;
+  j["kernel"] = kernels::active_name();
+  j["cpu"] = cpu_json();
   if (precision == "bf16") j["bf16_dot_instruction"] = bf16_dot_instruction();
   if (vs_torch) {
     std::string out =

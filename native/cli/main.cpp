@@ -241,6 +241,7 @@ int cmd_info(const Args& a) {
   j["coverage"] = cov;
   j["frames"] = {
       {"min", engine->min_frames()}, {"max", engine->max_frames()}, {"fps", engine->fps()}};
+  j["cpu"] = cli::cpu_json();  // the kernel family in use (docs/cpu-dispatch.md)
   std::cout << j.dump(2) << "\n";
   return 0;
 }

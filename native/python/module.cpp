@@ -23,6 +23,7 @@ using namespace motionclr;
 
 void bind_retarget(py::module_& m);  // bind_retarget.cpp
 void bind_clip(py::module_& m);      // bind_clip.cpp
+void bind_dispatch(py::module_& m);  // bind_dispatch.cpp
 
 namespace {
 
@@ -559,4 +560,5 @@ PYBIND11_MODULE(_motionclr, m) {
       "Unit sentence embeddings [len(texts), 384] as the coverage check computes them.");
   bind_retarget(m);
   bind_clip(m);
+  bind_dispatch(m);
 }

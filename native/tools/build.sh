@@ -5,7 +5,10 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$here"
 PY="${PYTHON:-$(command -v python3)}"
 jobs="${JOBS:-$(nproc 2>/dev/null || echo 2)}"
-cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release -DPython3_EXECUTABLE="$PY" >/dev/null
+# Portable by default (baseline target + kernels chosen at load); MOTIONCLR_NATIVE_ARCH=ON tunes
+# for this machine only (docs/cpu-dispatch.md).
+cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release -DPython3_EXECUTABLE="$PY" \
+  -DMOTIONCLR_NATIVE_ARCH="${MOTIONCLR_NATIVE_ARCH:-OFF}" >/dev/null
 cmake --build build -j "$jobs"
 
 # The MiniLM text encoder the default model reads, converted from the pip package (not committed).

@@ -14,6 +14,10 @@ user's install, when the native module for one of them is missing.
     python3 native/tools/package_addon.py [--native-dir build/python/motionclr] [--out build/dist]
 
 (--native-dir defaults to $MOTIONCLR_PYTHON_DIR/motionclr when that is set, like addon/native.py)
+
+The script packs a module that is already built; it refuses one built with -march=native
+(MOTIONCLR_NATIVE_ARCH=ON), since the zip must run on any x86-64 CPU: the portable build picks its
+kernels at load (docs/cpu-dispatch.md).
 """
 
 import argparse
@@ -53,6 +57,34 @@ def native_abis(native_dir):
         if m:
             abis[(int(m.group(1)), int(m.group(2)))] = path
     return abis
+
+
+def build_target(native_so):
+    """What the module's build was compiled for: "portable" or "native" (the library writes
+    MOTIONCLR_BUILD_TARGET=<that> into the binary, ops/dispatch.h); None for a build older than
+    the runtime CPU dispatch."""
+    with open(native_so, "rb") as f:
+        data = f.read()
+    for target in ("portable", "native"):
+        if b"MOTIONCLR_BUILD_TARGET=" + target.encode() in data:
+            return target
+    return None
+
+
+def check_portable(native_so):
+    """The add-on runs on artists' machines: never ship a -march=native build (it stops with an
+    illegal instruction on a CPU older than the build machine's)."""
+    target = build_target(native_so)
+    if target == "portable":
+        return
+    what = (
+        "was built with -march=native (MOTIONCLR_NATIVE_ARCH=ON)"
+        if target == "native"
+        else "predates the runtime CPU dispatch (no build-target marker)"
+    )
+    raise PackageError(
+        f"{native_so} {what}: rebuild portable (bash native/tools/build.sh, MOTIONCLR_NATIVE_ARCH unset or OFF)"
+    )
 
 
 def blender_python(blender, native_dir):
@@ -135,6 +167,8 @@ def build(native_dir, out_dir, legacy_python, extension_python):
                 f"the {what} archive needs the native module for Python {py[0]}.{py[1]}, but {native_dir} has {have}: "
                 f"build _motionclr with -DPython3_EXECUTABLE pointing at a Python {py[0]}.{py[1]}"
             )
+    for py in {legacy_python, extension_python}:
+        check_portable(abis[py])
     version = addon_version()
     manifest_text, fields = manifest_fields()
     if fields.get("version") != version:

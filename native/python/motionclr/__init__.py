@@ -14,6 +14,7 @@ from ._motionclr import (  # noqa: F401
     CancelToken,
     Engine,
     Error,
+    cpu_kernel,
     features_to_joints,
     joints_to_bvh,
     joints_to_features,

@@ -13,10 +13,14 @@
 // Precision (core/precision.h): in F32 every product is float32 FMAs on the weights' exact
 // values. In BF16 both operands are rounded to bfloat16 (round to nearest even) as they are
 // packed and the products of k-pairs are accumulated in float32: with the AVX512_BF16
-// instruction vdpbf16ps when the build targets a CPU that has it (weights are re-laid as
+// instruction vdpbf16ps when the kernel family in use has it (avx512bf16; weights are re-laid as
 // interleaved k-pairs per micro-panel, in the per-thread panel buffer, so no second copy of the
 // weights is kept), else with a portable kernel that rounds the same way and runs the float32
-// micro-kernel on the rounded values. Float16 weights are rounded to bfloat16 on the way (lossy:
+// micro-kernel on the rounded values.
+//
+// The register tiles, the A packing and the widening of 16-bit panels are those of the kernel
+// family chosen at load (ops/kernels.h); so is the panel width, which is why a process keeps one
+// family for its whole life. Float16 weights are rounded to bfloat16 on the way (lossy:
 // bfloat16 has 8 significant bits, float16 11). The determinism guarantees above hold in both.
 #pragma once
 #include <Eigen/Core>
@@ -24,24 +28,11 @@
 #include <vector>
 
 #include "core/precision.h"
+#include "ops/gemm_types.h"
 
 namespace motionclr {
 
 class ThreadPool;
-
-// Element type of packed weights. Weights read from a 16-bit file stay 16-bit once packed (half
-// the memory and memory traffic); the GEMM widens each micro-panel to float32 exactly before the
-// micro-kernel uses it, so a 16-bit packing gives the same bits as packing the widened floats.
-enum class PackedType { F32, F16, BF16 };
-
-// Non-owning view of a packed right operand (see PackedWeight for the layout). data points to
-// floats for F32 and to raw 16-bit patterns (IEEE half or bfloat16) otherwise.
-struct PackedB {
-  const void* data = nullptr;
-  int64_t n = 0;
-  int64_t k = 0;
-  PackedType type = PackedType::F32;
-};
 
 // Floats needed to pack an [n, k] operand.
 int64_t packed_size(int64_t n, int64_t k);
@@ -85,37 +76,6 @@ class PackedWeight {
   std::vector<uint16_t, Eigen::aligned_allocator<uint16_t>> half_;  // when 16-bit
 };
 
-// Sliding-window view for convolutions: A row (s, o) of segment s and output frame o is the
-// concatenation over taps j of input frame o*stride - pad + j (zeros outside [0, t_in)),
-// each frame being `channels` floats. Input frame f of segment s is row s*t_in + f of the source.
-struct ConvWindows {
-  int64_t segments = 1;
-  int64_t t_in = 0;
-  int64_t t_out = 0;
-  int kernel = 1;
-  int stride = 1;
-  int pad = 0;
-  int64_t channels = 0;
-};
-
-// The left operand: either a plain row-major matrix (rows x cols, row stride ld) or, when conv is
-// set, the windows of a [segments * t_in, channels] activation (rows = segments*t_out,
-// cols = kernel*channels).
-struct GemmA {
-  const float* data = nullptr;
-  int64_t rows = 0;
-  int64_t cols = 0;
-  int64_t ld = 0;
-  const ConvWindows* conv = nullptr;
-
-  static GemmA matrix(const float* data, int64_t rows, int64_t cols, int64_t ld) {
-    return GemmA{data, rows, cols, ld, nullptr};
-  }
-  static GemmA windows(const float* data, int64_t ld, const ConvWindows& w) {
-    return GemmA{data, w.segments * w.t_out, w.kernel * w.channels, ld, &w};
-  }
-};
-
 // C[rows, w.n()] (row stride ldc) = A * W^T + bias (bias may be null), or C += ... when accumulate,
 // computed in `precision`.
 void gemm(const GemmA& a, const PackedB& w, const float* bias, float* c, int64_t ldc,
@@ -134,10 +94,8 @@ inline void gemm(const GemmA& a, const PackedWeight& w, const float* bias, float
   gemm(a, w.view(), bias, c, ldc, accumulate, pool, current_precision());
 }
 
-// True when BF16 products use the vdpbf16ps instruction (compiled for a CPU with AVX512_BF16),
-// false when they use the portable kernel. The instruction is used only when the compiler
-// targets it (__AVX512BF16__, e.g. -march=native on such a CPU); a runtime check could not make
-// such a build safe on other CPUs, since every file is compiled with the same target flags.
+// True when BF16 products use the vdpbf16ps instruction (the kernel family in use is avx512bf16),
+// false when they use the portable kernel.
 bool bf16_dot_instruction();
 // float -> bfloat16 bits, round to nearest even (NaN stays a quiet NaN, overflow gives inf).
 uint16_t float_to_bf16(float f);
@@ -151,7 +109,8 @@ void gemm_bf16_portable(const GemmA& a, const PackedB& w, const float* bias, flo
 // ---- implementation of the templates ----
 template <class F>
 PackedB pack_b(float* out, int64_t n, int64_t k, F value) {
-  // Layout: k block by k block; inside a block, panel by panel (kc x nr each). A GEMM walks one
+  // Layout: k block by k block; inside a block, panel by panel (kc x nr each, nr the kernel
+  // family's panel width). A GEMM walks one
   // k block over all panels, so it reads W^T as one sequential stream.
   const int64_t nr = PackedWeight::panel_width();
   const int64_t panels = (n + nr - 1) / nr;

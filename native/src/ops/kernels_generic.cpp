@@ -1,0 +1,9 @@
+// The generic kernel family: plain C++ for the baseline target (ops/kernels.h). It is the only
+// family on CPUs other than x86-64 (ARM64 and the like) and the last resort on x86-64.
+#define MOTIONCLR_KERNEL_FAMILY 0
+#define MOTIONCLR_KERNEL_NS generic
+#include "ops/kernels_impl.h"
+
+namespace motionclr::kernels {
+const KernelTable* generic_table() { return &generic::kTable; }
+}  // namespace motionclr::kernels

@@ -1,0 +1,738 @@
+// The code of one kernel family (ops/kernels.h), included once by each ops/kernels_*.cpp after it
+// defines MOTIONCLR_KERNEL_FAMILY (0 generic, 1 avx2, 2 avx512, 3 avx512bf16) and
+// MOTIONCLR_KERNEL_NS (the namespace the family's table lives in).
+//
+// Everything here has internal linkage (an unnamed namespace): a function compiled with AVX-512
+// flags must never be the copy the linker keeps for code that runs on any CPU. For the same
+// reason it uses no inline library templates (std::min and the like) and no Eigen; buffers are
+// the caller's.
+//
+// The numeric code is the engine's former single-target code, unchanged: compiled with AVX2 and
+// FMA it gives the same bits that a -march=native build gave on an AVX2 machine.
+#if !defined(MOTIONCLR_KERNEL_FAMILY) || !defined(MOTIONCLR_KERNEL_NS)
+#error "define MOTIONCLR_KERNEL_FAMILY and MOTIONCLR_KERNEL_NS before including ops/kernels_impl.h"
+#endif
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+
+#include "ops/kernels.h"
+
+#if MOTIONCLR_KERNEL_FAMILY >= 2
+#if !defined(__AVX512F__) || !defined(__AVX512BW__) || !defined(__AVX512DQ__) || \
+    !defined(__AVX512VL__)
+#error "the AVX-512 kernel family must be compiled with AVX-512 F/BW/DQ/VL enabled (CMakeLists.txt)"
+#endif
+#include <immintrin.h>
+#define MOTIONCLR_K_AVX512 1
+#if MOTIONCLR_KERNEL_FAMILY == 3 && (defined(__GNUC__) || defined(__clang__))
+#if !defined(__AVX512BF16__)
+#error "the avx512bf16 kernel family must be compiled with AVX512_BF16 enabled (CMakeLists.txt)"
+#endif
+// vdpbf16ps: 16 float32 lanes += the sum of two bfloat16 products each. The vector cast it needs
+// is a GCC/Clang extension; MSVC builds run bf16 through the portable rounding instead.
+#define MOTIONCLR_K_BF16DOT 1
+#endif
+#elif MOTIONCLR_KERNEL_FAMILY == 1
+#if !defined(__AVX2__) || !(defined(__FMA__) || defined(_MSC_VER))
+#error "the AVX2 kernel family must be compiled with AVX2 and FMA enabled (CMakeLists.txt)"
+#endif
+#include <immintrin.h>
+#define MOTIONCLR_K_AVX2 1
+#endif
+
+namespace motionclr {
+float half_to_float(uint16_t h);  // motionclr/safetensors.h (a plain out-of-line function)
+}
+
+namespace motionclr::kernels::MOTIONCLR_KERNEL_NS {
+namespace {
+
+// Register tile: MR rows of A (broadcast) times NV vectors of W^T columns. The sizes fill the
+// register file: AVX-512 keeps 14x2 accumulators of 32 zmm, AVX2 6x2 of 16 ymm.
+#if defined(MOTIONCLR_K_AVX512)
+constexpr int kLanes = 16;
+constexpr int kMR = 14;
+constexpr int kNV = 2;
+#elif defined(MOTIONCLR_K_AVX2)
+constexpr int kLanes = 8;
+constexpr int kMR = 6;
+constexpr int kNV = 2;
+#else
+constexpr int kLanes = 8;
+constexpr int kMR = 4;
+constexpr int kNV = 2;
+#endif
+constexpr int kNR = kLanes * kNV;
+
+// The same comparisons as std::min / std::max (NaN handling included), without their templates.
+template <class T>
+inline T kmin(T a, T b) {
+  return (b < a) ? b : a;
+}
+template <class T>
+inline T kmax(T a, T b) {
+  return (a < b) ? b : a;
+}
+inline float kabs(float x) {
+  uint32_t u = 0;
+  std::memcpy(&u, &x, sizeof u);
+  u &= 0x7FFFFFFFu;
+  std::memcpy(&x, &u, sizeof u);
+  return x;
+}
+
+// ---- vector abstraction of the register tile ----
+#if defined(MOTIONCLR_K_AVX512)
+using VReg = __m512;
+inline VReg vzero() { return _mm512_setzero_ps(); }
+inline VReg vload(const float* p) { return _mm512_loadu_ps(p); }
+inline VReg vbroadcast(const float* p) { return _mm512_set1_ps(*p); }
+inline VReg vfma(VReg a, VReg b, VReg c) { return _mm512_fmadd_ps(a, b, c); }
+inline VReg vadd(VReg a, VReg b) { return _mm512_add_ps(a, b); }
+inline void vstore(float* p, VReg v) { _mm512_storeu_ps(p, v); }
+inline __mmask16 lane_mask(int n) {
+  return static_cast<__mmask16>(n >= 16 ? 0xFFFF : ((1u << n) - 1u));
+}
+inline VReg vload_n(const float* p, int n) {
+  return n >= 16 ? vload(p) : _mm512_maskz_loadu_ps(lane_mask(n), p);
+}
+inline void vstore_n(float* p, VReg v, int n) {
+  if (n >= 16)
+    vstore(p, v);
+  else if (n > 0)
+    _mm512_mask_storeu_ps(p, lane_mask(n), v);
+}
+#elif defined(MOTIONCLR_K_AVX2)
+using VReg = __m256;
+inline VReg vzero() { return _mm256_setzero_ps(); }
+inline VReg vload(const float* p) { return _mm256_loadu_ps(p); }
+inline VReg vbroadcast(const float* p) { return _mm256_broadcast_ss(p); }
+inline VReg vfma(VReg a, VReg b, VReg c) { return _mm256_fmadd_ps(a, b, c); }
+inline VReg vadd(VReg a, VReg b) { return _mm256_add_ps(a, b); }
+inline void vstore(float* p, VReg v) { _mm256_storeu_ps(p, v); }
+inline __m256i lane_mask(int n) {
+  const __m256i idx = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  return _mm256_cmpgt_epi32(_mm256_set1_epi32(n), idx);
+}
+inline VReg vload_n(const float* p, int n) {
+  if (n >= 8) return vload(p);
+  if (n <= 0) return vzero();
+  return _mm256_maskload_ps(p, lane_mask(n));
+}
+inline void vstore_n(float* p, VReg v, int n) {
+  if (n >= 8)
+    vstore(p, v);
+  else if (n > 0)
+    _mm256_maskstore_ps(p, lane_mask(n), v);
+}
+#else
+// Portable: a plain struct the compiler can vectorise for whatever target it has (SSE on the
+// x86-64 baseline, NEON on ARM64, where a*b+c also contracts to a fused multiply-add).
+struct VReg {
+  float v[kLanes];
+};
+inline VReg vzero() { return VReg{}; }
+inline VReg vload(const float* p) {
+  VReg r;
+  std::memcpy(r.v, p, sizeof(r.v));
+  return r;
+}
+inline VReg vbroadcast(const float* p) {
+  VReg r;
+  for (int i = 0; i < kLanes; ++i) r.v[i] = *p;
+  return r;
+}
+inline VReg vfma(VReg a, VReg b, VReg c) {
+  for (int i = 0; i < kLanes; ++i) c.v[i] = a.v[i] * b.v[i] + c.v[i];
+  return c;
+}
+inline void vstore(float* p, VReg v) { std::memcpy(p, v.v, sizeof(v.v)); }
+inline VReg vadd(VReg a, VReg b) {
+  for (int i = 0; i < kLanes; ++i) a.v[i] += b.v[i];
+  return a;
+}
+inline VReg vload_n(const float* p, int n) {
+  VReg r{};
+  for (int i = 0; i < n && i < kLanes; ++i) r.v[i] = p[i];
+  return r;
+}
+inline void vstore_n(float* p, VReg v, int n) {
+  for (int i = 0; i < n && i < kLanes; ++i) p[i] = v.v[i];
+}
+#endif
+
+// ---- GEMM register tiles ----
+
+// Accumulators of one register tile before its first product: zero, the bias, C, or C + bias.
+inline void init_tile(VReg (&acc)[kMR][kNV], const float* c, int64_t ldc, int mr, int nr, Init init,
+                      const float* bias) {
+  if (init == Init::Load || init == Init::LoadBias) {
+    for (int i = 0; i < kMR; ++i)
+      for (int v = 0; v < kNV; ++v)
+        acc[i][v] = i < mr ? vload_n(c + i * ldc + v * kLanes, nr - v * kLanes) : vzero();
+    if (init == Init::LoadBias) {
+      for (int v = 0; v < kNV; ++v) {
+        const VReg bv = vload_n(bias + v * kLanes, nr - v * kLanes);
+        for (int i = 0; i < kMR; ++i) acc[i][v] = vadd(acc[i][v], bv);
+      }
+    }
+  } else if (init == Init::Bias) {
+    VReg bv[kNV];
+    for (int v = 0; v < kNV; ++v) bv[v] = vload_n(bias + v * kLanes, nr - v * kLanes);
+    for (int i = 0; i < kMR; ++i)
+      for (int v = 0; v < kNV; ++v) acc[i][v] = bv[v];
+  } else {
+    for (int i = 0; i < kMR; ++i)
+      for (int v = 0; v < kNV; ++v) acc[i][v] = vzero();
+  }
+}
+
+inline void store_tile(const VReg (&acc)[kMR][kNV], float* c, int64_t ldc, int mr, int nr) {
+  for (int i = 0; i < mr; ++i)
+    for (int v = 0; v < kNV; ++v) vstore_n(c + i * ldc + v * kLanes, acc[i][v], nr - v * kLanes);
+}
+
+// One register tile: C[mr x nr] (+)= A_tile[kc x MR] * B_panel[kc x NR].
+// a: packed A tile, k-major (MR values per k: one sequential stream, which the hardware
+// prefetcher follows better than MR row streams); b: packed W^T panel (k-major, NR per k).
+// Rows >= mr and columns >= nr are computed on zero padding and never stored.
+inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, int64_t ldc, int mr,
+                         int nr, Init init, const float* bias) {
+  VReg acc[kMR][kNV];
+  init_tile(acc, c, ldc, mr, nr, init, bias);
+  for (int64_t k = 0; k < kc; ++k) {
+    VReg bv[kNV];
+    for (int v = 0; v < kNV; ++v) bv[v] = vload(b + v * kLanes);
+    for (int i = 0; i < kMR; ++i) {
+      const VReg av = vbroadcast(a + i);
+      for (int v = 0; v < kNV; ++v) acc[i][v] = vfma(av, bv[v], acc[i][v]);
+    }
+    a += kMR;
+    b += kNR;
+  }
+  store_tile(acc, c, ldc, mr, nr);
+}
+
+void f32_panel(int64_t kc, const float* a, int64_t tile_stride, int64_t tiles, int64_t rows,
+               const float* b, float* c, int64_t ldc, int nr, Init init, const float* bias) {
+  for (int64_t t = 0; t < tiles; ++t) {
+    const int64_t m0 = t * kMR;
+    const int mr = static_cast<int>(kmin<int64_t>(kMR, rows - m0));
+    micro_kernel(kc, a + t * tile_stride, b, c + m0 * ldc, ldc, mr, nr, init, bias);
+  }
+}
+
+// ---- A packing ----
+
+// Zeros for rows past the end and for window taps outside the sequence (pack reads <= kMaxKC).
+alignas(64) const float kZeroRow[kMaxKC] = {};
+
+// dst[k * kMR + i] = rows[i][k] for k < len: the transpose of kMR source rows into a tile.
+void transpose_rows(const float* const* rows, int64_t len, float* dst) {
+  int64_t k = 0;
+#if defined(MOTIONCLR_K_AVX512)
+  static_assert(kMR <= 16, "one zmm holds the rows of a tile");
+  // 16 x 16 in-register transpose per 16 k values (rows past kMR are zero lanes).
+  const __mmask16 keep = static_cast<__mmask16>((1u << kMR) - 1u);
+  // Zero-masked forms with a full mask are the same instructions; the plain intrinsics pass an
+  // "undefined" source that GCC 12 reports as uninitialised once inlined.
+  const __mmask16 all = 0xFFFF;
+  for (; k + 16 <= len; k += 16) {
+    __m512 r[16];
+    for (int i = 0; i < 16; ++i)
+      r[i] = i < kMR ? _mm512_loadu_ps(rows[i] + k) : _mm512_setzero_ps();
+    __m512 a[16], b[16];
+    for (int i = 0; i < 16; i += 2) {
+      a[i] = _mm512_maskz_unpacklo_ps(all, r[i], r[i + 1]);
+      a[i + 1] = _mm512_maskz_unpackhi_ps(all, r[i], r[i + 1]);
+    }
+    // b[4g + c], 128-bit lane L: column 4L + c of rows 4g..4g+3.
+    for (int g = 0; g < 16; g += 4) {
+      b[g + 0] = _mm512_maskz_shuffle_ps(all, a[g], a[g + 2], 0x44);
+      b[g + 1] = _mm512_maskz_shuffle_ps(all, a[g], a[g + 2], 0xEE);
+      b[g + 2] = _mm512_maskz_shuffle_ps(all, a[g + 1], a[g + 3], 0x44);
+      b[g + 3] = _mm512_maskz_shuffle_ps(all, a[g + 1], a[g + 3], 0xEE);
+    }
+    // For each c, a 4 x 4 transpose of 128-bit lanes across b[c], b[4+c], b[8+c], b[12+c].
+    for (int c = 0; c < 4; ++c) {
+      const __m512 u0 = _mm512_maskz_shuffle_f32x4(all, b[c], b[4 + c], 0x44);
+      const __m512 u1 = _mm512_maskz_shuffle_f32x4(all, b[c], b[4 + c], 0xEE);
+      const __m512 u2 = _mm512_maskz_shuffle_f32x4(all, b[8 + c], b[12 + c], 0x44);
+      const __m512 u3 = _mm512_maskz_shuffle_f32x4(all, b[8 + c], b[12 + c], 0xEE);
+      _mm512_mask_storeu_ps(dst + (k + 0 + c) * kMR, keep,
+                            _mm512_maskz_shuffle_f32x4(all, u0, u2, 0x88));
+      _mm512_mask_storeu_ps(dst + (k + 4 + c) * kMR, keep,
+                            _mm512_maskz_shuffle_f32x4(all, u0, u2, 0xDD));
+      _mm512_mask_storeu_ps(dst + (k + 8 + c) * kMR, keep,
+                            _mm512_maskz_shuffle_f32x4(all, u1, u3, 0x88));
+      _mm512_mask_storeu_ps(dst + (k + 12 + c) * kMR, keep,
+                            _mm512_maskz_shuffle_f32x4(all, u1, u3, 0xDD));
+    }
+  }
+#endif
+  for (; k < len; ++k)
+    for (int i = 0; i < kMR; ++i) dst[k * kMR + i] = rows[i][k];
+}
+
+// Packs rows [m0, m0+kMR) x cols [k0, k0+kc) of A into dst (k-major, kMR per k); rows past
+// a.rows are zero.
+void pack_tile(const GemmA& a, int64_t m0, int64_t k0, int64_t kc, float* dst) {
+  const float* rows[kMR];
+  if (!a.conv) {
+    for (int i = 0; i < kMR; ++i)
+      rows[i] = m0 + i < a.rows ? a.data + (m0 + i) * a.ld + k0 : kZeroRow;
+    transpose_rows(rows, kc, dst);
+    return;
+  }
+  // Windows: the k range is cut at tap boundaries; inside one tap each row reads a contiguous
+  // stretch of one input frame (or zeros when the frame is padding).
+  const ConvWindows& w = *a.conv;
+  int64_t k = k0;
+  const int64_t kend = k0 + kc;
+  while (k < kend) {
+    const int64_t tap = k / w.channels;
+    const int64_t ch = k - tap * w.channels;
+    const int64_t len = kmin(kend - k, w.channels - ch);
+    for (int i = 0; i < kMR; ++i) {
+      const int64_t m = m0 + i;
+      rows[i] = kZeroRow;
+      if (m < a.rows) {
+        const int64_t seg = m / w.t_out;
+        const int64_t o = m - seg * w.t_out;
+        const int64_t f = o * w.stride - w.pad + tap;
+        if (f >= 0 && f < w.t_in) rows[i] = a.data + (seg * w.t_in + f) * a.ld + ch;
+      }
+    }
+    transpose_rows(rows, len, dst + (k - k0) * kMR);
+    k += len;
+  }
+}
+
+// ---- 16-bit packed weights ----
+// Widening is exact in both formats (every half and every bfloat16 is a float32), so a panel
+// widened here holds the very floats a float32 packing of the same file would hold.
+
+void widen_f16(const uint16_t* src, int64_t count, float* dst) {
+  int64_t i = 0;
+#if defined(MOTIONCLR_K_AVX512)
+  // AVX-512F includes the 512-bit form of the F16C conversion.
+  for (; i + 16 <= count; i += 16)
+    _mm512_storeu_ps(
+        dst + i, _mm512_cvtph_ps(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(src + i))));
+#elif defined(MOTIONCLR_K_AVX2) && (defined(__F16C__) || defined(_MSC_VER))
+  // Every AVX2 CPU has F16C (the dispatcher checks it too); GCC and Clang only say so when -mf16c
+  // enables it, while MSVC's /arch:AVX2 always does.
+  for (; i + 8 <= count; i += 8)
+    _mm256_storeu_ps(dst + i,
+                     _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(src + i))));
+#endif
+  for (; i < count; ++i) dst[i] = half_to_float(src[i]);
+}
+
+void widen_bf16(const uint16_t* src, int64_t count, float* dst) {
+  int64_t i = 0;
+#if defined(MOTIONCLR_K_AVX512)
+  for (; i + 16 <= count; i += 16) {
+    const __m512i wide =
+        _mm512_cvtepu16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(src + i)));
+    _mm512_storeu_ps(dst + i, _mm512_castsi512_ps(_mm512_slli_epi32(wide, 16)));
+  }
+#elif defined(MOTIONCLR_K_AVX2)
+  for (; i + 8 <= count; i += 8) {
+    const __m256i wide =
+        _mm256_cvtepu16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(src + i)));
+    _mm256_storeu_ps(dst + i, _mm256_castsi256_ps(_mm256_slli_epi32(wide, 16)));
+  }
+#endif
+  for (; i < count; ++i) {
+    const uint32_t u = static_cast<uint32_t>(src[i]) << 16;
+    std::memcpy(dst + i, &u, sizeof u);
+  }
+}
+
+#if defined(MOTIONCLR_K_BF16DOT)
+// ---- bfloat16 dot products (vdpbf16ps) ----
+// vdpbf16ps multiplies k-pairs: each 32-bit lane holds two bfloat16 values, k even in the low
+// half and k + 1 in the high half. A tiles become [pairs][kMR] such words (one broadcast per row
+// and pair) and W^T panels [pairs][kNR] (two zmm of 16 columns per pair); an odd last k pairs
+// with zeros.
+
+// 16 rounded floats -> their bfloat16 bits in the upper halves of 32-bit lanes.
+inline __m512i bf16_round_vec(__m512 x) {
+  const __m512i u = _mm512_castps_si512(x);
+  const __m512i lsb = _mm512_and_si512(_mm512_srli_epi32(u, 16), _mm512_set1_epi32(1));
+  __m512i r = _mm512_add_epi32(u, _mm512_add_epi32(lsb, _mm512_set1_epi32(0x7FFF)));
+  const __mmask16 nan = _mm512_cmp_ps_mask(x, x, _CMP_UNORD_Q);
+  r = _mm512_mask_mov_epi32(r, nan, _mm512_or_si512(u, _mm512_set1_epi32(0x00400000)));
+  return _mm512_and_si512(r, _mm512_set1_epi32(static_cast<int>(0xFFFF0000u)));
+}
+
+void pair_rows(const float* src, int64_t rows, int width, uint32_t* dst) {
+  for (int64_t p = 0; 2 * p < rows; ++p) {
+    const float* even = src + 2 * p * width;
+    const float* odd = 2 * p + 1 < rows ? even + width : nullptr;
+    uint32_t* out = dst + p * width;
+    for (int j = 0; j < width; j += 16) {
+      const __mmask16 m = lane_mask(width - j);
+      const __m512i lo = _mm512_srli_epi32(bf16_round_vec(_mm512_maskz_loadu_ps(m, even + j)), 16);
+      const __m512i hi =
+          odd ? bf16_round_vec(_mm512_maskz_loadu_ps(m, odd + j)) : _mm512_setzero_si512();
+      _mm512_mask_storeu_epi32(out + j, m, _mm512_or_si512(lo, hi));
+    }
+  }
+}
+
+// The vector type the intrinsic takes; GCC and Clang reinterpret same-size vectors with a cast.
+inline __m512bh as_bf16x32(__m512i v) { return (__m512bh)v; }  // NOLINT(google-readability-casting)
+
+inline void dot_kernel(int64_t kc, const uint32_t* a, const uint32_t* b, float* c, int64_t ldc,
+                       int mr, int nr, Init init, const float* bias) {
+  VReg acc[kMR][kNV];
+  init_tile(acc, c, ldc, mr, nr, init, bias);
+  const int64_t pairs = (kc + 1) / 2;
+  for (int64_t p = 0; p < pairs; ++p) {
+    __m512bh bv[kNV];
+    for (int v = 0; v < kNV; ++v) bv[v] = as_bf16x32(_mm512_loadu_si512(b + v * kLanes));
+    for (int i = 0; i < kMR; ++i) {
+      const __m512bh av = as_bf16x32(_mm512_set1_epi32(static_cast<int>(a[i])));
+      for (int v = 0; v < kNV; ++v) acc[i][v] = _mm512_dpbf16_ps(acc[i][v], av, bv[v]);
+    }
+    a += kMR;
+    b += kNR;
+  }
+  store_tile(acc, c, ldc, mr, nr);
+}
+
+void dot_panel(int64_t kc, const uint32_t* a, int64_t tile_stride, int64_t tiles, int64_t rows,
+               const uint32_t* b, float* c, int64_t ldc, int nr, Init init, const float* bias) {
+  for (int64_t t = 0; t < tiles; ++t) {
+    const int64_t m0 = t * kMR;
+    const int mr = static_cast<int>(kmin<int64_t>(kMR, rows - m0));
+    dot_kernel(kc, a + t * tile_stride, b, c + m0 * ldc, ldc, mr, nr, init, bias);
+  }
+}
+#endif
+
+// ---- elementwise maths ----
+// Plain loops over our own exp so that (a) the compiler vectorises them for the family's target
+// and (b) every element is computed by the same float operations wherever the buffer starts:
+// library vector math that peels unaligned heads with a different scalar routine would make
+// results depend on buffer addresses.
+
+// exp(x) for float: 2^n * e^r with r in [-ln2/2, ln2/2]; degree-7 Taylor polynomial (error
+// below 1e-8 relative, i.e. within float rounding). Inputs are clamped so that 2^n stays a
+// normal float (n in [-126, 127]); exp(88) is already near FLT_MAX.
+inline float fast_exp(float x) {
+  x = kmin(88.0f, kmax(-87.3365447504f, x));
+  // Round to nearest by adding and removing 1.5 * 2^23 (plain float adds vectorise everywhere;
+  // std::floor does not under the default trapping-math rules).
+  const float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
+  // Cody-Waite split of ln 2 keeps r exact for |n| <= 128.
+  float r = x - n * 0.693145751953125f;
+  r = r - n * 1.42860682030941723212e-6f;
+  float p = 1.0f / 5040.0f;
+  p = p * r + 1.0f / 720.0f;
+  p = p * r + 1.0f / 120.0f;
+  p = p * r + 1.0f / 24.0f;
+  p = p * r + 1.0f / 6.0f;
+  p = p * r + 0.5f;
+  p = p * r + 1.0f;
+  p = p * r + 1.0f;
+  // 2^n by building the exponent field; n is in [-126, 127] after the clamp.
+  const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
+  float scale;
+  std::memcpy(&scale, &bits, sizeof(scale));
+  return p * scale;
+}
+
+inline float mish1(float x) {
+  // x * tanh(softplus(x)) = x * n / (n + 2) with n = e^x (e^x + 2). Clamping the exponent at 20
+  // makes n / (n + 2) exactly 1 in float for large x, as the reference's softplus threshold does.
+  const float e = fast_exp(kmin(x, 20.0f));
+  const float n = e * (e + 2.0f);
+  return x * (n / (n + 2.0f));
+}
+
+inline float gelu1(float x) {
+  // x * Phi(x) with Phi from the complementary error function: erfc(z) = q(t) exp(-z^2),
+  // t = 1 / (1 + p z) (Abramowitz & Stegun 7.1.26, absolute error < 1.5e-7). Using erfc for
+  // the negative side avoids the cancellation of 1 + erf(z) in the left tail.
+  const float z = kabs(x) * 0.70710678118654752f;
+  const float t = 1.0f / (1.0f + 0.3275911f * z);
+  float q = 1.061405429f;
+  q = q * t - 1.453152027f;
+  q = q * t + 1.421413741f;
+  q = q * t - 0.284496736f;
+  q = q * t + 0.254829592f;
+  q = q * t;
+  const float erfc_z = q * fast_exp(-z * z);
+  float phi = x >= 0.0f ? 1.0f - 0.5f * erfc_z : 0.5f * erfc_z;
+  // Below x = -13 Phi(x) is a denormal float: flush it (the next GEMM would otherwise pay a
+  // microcode assist per product on platforms that do not flush denormals).
+  phi = phi < 1.17549435e-38f ? 0.0f : phi;
+  return x * phi;
+}
+
+void mish(float* x, int64_t n) {
+  for (int64_t i = 0; i < n; ++i) x[i] = mish1(x[i]);
+}
+
+void gelu(float* x, int64_t n) {
+  for (int64_t i = 0; i < n; ++i) x[i] = gelu1(x[i]);
+}
+
+// Mean and 1/sqrt(var + eps) of n floats, accumulated in double with a fixed lane order.
+inline void moments(const float* x, int64_t n, float eps, float& mean_out, float& rstd_out) {
+  constexpr int L = 8;
+  double acc[L] = {0, 0, 0, 0, 0, 0, 0, 0};
+  int64_t i = 0;
+  for (; i + L <= n; i += L)
+    for (int l = 0; l < L; ++l) acc[l] += static_cast<double>(x[i + l]);
+  double sum = 0;
+  for (; i < n; ++i) sum += static_cast<double>(x[i]);
+  for (int l = 0; l < L; ++l) sum += acc[l];
+  const double mean = sum / static_cast<double>(n);
+  double acc2[L] = {0, 0, 0, 0, 0, 0, 0, 0};
+  i = 0;
+  for (; i + L <= n; i += L)
+    for (int l = 0; l < L; ++l) {
+      const double d = static_cast<double>(x[i + l]) - mean;
+      acc2[l] += d * d;
+    }
+  double ss = 0;
+  for (; i < n; ++i) {
+    const double d = static_cast<double>(x[i]) - mean;
+    ss += d * d;
+  }
+  for (int l = 0; l < L; ++l) ss += acc2[l];
+  const double var = ss / static_cast<double>(n);  // biased, as PyTorch's norms
+  mean_out = static_cast<float>(mean);
+  rstd_out = static_cast<float>(1.0 / std::sqrt(var + static_cast<double>(eps)));
+}
+
+void layer_norm_row(const float* xr, int64_t c, const float* gamma, const float* beta, float eps,
+                    float* yr) {
+  float mean, rstd;
+  moments(xr, c, eps, mean, rstd);
+  for (int64_t i = 0; i < c; ++i) yr[i] = (xr[i] - mean) * rstd * gamma[i] + beta[i];
+}
+
+void group_norm_row(float* xr, int64_t c, int groups, const float* gamma, const float* beta,
+                    float eps, const float* sc, const float* sh, bool apply_mish) {
+  const int64_t gs = c / groups;
+  for (int g = 0; g < groups; ++g) {
+    float* xg = xr + g * gs;
+    float mean, rstd;
+    moments(xg, gs, eps, mean, rstd);
+    const float* ga = gamma + g * gs;
+    const float* be = beta + g * gs;
+    for (int64_t i = 0; i < gs; ++i) xg[i] = (xg[i] - mean) * rstd * ga[i] + be[i];
+  }
+  if (sc)
+    for (int64_t i = 0; i < c; ++i) xr[i] = xr[i] * (1.0f + sc[i]) + sh[i];
+  if (apply_mish)
+    for (int64_t i = 0; i < c; ++i) xr[i] = mish1(xr[i]);
+}
+
+#if defined(MOTIONCLR_K_AVX512)
+// Intrinsics whose plain forms pass an "undefined" source are used in their zero-masked form with
+// a full mask (same instruction): GCC 12 warns about the undefined value after inlining.
+constexpr __mmask16 kAll = 0xFFFF;
+
+// fast_exp on 16 lanes, same algorithm (the autovectoriser leaves softmax's reductions scalar).
+inline __m512 exp16(__m512 x) {
+  x = _mm512_maskz_min_ps(kAll, _mm512_set1_ps(88.0f),
+                          _mm512_maskz_max_ps(kAll, _mm512_set1_ps(-87.3365447504f), x));
+  const __m512 magic = _mm512_set1_ps(12582912.0f);
+  const __m512 n =
+      _mm512_sub_ps(_mm512_fmadd_ps(x, _mm512_set1_ps(1.44269504088896341f), magic), magic);
+  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693145751953125f), x);
+  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.42860682030941723212e-6f), r);
+  __m512 p = _mm512_set1_ps(1.0f / 5040.0f);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 720.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 120.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 24.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 6.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(0.5f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f));
+  const __m512i e = _mm512_add_epi32(_mm512_maskz_cvttps_epi32(kAll, n), _mm512_set1_epi32(127));
+  const __m512i bits = _mm512_maskz_slli_epi32(kAll, e, 23);
+  return _mm512_mul_ps(p, _mm512_castsi512_ps(bits));
+}
+
+// Horizontal max / sum by a fixed shuffle tree (4 steps instead of a 16-long scalar chain; the
+// order is fixed, so results stay reproducible).
+inline __m512 swap256(__m512 v) { return _mm512_maskz_shuffle_f32x4(kAll, v, v, 0x4E); }
+inline __m512 swap128(__m512 v) { return _mm512_maskz_shuffle_f32x4(kAll, v, v, 0xB1); }
+inline __m512 swap64(__m512 v) { return _mm512_maskz_shuffle_ps(kAll, v, v, 0x4E); }
+inline __m512 swap32(__m512 v) { return _mm512_maskz_shuffle_ps(kAll, v, v, 0xB1); }
+inline float hmax(__m512 v) {
+  v = _mm512_maskz_max_ps(kAll, v, swap256(v));
+  v = _mm512_maskz_max_ps(kAll, v, swap128(v));
+  v = _mm512_maskz_max_ps(kAll, v, swap64(v));
+  v = _mm512_maskz_max_ps(kAll, v, swap32(v));
+  return _mm512_cvtss_f32(v);
+}
+inline float hsum(__m512 v) {
+  v = _mm512_add_ps(v, swap256(v));
+  v = _mm512_add_ps(v, swap128(v));
+  v = _mm512_add_ps(v, swap64(v));
+  v = _mm512_add_ps(v, swap32(v));
+  return _mm512_cvtss_f32(v);
+}
+
+void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
+  const int64_t full = cols / 16 * 16;
+  const __mmask16 tail = static_cast<__mmask16>((1u << (cols - full)) - 1u);
+  const __m512 vscale = _mm512_set1_ps(scale);
+  const __m512 ninf = _mm512_set1_ps(-INFINITY);
+  for (int64_t r = 0; r < rows; ++r) {
+    float* xr = x + r * ld;
+    // Two accumulators halve the dependency chains of the max and the sum.
+    __m512 vmax0 = ninf, vmax1 = ninf;
+    int64_t i = 0;
+    for (; i + 32 <= full; i += 32) {
+      vmax0 = _mm512_maskz_max_ps(kAll, vmax0, _mm512_loadu_ps(xr + i));
+      vmax1 = _mm512_maskz_max_ps(kAll, vmax1, _mm512_loadu_ps(xr + i + 16));
+    }
+    if (i < full) vmax0 = _mm512_maskz_max_ps(kAll, vmax0, _mm512_loadu_ps(xr + i));
+    if (tail) vmax1 = _mm512_maskz_max_ps(kAll, vmax1, _mm512_mask_loadu_ps(ninf, tail, xr + full));
+    const __m512 mx = _mm512_set1_ps(hmax(_mm512_maskz_max_ps(kAll, vmax0, vmax1)));
+    __m512 vsum0 = _mm512_setzero_ps(), vsum1 = _mm512_setzero_ps();
+    i = 0;
+    for (; i + 32 <= full; i += 32) {
+      const __m512 e0 = exp16(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(xr + i), mx), vscale));
+      const __m512 e1 =
+          exp16(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(xr + i + 16), mx), vscale));
+      _mm512_storeu_ps(xr + i, e0);
+      _mm512_storeu_ps(xr + i + 16, e1);
+      vsum0 = _mm512_add_ps(vsum0, e0);
+      vsum1 = _mm512_add_ps(vsum1, e1);
+    }
+    if (i < full) {
+      const __m512 e = exp16(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(xr + i), mx), vscale));
+      _mm512_storeu_ps(xr + i, e);
+      vsum0 = _mm512_add_ps(vsum0, e);
+    }
+    if (tail) {
+      const __m512 v = _mm512_maskz_loadu_ps(tail, xr + full);
+      const __m512 e =
+          _mm512_maskz_mov_ps(tail, exp16(_mm512_mul_ps(_mm512_sub_ps(v, mx), vscale)));
+      _mm512_mask_storeu_ps(xr + full, tail, e);
+      vsum1 = _mm512_add_ps(vsum1, e);
+    }
+    const __m512 inv = _mm512_set1_ps(1.0f / hsum(_mm512_add_ps(vsum0, vsum1)));
+    for (i = 0; i < full; i += 16)
+      _mm512_storeu_ps(xr + i, _mm512_mul_ps(_mm512_loadu_ps(xr + i), inv));
+    if (tail)
+      _mm512_mask_storeu_ps(xr + full, tail,
+                            _mm512_mul_ps(_mm512_maskz_loadu_ps(tail, xr + full), inv));
+  }
+}
+
+// probs v for heads of at most 16 channels (the small configurations): a GEMM would pad the
+// output to its 32-column panel and pack probs first; here a value row is one masked vector and
+// 8 query rows accumulate side by side, reading probs in place.
+void head_apply_narrow(const float* probs, const float* v, int64_t ldv, int tq, int tk, int d,
+                       float* out, int64_t ldo, bool accumulate) {
+  const __mmask16 m = static_cast<__mmask16>((1u << d) - 1u);
+  constexpr int R = 8;
+  int i0 = 0;
+  for (; i0 + R <= tq; i0 += R) {
+    __m512 acc[R];
+    for (int r = 0; r < R; ++r)
+      acc[r] = accumulate ? _mm512_maskz_loadu_ps(m, out + (i0 + r) * ldo) : _mm512_setzero_ps();
+    const float* p = probs + static_cast<int64_t>(i0) * tk;
+    for (int j = 0; j < tk; ++j) {
+      const __m512 vj = _mm512_maskz_loadu_ps(m, v + j * ldv);
+      for (int r = 0; r < R; ++r)
+        acc[r] = _mm512_fmadd_ps(_mm512_set1_ps(p[r * tk + j]), vj, acc[r]);
+    }
+    for (int r = 0; r < R; ++r) _mm512_mask_storeu_ps(out + (i0 + r) * ldo, m, acc[r]);
+  }
+  for (; i0 < tq; ++i0) {
+    __m512 acc = accumulate ? _mm512_maskz_loadu_ps(m, out + i0 * ldo) : _mm512_setzero_ps();
+    const float* p = probs + static_cast<int64_t>(i0) * tk;
+    for (int j = 0; j < tk; ++j)
+      acc = _mm512_fmadd_ps(_mm512_set1_ps(p[j]), _mm512_maskz_loadu_ps(m, v + j * ldv), acc);
+    _mm512_mask_storeu_ps(out + i0 * ldo, m, acc);
+  }
+}
+#else
+void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
+  constexpr int L = 16;
+  for (int64_t r = 0; r < rows; ++r) {
+    float* xr = x + r * ld;
+    // Lane-wise partial results keep a fixed summation order and give the compiler
+    // independent chains.
+    float lane_max[L];
+    for (int l = 0; l < L; ++l) lane_max[l] = -INFINITY;
+    int64_t i = 0;
+    for (; i + L <= cols; i += L)
+      for (int l = 0; l < L; ++l) lane_max[l] = xr[i + l] > lane_max[l] ? xr[i + l] : lane_max[l];
+    float mx = -INFINITY;
+    for (; i < cols; ++i) mx = kmax(mx, xr[i]);
+    for (int l = 0; l < L; ++l) mx = kmax(mx, lane_max[l]);
+    float acc[L] = {};
+    i = 0;
+    for (; i + L <= cols; i += L)
+      for (int l = 0; l < L; ++l) {
+        const float e = fast_exp((xr[i + l] - mx) * scale);
+        xr[i + l] = e;
+        acc[l] += e;
+      }
+    float sum = 0.0f;
+    for (; i < cols; ++i) {
+      const float e = fast_exp((xr[i] - mx) * scale);
+      xr[i] = e;
+      sum += e;
+    }
+    for (int l = 0; l < L; ++l) sum += acc[l];
+    const float inv = 1.0f / sum;
+    for (int64_t j = 0; j < cols; ++j) xr[j] *= inv;
+  }
+}
+#endif
+
+}  // namespace
+
+// The family's entry points (ops/kernels.h).
+const KernelTable kTable = {
+#if MOTIONCLR_KERNEL_FAMILY == 3
+    Isa::Avx512Bf16,
+#elif MOTIONCLR_KERNEL_FAMILY == 2
+    Isa::Avx512,
+#elif MOTIONCLR_KERNEL_FAMILY == 1
+    Isa::Avx2,
+#else
+    Isa::Generic,
+#endif
+    kMR,
+    kNR,
+    &pack_tile,
+    &widen_f16,
+    &widen_bf16,
+    &f32_panel,
+#if defined(MOTIONCLR_K_BF16DOT)
+    &pair_rows,
+    &dot_panel,
+#else
+    nullptr,
+    nullptr,
+#endif
+    &softmax_scaled,
+    &mish,
+    &gelu,
+    &layer_norm_row,
+    &group_norm_row,
+#if defined(MOTIONCLR_K_AVX512)
+    &head_apply_narrow,
+#else
+    nullptr,
+#endif
+};
+
+}  // namespace motionclr::kernels::MOTIONCLR_KERNEL_NS

@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Cross-builds the library, CLI and native tests for Linux aarch64 (Debian's g++-aarch64-linux-gnu)
+# into build/aarch64 and runs the native test suite under qemu-user against the same PyTorch
+# fixtures (build/fixtures) and tolerances as the x86-64 run. On aarch64 the engine runs its
+# `generic` kernel family (docs/cpu-dispatch.md). Speed cannot be measured under emulation.
+#
+# Installs the toolchain and qemu with apt when they are missing and apt is usable (root or sudo);
+# otherwise prints why and exits 0 (a skip, for tests/run_all.sh). MOTIONCLR_AARCH64_FILTER narrows
+# the gtest filter (default: every test).
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+cd "$here"
+jobs="${JOBS:-1}"
+
+need=()
+command -v aarch64-linux-gnu-g++ >/dev/null 2>&1 || need+=(g++-aarch64-linux-gnu)
+command -v qemu-aarch64 >/dev/null 2>&1 || need+=(qemu-user)
+[ -d /usr/src/googletest ] || need+=(googletest)
+if [ ${#need[@]} -gt 0 ]; then
+  SUDO=""
+  if [ "$(id -u)" -ne 0 ]; then
+    if command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then SUDO="sudo"; else
+      echo "SKIP aarch64 lane: missing ${need[*]} and no root/sudo to install them"; exit 0; fi
+  fi
+  if ! command -v apt-get >/dev/null 2>&1; then
+    echo "SKIP aarch64 lane: missing ${need[*]} and no apt-get"; exit 0
+  fi
+  echo "installing Debian packages: ${need[*]}"
+  if ! { $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need[@]}" >/dev/null; }; then
+    echo "SKIP aarch64 lane: could not install ${need[*]} (apt unreachable?)"; exit 0
+  fi
+fi
+if [ ! -d build/fixtures ]; then
+  echo "build/fixtures is missing: run python3 tests/fixtures/generate_all.py --out build/fixtures" >&2
+  exit 1
+fi
+
+cmake -S . -B build/aarch64 -G Ninja -DCMAKE_BUILD_TYPE=Release \
+  -DCMAKE_TOOLCHAIN_FILE="$here/native/tools/toolchain-aarch64-linux-gnu.cmake" \
+  -DMOTIONCLR_BUILD_PYTHON=OFF -DMOTIONCLR_GTEST_SOURCE=/usr/src/googletest \
+  -DMOTIONCLR_FIXTURE_DIR="$here/build/fixtures" >/dev/null
+cmake --build build/aarch64 -j "$jobs" --target motionclr_tests motionclr_cli
+
+file build/aarch64/bin/motionclr_tests | grep -q 'ARM aarch64' || {
+  echo "build/aarch64/bin/motionclr_tests is not an aarch64 binary" >&2; exit 1; }
+qemu-aarch64 -L /usr/aarch64-linux-gnu build/aarch64/bin/motionclr_tests --gtest_brief=1 \
+  --gtest_filter="${MOTIONCLR_AARCH64_FILTER:-*}"
