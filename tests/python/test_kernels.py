@@ -84,7 +84,7 @@ def test_default_is_the_best_family_the_cpu_runs(cpu):
     assert cpu["chosen_by"] == "cpuid"
     assert cpu["available"][0] == "generic"
     assert cpu["kernel"] == cpu["available"][-1]
-    assert cpu["build"] == "portable"
+    assert cpu["build"] in ("portable", "native")  # native: a MOTIONCLR_NATIVE_ARCH=ON build
     if "avx512f" not in cpu["features"]:  # e.g. this AVX2-only machine: never an AVX-512 family
         assert not any(k.startswith("avx512") for k in cpu["available"])
     if "avx2" in cpu["features"] and "fma" in cpu["features"]:
@@ -170,6 +170,8 @@ def test_packaging_refuses_a_native_build(tmp_path):
 def test_packaged_zip_runs_every_family(cpu, default_run, tmp_path):
     """The extension zip built from this build: its motionclr package and model, each family
     forced (the zip that artists install is this one build, whatever their CPU)."""
+    if cpu["build"] != "portable":
+        pytest.skip("a MOTIONCLR_NATIVE_ARCH=ON build: package_addon.py refuses it (tested above)")
     py = f"{sys.version_info[0]}.{sys.version_info[1]}"
     dist = tmp_path / "dist"
     r = subprocess.run(
