@@ -97,8 +97,12 @@ TEST(Dispatch, NeverRunsWhatTheCpuLacks) {
     EXPECT_FALSE(runnable(Isa::Avx512Bf16));
     EXPECT_LT(static_cast<int>(active().isa), static_cast<int>(Isa::Avx512));
   }
-  if (!f.avx512bf16) EXPECT_FALSE(runnable(Isa::Avx512Bf16));
-  if (!(f.avx2 && f.fma && f.f16c && f.os_ymm)) EXPECT_FALSE(runnable(Isa::Avx2));
+  if (!f.avx512bf16) {
+    EXPECT_FALSE(runnable(Isa::Avx512Bf16));
+  }
+  if (!(f.avx2 && f.fma && f.f16c && f.os_ymm)) {
+    EXPECT_FALSE(runnable(Isa::Avx2));
+  }
   EXPECT_FALSE(runnable(Isa::Amx));  // detected, but no family yet
   if (!f.x86) {
     EXPECT_EQ(runnable_isas().size(), 1u);
