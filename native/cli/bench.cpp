@@ -1,6 +1,5 @@
 #include "cli/bench.h"
 
-#include <Eigen/Core>
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -46,22 +45,6 @@ double peak_rss_mb() {
 #endif
 }
 
-// Single-core float GEMM throughput with Eigen at a size typical of the model's layers.
-double gemm_peak_gflops() {
-  const int n = 512;
-  Eigen::MatrixXf a = Eigen::MatrixXf::Random(n, n), b = Eigen::MatrixXf::Random(n, n), c(n, n);
-  c.noalias() = a * b;  // warm-up
-  double best = 1e30;
-  for (int i = 0; i < 5; ++i) {
-    double t = now();
-    c.noalias() = a * b;
-    best = std::min(best, now() - t);
-  }
-  volatile float sink = c(0, 0);
-  (void)sink;
-  return 2.0 * n * n * n / best / 1e9;
-}
-
 // The reference run gets an argument vector, never a shell command line: the model path came
 // from the user and was pasted into popen's shell, so "$(...)" in a file name ran.
 std::string run_capture(const std::vector<std::string>& argv) {
@@ -75,7 +58,24 @@ std::string run_capture(const std::vector<std::string>& argv) {
   return r.out;
 }
 
+std::string cpu_feature_list() {
+  std::string s;
+  for (const std::string& f : cpu_kernel_info().features) s += (s.empty() ? "" : " ") + f;
+  return s.empty() ? "no x86 vector extensions" : s;
+}
+
 }  // namespace
+
+nlohmann::json cpu_json() {
+  const CpuKernelInfo info = cpu_kernel_info();
+  nlohmann::json j;
+  j["kernel"] = info.kernel;
+  j["chosen_by"] = info.chosen_by;
+  j["available"] = info.available;
+  j["features"] = info.features;
+  j["build"] = info.build;
+  return j;
+}
 
 double unet_flops(const std::string& config_json, int frames, int rows) {
   auto c = nlohmann::json::parse(config_json);
@@ -166,6 +166,9 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
       "C++              %.3f s  (%.1f GFLOP/s; single-core GEMM peak %.1f GFLOP/s, %.0f%% of %d x "
       "peak)\n",
       best, gflops, peak, 100.0 * gflops / (peak * threads), threads);
+  const CpuKernelInfo info = cpu_kernel_info();
+  std::printf("kernel           %s (%s; cpu: %s)\n", info.kernel.c_str(), info.chosen_by.c_str(),
+              cpu_feature_list().c_str());
   std::printf("precision        %s%s\n", precision.c_str(),
               precision == "bf16"
                   ? (bf16_dot_instruction() ? " (vdpbf16ps dot products)" : " (portable kernel)")
@@ -181,6 +184,8 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   j["gemm_peak_gflops_1core"] = peak;
   j["peak_rss_mb"] = rss;
   j["precision"] = precision;
+  j["kernel"] = cpu_kernel_info().kernel;
+  j["cpu"] = cpu_json();
   if (precision == "bf16") j["bf16_dot_instruction"] = bf16_dot_instruction();
   if (vs_torch) {
     std::string out =

@@ -22,6 +22,7 @@ namespace py = pybind11;
 using namespace motionclr;
 
 void bind_retarget(py::module_& m);  // bind_retarget.cpp
+void bind_dispatch(py::module_& m);  // bind_dispatch.cpp
 
 namespace {
 
@@ -674,4 +675,5 @@ PYBIND11_MODULE(_motionclr, m) {
       },
       py::arg("joints"), py::arg("fps") = 20.0);
   bind_retarget(m);
+  bind_dispatch(m);
 }

@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <string>
 #include <string_view>
+#include <vector>
 
 namespace motionclr {
 
@@ -31,5 +32,21 @@ bool parse_double(std::string_view text, double& out);
 bool parse_int64(std::string_view text, int64_t& out);
 // Decimal digits only (no sign); false on overflow.
 bool parse_uint64(std::string_view text, uint64_t& out);
+
+// The kernel family this process computes with and why (docs/cpu-dispatch.md): chosen once at
+// load from cpuid, or forced lower with MOTIONCLR_KERNEL. Throws motionclr::Error when that
+// variable names a family the CPU or the build lacks. (ops/platform_info.cpp)
+struct CpuKernelInfo {
+  std::string kernel;                  // "generic", "avx2", "avx512" or "avx512bf16"
+  std::string chosen_by;               // "cpuid" or "MOTIONCLR_KERNEL"
+  std::vector<std::string> available;  // the families this CPU can run, lowest first
+  std::vector<std::string> features;   // the CPU's vector extensions, as cpuid reports them
+  std::string build;                   // "portable", or "native" for a -march=native build
+};
+CpuKernelInfo cpu_kernel_info();
+
+// Single-core float GEMM throughput in GFLOP/s of the engine's own GEMM (the kernel family in
+// use) for n x n by n x n, best of five; the benchmark's reference peak. (ops/platform_info.cpp)
+double gemm_peak_gflops(int n = 512);
 
 }  // namespace motionclr

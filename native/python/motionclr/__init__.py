@@ -17,6 +17,7 @@ from ._motionclr import (  # noqa: F401
     Engine,
     Error,
     Run,
+    cpu_kernel,
     features_to_joints,
     joints_to_bvh,
     joints_to_features,
