@@ -7,10 +7,17 @@
     out["request"]  # the request as run (a dict, every default resolved): store it, replay it
     engine.run({**out["request"], "seed": 2})  # a variation: the same request, one key changed
 
+Beside the compiled core (motionclr._motionclr) the package holds small modules of engine
+knowledge: constants (frame rate, clip lengths, skeleton), words (a prompt's words and phrases),
+plans (edit plans from per-word controls), counting (reading captured attention, counting
+actions) and inverse_retarget (a rig's joints as the engine's motion).
+
 Errors are motionclr.Error (a ValueError) with a message naming the bad input; a run stopped
 through a CancelToken or a progress callback returning False raises motionclr.Cancelled.
 """
 
+# The modules of engine knowledge the add-on and the evaluators share (docs/architecture.md).
+from . import constants, counting, inverse_retarget, plans, words  # noqa: F401
 from ._motionclr import (  # noqa: F401
     Cancelled,
     CancelToken,
@@ -27,11 +34,4 @@ from ._motionclr import (  # noqa: F401
     retarget,
     word_attention_curve,
 )
-
-JOINT_NAMES = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",
-    "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder",
-    "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-)  # fmt: skip
-PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
+from .constants import FPS, JOINT_NAMES, MAX_FRAMES, MIN_FRAMES, PARENTS  # noqa: F401
