@@ -10,7 +10,8 @@ import time
 
 import bpy
 
-from . import edit_plan, engine_host, native, prefs, reference_motion, scene_time, take_labels, takes
+from . import engine_host, native, prefs, reference_motion, scene_time, take_labels, takes
+from .native import plans
 
 # The prompt of a style row whose motion is a real clip (an action): the network still reads a text.
 STYLE_MOTION_PROMPT = "a person moves."
@@ -167,7 +168,7 @@ def active_take(context):
 
 
 def word_controls(settings, take, scene=None):
-    """The panel's word rows as edit_plan.WordControl values: their scene-frame ranges become clip
+    """The panel's word rows as plans.WordControl values: their scene-frame ranges become clip
     frames here, at the rate the take was keyed at (scene_time.py). A range outside the take is
     refused in scene frames and seconds."""
     scene = scene or bpy.context.scene
@@ -181,7 +182,7 @@ def word_controls(settings, take, scene=None):
     out = []
     for w in settings.words:
         out.append(
-            edit_plan.WordControl(
+            plans.WordControl(
                 w.index, w.text, emphasis=w.emphasis, erase=w.erase,
                 erase_range=window(w.erase, w.erase_start, w.erase_end, f"'{w.text}' erase"),
                 replace=w.replace, ground=w.ground,
@@ -241,7 +242,7 @@ def prepare_edits(context, on_progress=None, model=""):
             raise ValueError(f"style take '{s.style_take}' does not exist")
         style_prompt = style.prompt
     shift = int(round(s.shift_seconds * takes.FPS))
-    prompts, plan, row = edit_plan.build(
+    prompts, plan, row = plans.build(
         take.prompt,
         take.frames,
         word_controls(s, take, context.scene),
@@ -269,7 +270,7 @@ def prepare_edits(context, on_progress=None, model=""):
 def prepare_variations(context, on_progress=None, model=""):
     s = context.scene.motionclr
     take = _take_to_regenerate(context)
-    prompts, plan, rows = edit_plan.variations(take.prompt, s.variations, take.steps)
+    prompts, plan, rows = plans.variations(take.prompt, s.variations, take.steps)
     return _prepare_from_take(
         context, take, prompt=take.prompt, edits=plan, model=model, kind="VARIATION", prompts=prompts, out_rows=rows,
         on_progress=on_progress,

@@ -3,9 +3,8 @@
 The take is regenerated (same prompts, seed, sampler and edit plan, so the same motion) with
 attention capture at the last denoising step. Maps of the finest layers (full canvas resolution)
 are averaged: cross-attention gives a frames x words image (each word = the sum of its token
-columns), self-attention a frames x frames image. Counting follows motionclr.count_actions on the
-self map restricted to the frames where a word's attention is high (>= 65 % of its peak, the
-alignment threshold of docs/editing.md).
+columns), self-attention a frames x frames image. Reading the maps (when each word acts, the
+action count per verb) is motionclr.counting's; this module replays the take and writes images.
 """
 
 import json
@@ -16,32 +15,6 @@ import numpy as np
 from . import native
 
 CELL = 12  # image pixels per word column of the cross-attention image
-# Words that name no action, skipped by the per-verb count (a short list: there is no tagger).
-_NOT_VERBS = {
-    "a", "an", "the", "person", "man", "woman", "someone", "he", "she", "his", "her", "their", "and", "then",
-    "with", "to", "of", "in", "on", "at", "while", "forward", "forwards", "backward", "backwards", "right", "left",
-    "hand", "hands", "arm", "arms", "leg", "legs", "foot", "feet", "head", "slowly", "quickly", "up", "down",
-    "around", "times", "twice", "once", "body", "it", "is",
-}  # fmt: skip
-
-
-def _fn(mc, name):
-    """An engine function: re-exported by the package, or straight from the extension module."""
-    return getattr(mc, name, None) or getattr(mc._motionclr, name)
-
-
-def _finest(maps, kind, row):
-    chosen = [m["map"] for m in maps if m["kind"] == kind and m["row"] == row and m["conditional"]]
-    if not chosen:
-        raise RuntimeError(f"the engine returned no {kind}-attention maps")
-    size = max(m.shape[0] for m in chosen)
-    return np.mean([m for m in chosen if m.shape[0] == size], axis=0), size
-
-
-def word_matrix(cross, words, frames):
-    """[frames, words]: each word's attention (sum over its token columns) per clip frame."""
-    cols = [cross[:frames, w["token_begin"] : w["token_end"]].sum(axis=1) for w in words]
-    return np.stack(cols, axis=1)
 
 
 def _heat(values):
@@ -84,42 +57,9 @@ def request_for(take, threads=0):
 
 
 def analyse_result(out, take):
-    """The maps, the words, each word's active frames and the counts of a captured run (no bpy)."""
-    mc = native.load()
-    row = take.row
-    cross, padded = _finest(out["attention"], "cross", row)
-    self_map, _ = _finest(out["attention"], "self", row)
-    frames = take.frames
-    words = out["tokens"][row]["words"]
-    wm = word_matrix(cross, words, frames)
-    self_clip = self_map[:frames, :frames]
-    counts, curves = {}, []
-    for w in words:
-        tokens = list(range(w["token_begin"], w["token_end"]))
-        curves.append(np.asarray(_fn(mc, "word_attention_curve")(cross, tokens, frames, padded)))
-    # When each word acts: the clip frames where its attention is at least 65 % of its own peak
-    # (the alignment threshold of docs/editing.md); its strength relative to the strongest word.
-    top = max((float(c.max()) for c in curves), default=0.0)
-    activity = []
-    for w, curve in zip(words, curves):
-        peak = float(curve.max()) if curve.size else 0.0
-        if peak <= 0 or not any(ch.isalnum() for ch in w["text"]):
-            activity.append(None)
-            continue
-        on = np.flatnonzero(curve >= 0.65 * peak)
-        activity.append([int(on[0]), int(on[-1]) + 1, peak / top if top > 0 else 0.0])
-    for i, (w, curve) in enumerate(zip(words, curves)):
-        text = w["text"].lower()
-        if not text.isalpha() or text in _NOT_VERBS:
-            continue
-        active = np.flatnonzero(curve >= 0.65 * curve.max()) if curve.max() > 0 else np.arange(frames)
-        if active.size < 4:
-            active = np.arange(frames)
-        span = self_clip[active[0] : active[-1] + 1, active[0] : active[-1] + 1]
-        counts[f"{i}:{w['text']}"] = int(_fn(mc, "count_actions")(np.ascontiguousarray(span))["rounded"])
-    whole = int(_fn(mc, "count_actions")(np.ascontiguousarray(self_clip))["rounded"])
-    return {"words": [w["text"] for w in words], "word_matrix": wm, "self": self_clip, "counts": counts,
-            "whole": whole, "activity": activity}  # fmt: skip
+    """The maps, the words, each word's active frames and the counts of a captured run (no bpy):
+    motionclr.counting.read of the take's row."""
+    return native.load().counting.read(out, take.frames, take.row)
 
 
 def analyse(engine, take, threads=0):

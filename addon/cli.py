@@ -203,7 +203,7 @@ def main(argv):
     try:
         atomic_io.save_npy(npy, joints)
         if args.bvh:
-            atomic_io.write_text(args.bvh, native.load().joints_to_bvh(joints, 20.0))
+            atomic_io.write_text(args.bvh, native.load().joints_to_bvh(joints, native.load().FPS))
     except OSError as exc:
         _fail(f"cannot write {exc.filename or 'the take'}: {exc.strerror or exc}", code=1)
     t = pending.timings

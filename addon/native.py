@@ -8,14 +8,24 @@ Search order, first hit wins:
 Official Blender builds ignore PYTHONPATH, so a checkout cannot rely on it; loading the package
 from its file location and registering it under its own name in sys.modules keeps every other
 import in Blender untouched. The result is cached: the .so is loaded once per process.
+
+The package's pure-Python modules (constants, words, plans, inverse_retarget: engine knowledge the
+add-on shares with the evaluators) also load without the compiled module: the panel reads the
+frame rate and clip lengths while Blender registers it and draws words before any engine is
+loaded. `pure("plans")` is the package's own module once the engine is loaded; before that, the
+same file imported from the first folder that has it (a checkout without a build reads
+native/python/motionclr), as `_motionclr_pure.plans`. `from .native import plans` does the same.
 """
 
 import importlib
 import importlib.util
 import os
 import sys
+import types
 
 _PACKAGE = "motionclr"
+_PURE_PACKAGE = "_motionclr_pure"  # the package folder without its __init__ (which loads the .so)
+PURE_MODULES = ("constants", "words", "plans", "inverse_retarget")
 _loaded = None
 
 
@@ -72,6 +82,42 @@ def available():
         return True
     except ImportError:
         return False
+
+
+def _pure_dirs():
+    yield from _candidate_dirs()
+    # The sources of a checkout, also when addon/ is linked into Blender's add-ons folder.
+    seen = set()
+    for path in (os.path.abspath(__file__), os.path.realpath(__file__)):
+        folder = os.path.join(os.path.dirname(os.path.dirname(path)), "native", "python", _PACKAGE)
+        if folder not in seen:
+            seen.add(folder)
+            yield folder
+
+
+def pure(name):
+    """One of the package's pure-Python modules (PURE_MODULES), with or without the engine."""
+    if name not in PURE_MODULES:
+        raise ValueError(f"motionclr.{name} is not a pure-Python module of the package (those: {PURE_MODULES})")
+    engine = _loaded or sys.modules.get(_PACKAGE)
+    if engine is not None and hasattr(engine, name):
+        return getattr(engine, name)
+    if _PURE_PACKAGE not in sys.modules:
+        folder = next((d for d in _pure_dirs() if os.path.isfile(os.path.join(d, "constants.py"))), None)
+        if folder is None:
+            tried = "\n  ".join(_pure_dirs())
+            raise ImportError(f"the MotionCLR package was not found. Tried:\n  {tried}")
+        package = types.ModuleType(_PURE_PACKAGE)
+        package.__path__ = [folder]
+        package.__package__ = _PURE_PACKAGE
+        sys.modules[_PURE_PACKAGE] = package
+    return importlib.import_module(f"{_PURE_PACKAGE}.{name}")
+
+
+def __getattr__(name):  # `from .native import plans`
+    if name in PURE_MODULES:
+        return pure(name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def reload_for_tests():

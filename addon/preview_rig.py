@@ -8,15 +8,12 @@ import bpy
 from mathutils import Vector
 
 from . import rig_presets
+from .native import constants
 
 # HumanML3D target skeleton bone lengths (metres) of each joint's incoming bone, in JOINT_NAMES
-# order (native/src/motion/skeleton.cpp kTargetOffsets).
-_LENGTHS = (
-    0.0, 0.103074, 0.109883, 0.131568, 0.393623, 0.390188, 0.143190, 0.432433, 0.425643, 0.057365,
-    0.143382, 0.149419, 0.219360, 0.137487, 0.143383, 0.103039, 0.131614, 0.122984, 0.256840,
-    0.263092, 0.266012, 0.269876,
-)  # fmt: skip
-_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
+# order (motionclr.constants.BONE_LENGTHS, the engine's kTargetOffsets).
+_LENGTHS = constants.BONE_LENGTHS
+_PARENTS = constants.PARENTS
 # Direction of each incoming bone in Blender space (+X = the character's left, -Y forward, +Z up).
 _DIRS = {
     1: (1, 0, 0), 2: (-1, 0, 0), 3: (0, 0, 1), 4: (0, 0, -1), 5: (0, 0, -1), 6: (0, 0, 1),

@@ -5,9 +5,9 @@ Everything hangs off bpy.types.Scene.motionclr so it is saved with the .blend an
 
 import bpy
 
-FPS = 20.0
-MIN_SECONDS = 1.0
-MAX_SECONDS = 9.8
+from .native import constants
+
+FPS, MIN_SECONDS, MAX_SECONDS = constants.FPS, constants.MIN_SECONDS, constants.MAX_SECONDS
 
 SAMPLERS = (
     ("dpmpp", "DPM++ 2M", "DPM-Solver++ 2M with Karras sigmas (default)"),

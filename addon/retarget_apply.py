@@ -14,6 +14,7 @@ import numpy as np
 from mathutils import Matrix, Quaternion
 
 from . import compat, native, rig_presets, rigify_controls, scene_time
+from .native import constants
 
 ROOT_MODES = ("full", "in_place", "vertical")
 ROOT_TARGETS = ("auto", "hips", "object")
@@ -177,7 +178,7 @@ def build_action(
     arm_obj,
     joints,
     *,
-    fps=20.0,
+    fps=constants.FPS,
     bone_map=None,
     root_mode="full",
     root_target="auto",
@@ -234,8 +235,8 @@ def build_action(
             start=start,
             lock_creep=LOCK_CREEP,
             lock_lift=False,
-            # The contact blend lasts 4 frames at 20 fps (0.2 s) at every scene rate.
-            blend_frames=max(1, int(round(4 * scene_fps / 20.0))),
+            # The contact blend lasts 4 engine frames (0.2 s) at every scene rate.
+            blend_frames=max(1, int(round(4 * scene_fps / constants.FPS))),
         )
     except mc.Error as exc:
         raise RigError(f"armature {arm_obj.name!r}: {exc}") from exc

@@ -30,15 +30,11 @@ import re
 from dataclasses import dataclass, field
 
 from . import atomic_io
+from .native import constants
 
-# The engine's joint order (motionclr.JOINT_NAMES), copied so that presets load and validate
-# without the native module; a Blender test keeps the two equal.
-JOINT_NAMES = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",
-    "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder",
-    "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-)  # fmt: skip
+# The engine's joint order (motionclr.JOINT_NAMES), from the package's pure constants so that
+# presets load and validate without the compiled module.
+JOINT_NAMES = constants.JOINT_NAMES
 REQUIRED_JOINTS = (
     "pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
     "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",

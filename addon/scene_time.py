@@ -13,7 +13,9 @@ import math
 
 import numpy as np
 
-ENGINE_FPS = 20.0
+from .native import constants
+
+ENGINE_FPS = constants.FPS
 _EPS = 1e-6  # frames: float slack when a scene time lands on a clip frame (23.976 fps and the like)
 
 

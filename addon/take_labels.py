@@ -8,6 +8,8 @@ Action name (Blender cuts ID names at 63 bytes; a prompt plus " [seed 3 edit]" u
 
 import json
 
+from .native import plans
+
 # Subjects the prompts start with; the label drops them (every take has one).
 _SUBJECTS = ("a person", "the person", "someone", "a man", "a woman", "the man", "the woman", "he", "she")
 PROMPT_CHARS = 32  # a generated take's label: the prompt up to about this many characters
@@ -49,7 +51,7 @@ def edit_parts(controls, shift_seconds=0.0, style_name="", to_seconds=None):
         if c.replace:
             parts.append(f"'{c.text}' → '{c.replace.strip()}'")
         if c.emphasis:
-            parts.append(f"{c.text} x{max(0.0, 1.0 + 2.0 * c.emphasis):.2g}")
+            parts.append(f"{c.text} x{plans.emphasis_scale(c.emphasis):.2g}")
         if c.erase:
             parts.append(f"erase '{c.text}' {_span(c.erase_start, c.erase_end, to_seconds)}")
         if c.ground:

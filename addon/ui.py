@@ -6,7 +6,7 @@ import textwrap
 import bpy
 
 from . import coverage_view, paths, rigify_controls, take_labels, takes
-from .edit_plan import phrase_span
+from .native import words as prompt_words
 
 
 class MOTIONCLR_UL_takes(bpy.types.UIList):
@@ -89,7 +89,7 @@ class MOTIONCLR_UL_bones(bpy.types.UIList):
 
 
 def is_punctuation(text):
-    return not any(ch.isalnum() for ch in text)
+    return not prompt_words.is_word(text)
 
 
 class MOTIONCLR_UL_words(bpy.types.UIList):
@@ -287,7 +287,7 @@ class MOTIONCLR_PT_words(_Panel, bpy.types.Panel):
                 head.label(text=f"acts {w.active_start}-{w.active_end}", icon="TIME")
             box.prop(w, "emphasis")
             if w.erase or w.ground:
-                first, end = phrase_span([{"text": x.text} for x in s.words], i)
+                first, end = prompt_words.phrase_span([{"text": x.text} for x in s.words], i)
                 phrase = " ".join(x.text for x in list(s.words)[first:end])
                 box.prop(w, "phrase", text=f"Whole phrase: “{phrase}”" if w.phrase else "Whole phrase")
             for flag, start, end, target in (("erase", "erase_start", "erase_end", "ERASE"),

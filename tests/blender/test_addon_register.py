@@ -1,7 +1,9 @@
 """Registration: register, unregister, register again; preferences keyed by the package name."""
 
+import os
+
 import bpy
-from addon_case import PACKAGE, AddonTestCase, is_registered, submodule
+from addon_case import PACKAGE, REPO, AddonTestCase, is_registered, submodule
 
 
 class RegisterTest(AddonTestCase):
@@ -40,5 +42,23 @@ class RegisterTest(AddonTestCase):
         mc = submodule("native").load()
         self.assertTrue(hasattr(mc, "Engine"))
         self.assertEqual(len(mc.JOINT_NAMES), 22)
-        # rig_presets keeps its own copy (presets load without the native module): same order.
+        # rig_presets reads the package's constants without the compiled module: the same order.
         self.assertEqual(tuple(mc.JOINT_NAMES), submodule("rig_presets").JOINT_NAMES)
+
+    def test_package_modules_load_through_native(self):
+        """The package's pure modules (addon/native.py pure()) and the loaded engine's are the same
+        files of native/python/motionclr: the add-on and the evaluators read one copy."""
+        native = submodule("native")
+        mc = native.load()
+        sources = os.path.join(REPO, "native", "python", "motionclr")
+        for name in native.PURE_MODULES + ("counting",):
+            module = getattr(mc, name)
+            with open(module.__file__, "rb") as built, open(os.path.join(sources, f"{name}.py"), "rb") as src:
+                self.assertEqual(built.read(), src.read(), name)
+        for name in native.PURE_MODULES:
+            self.assertIs(native.pure(name), getattr(mc, name))  # the engine's own, once it is loaded
+        self.assertEqual(submodule("props").FPS, mc.FPS)
+        self.assertEqual(submodule("scene_time").ENGINE_FPS, mc.FPS)
+        self.assertEqual(submodule("props").MAX_SECONDS, mc.MAX_FRAMES / mc.FPS)
+        with self.assertRaises(ValueError):
+            native.pure("counting")  # reads the compiled core: only through native.load()
