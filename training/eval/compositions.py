@@ -11,7 +11,7 @@ captured:
 - alignment: for each segment, the cross-attention curve of its verb over the clip; its active
   frames (>= 65 % of its maximum) against the segment's true range, as an IoU (paper Table 8 uses
   the same threshold against the motion's own activity; here the ground truth is the annotation);
-- counting: the number of actions read from the self-attention map (motionclr.count_actions)
+- counting: the number of actions read from the self-attention map (motionclr.counting)
   against the number of segments, with a root-trajectory baseline that counts the peaks of the
   smoothed root speed (paper Fig. 12) beside it.
 """
@@ -25,8 +25,10 @@ import re
 import sys
 
 import numpy as np
+from motionclr import counting
 
 from training.data.captions import CONTENT_PHRASES
+from training.eval.edit_effects import iou
 
 VERBS = {phrase.split()[0] for phrases in CONTENT_PHRASES.values() for phrase in phrases}
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -79,9 +81,6 @@ def smooth(x: np.ndarray, sigma: float) -> np.ndarray:
 
 
 def evaluate(engine, clips: list, threads: int = 2, seed: int = 0) -> dict:
-    import motionclr
-
-    native = getattr(motionclr, "_motionclr", motionclr)
     ious, counts = [], []
     for clip in clips:
         caption, feats, segments = clip["caption"], clip["features"], clip["segments"]
@@ -97,16 +96,13 @@ def evaluate(engine, clips: list, threads: int = 2, seed: int = 0) -> dict:
         for seg, w in zip(segments, verbs):
             if w is None or w >= len(words) or seg["start"] >= frames:
                 continue
-            cols = list(range(words[w]["token_begin"], words[w]["token_end"]))
             cross = [m["map"] for m in maps if m["kind"] == "cross"]
-            curve = np.mean([native.word_attention_curve(c, cols, frames, padded) for c in cross], axis=0)
-            act = curve >= 0.65 * curve.max()
+            act = counting.active(counting.word_curve(cross, words[w], frames, padded))
             truth = np.zeros(frames, bool)
             truth[seg["start"] : min(seg["end"], frames)] = True
-            ious.append(float((act & truth).sum() / max((act | truth).sum(), 1)))
-        finest = [m["map"] for m in maps if m["kind"] == "self" and m["map"].shape[0] == padded]
-        self_map = np.mean(finest, axis=0)[:frames, :frames]
-        counted = native.count_actions(self_map, sigma=2.0, downsample=4)["rounded"]
+            ious.append(iou(act, truth))
+        self_map = counting.finest(out["attention"], "self", 0)[0][:frames, :frames]
+        counted = counting.count(self_map, sigma=2.0, downsample=4)
         root = smooth(np.linalg.norm(np.diff(out["joints"][0][:, 0, [0, 2]], axis=0), axis=-1), 4.0)
         baseline = max(1, peaks_1d(root, 0.3))
         counts.append({"true": len(segments), "attention": int(counted), "root": int(baseline)})

@@ -16,7 +16,8 @@ prompts and seeds, with the physical quantities an animator would look at:
 - grounding: the overlap of the action's active frames with the user's temporal mask.
 
 An action's "active frames" are the frames whose activity is at least 65 % of its maximum (the
-threshold of the paper's alignment metric). tests/python/test_edit_effects.py asserts the margins;
+threshold of the paper's alignment metric: motionclr.counting.active, which the add-on reads word
+attention with too). tests/python/test_edit_effects.py asserts the margins;
 docs/editing.md reports the numbers.
 """
 
@@ -28,6 +29,8 @@ import pathlib
 import sys
 
 import numpy as np
+from motionclr import counting, plans
+from motionclr.counting import active
 
 RIGHT_ARM = (17, 19, 21)  # shoulder, elbow, wrist
 LEFT_ARM = (16, 18, 20)
@@ -162,10 +165,6 @@ def energy(joints: np.ndarray, group=ALL, frames: slice = slice(None)) -> float:
     return float((v**2).sum(-1).mean())
 
 
-def active(curve: np.ndarray, threshold: float = 0.65) -> np.ndarray:
-    return curve >= threshold * curve.max()
-
-
 def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
@@ -207,7 +206,7 @@ class EditEffects:
             row = []
             for w in weights:
                 edit = {"type": "emphasize", "word": word}
-                edit[knob] = w if knob == "weight" else 1.0 + 2.0 * w
+                edit[knob] = w if knob == "weight" else plans.emphasis_scale(w)
                 row.append(energy(self.gen(prompt, seed, [edit])["joints"][0], group))
             table.append(row)
         e = np.array(table)
@@ -318,21 +317,12 @@ class EditEffects:
 def word_heatmap(engine, prompt: str, frames: int, seed: int, edits=None, threads: int = 2) -> tuple[np.ndarray, list]:
     """Cross-attention of every word over the clip's frames [words, frames], averaged over layers and
     steps (each layer's map resampled to clip frames), from the conditional row 0."""
-    import motionclr
-
-    native = getattr(motionclr, "_motionclr", motionclr)
     out = engine.generate(prompt, frames=frames, seed=seed, threads=threads, edits=edits, capture_attention=True,
                           capture_self=False)  # fmt: skip
     words = out["tokens"][0]["words"]
     padded = max(m["map"].shape[0] for m in out["attention"])
-    rows = []
-    for w in words:
-        cols = list(range(w["token_begin"], w["token_end"]))
-        curves = [
-            native.word_attention_curve(m["map"], cols, frames, padded) for m in out["attention"] if m["row"] == 0
-        ]
-        rows.append(np.mean(curves, axis=0))
-    return np.array(rows), [w["text"] for w in words]
+    maps = [m["map"] for m in out["attention"] if m["row"] == 0]
+    return np.array([counting.word_curve(maps, w, frames, padded) for w in words]), [w["text"] for w in words]
 
 
 PICTURES = [
@@ -357,9 +347,7 @@ def self_map(engine, prompts, frames: int, seed: int, edits=None, row: int = 0, 
     """Head-averaged self-attention of the finest layers, averaged over steps [frames, frames]."""
     out = engine.generate(prompts, frames=frames, seed=seed, threads=threads, edits=edits, capture_attention=True,
                           capture_cross=False)  # fmt: skip
-    maps = [m["map"] for m in out["attention"] if m["row"] == row and m["conditional"]]
-    finest = max(m.shape[0] for m in maps)
-    return np.mean([m for m in maps if m.shape[0] == finest], axis=0)[:frames, :frames]
+    return counting.finest(out["attention"], "self", row)[0][:frames, :frames]
 
 
 def write_pictures(engine, out_dir: pathlib.Path, frames: int = 120, seed: int = 1) -> list:
