@@ -5,11 +5,12 @@
   motionclr-<version>-extension-cp<XY>-<platform>.zip        Blender 4.2+: blender_manifest.toml at
       the root (Extensions > Install from Disk).
 
-Each holds the add-on's Python files, the native engine package (`motionclr/`, the compiled module
-for the Python of the Blender it targets), rigs/*.json and the default model with its MiniLM text
-encoder. The target Pythons are detected (the legacy one from `--blender`, default the `blender`
-on PATH; the extension's from the Blender series its manifest allows), and the build fails, not the
-user's install, when the native module for one of them is missing.
+Each holds the add-on's Python files, the native engine package (`motionclr/`: every module of
+native/python/motionclr/*.py and the compiled module for the Python of the Blender it targets),
+rigs/*.json and the default model with its MiniLM text encoder. The target Pythons are detected
+(the legacy one from `--blender`, default the `blender` on PATH; the extension's from the Blender
+series its manifest allows), and the build fails, not the user's install, when the native module
+for one of them is missing.
 
     python3 native/tools/package_addon.py [--native-dir build/python/motionclr] [--out build/dist]
 
@@ -89,14 +90,21 @@ def check_portable(native_so):
 
 def blender_python(blender, native_dir):
     """(major, minor) of the Python inside a Blender executable, Blender's own version, and whether
-    that Blender can import the native package of native_dir ("ok" or the error)."""
+    that Blender can import the compiled module of native_dir ("ok" or the error).
+
+    Only the compiled core is imported: it is what fits one Python and not another. The package's
+    Python modules import numpy, which a Blender started from here need not find (a pyenv Python
+    running this script puts its own prefix first on PATH, and Debian's Blender then takes that
+    prefix); the install tests load the whole package in a Blender started as an artist would."""
     expr = (
-        "import sys, bpy, importlib.util as u, os\n"
+        "import sys, bpy, importlib.util as u, importlib.machinery as mach\n"
         "print('MCLR', *sys.version_info[:2], *bpy.app.version[:2])\n"
         f"d = {native_dir!r}\n"
         "try:\n"
-        "    s = u.spec_from_file_location('motionclr', os.path.join(d, '__init__.py'), submodule_search_locations=[d])\n"
-        "    m = u.module_from_spec(s); sys.modules['motionclr'] = m; s.loader.exec_module(m); m.Engine\n"
+        "    s = mach.FileFinder(d, (mach.ExtensionFileLoader, mach.EXTENSION_SUFFIXES)).find_spec('_motionclr')\n"
+        "    if s is None:\n"
+        "        raise ImportError('no _motionclr module for this Python')\n"
+        "    m = u.module_from_spec(s); s.loader.exec_module(m); m.Engine\n"
         "    print('MCLR_IMPORT ok')\n"
         "except Exception as e:\n"
         "    print('MCLR_IMPORT', type(e).__name__, e)\n"
@@ -126,12 +134,27 @@ def addon_version():
     return ".".join(m.groups())
 
 
+def package_modules():
+    """The Python files of the `motionclr` package (native/python/motionclr/*.py: __init__.py and
+    its pure-Python modules), which the build copies beside the compiled module."""
+    names = sorted(os.path.basename(p) for p in glob.glob(os.path.join(REPO, "native", "python", "motionclr", "*.py")))
+    if "__init__.py" not in names:
+        raise PackageError("native/python/motionclr/__init__.py is missing")
+    return names
+
+
 def _files(native_so, native_dir):
     """(archive-relative path, source path) of everything the add-on ships."""
     out = []
     for path in sorted(glob.glob(os.path.join(REPO, "addon", "*.py"))):
         out.append((os.path.basename(path), path))
-    out.append(("motionclr/__init__.py", os.path.join(native_dir, "__init__.py")))
+    for name in package_modules():
+        path = os.path.join(native_dir, name)
+        if not os.path.isfile(path):
+            raise PackageError(
+                f"{native_dir} lacks motionclr/{name} of native/python/motionclr: rebuild (native/tools/build.sh)"
+            )
+        out.append((f"motionclr/{name}", path))
     out.append((f"motionclr/{os.path.basename(native_so)}", native_so))
     rigs = sorted(glob.glob(os.path.join(REPO, "rigs", "*.json")))
     if not rigs:

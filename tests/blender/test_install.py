@@ -56,6 +56,13 @@ class InstallTest(AddonTestCase):
         self.assertIn("motionclr_addon/models/motionclr-default.safetensors", names)
         self.assertIn("motionclr_addon/models/minilm-l6-v2.safetensors", names)
         self.assertTrue(any(n.startswith("motionclr_addon/motionclr/_motionclr.cpython-") for n in names))
+        # The package's Python modules ship with its compiled core (native/python/motionclr/*.py).
+        package = sorted(
+            f for f in os.listdir(os.path.join(REPO, "native", "python", "motionclr")) if f.endswith(".py")
+        )
+        self.assertIn("plans.py", package)
+        for name in package:
+            self.assertIn(f"motionclr_addon/motionclr/{name}", names)
         self.assertTrue(any(n.startswith("motionclr_addon/rigs/") and n.endswith(".json") for n in names))
         self.assertFalse(any("__pycache__" in n for n in names))
         with zipfile.ZipFile(self._zip("extension")) as z:
@@ -64,6 +71,7 @@ class InstallTest(AddonTestCase):
         self.assertIn("__init__.py", names)
         self.assertIn('id = "motionclr"', manifest)
         self.assertTrue(any(n.startswith("motionclr/_motionclr.cpython-311") for n in names))
+        self.assertTrue(all(f"motionclr/{name}" in names for name in package), package)
 
     def _script(self, script, *args):
         """Runs a script the way this lane runs Blender: the executable in -b, or PyPI's bpy module."""
