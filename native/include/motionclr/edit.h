@@ -121,9 +121,10 @@ struct Edit {
   // Their text embeddings c move to c + (scale - 1) * (c - c_hidden), c_hidden being the same
   // embeddings with the word hidden from them (as `isolate` does). Scaling only the word's own
   // columns leaves that share alone, and on the default model it carries most of the action
-  // (docs/editing.md). The text is one per row, so this needs an emphasis over the whole take:
-  // -1 (auto, the default) turns it on exactly then; 1 asks for it (an error with frames, steps
-  // or layers); 0 turns it off.
+  // (docs/editing.md). The text is one per row, so this needs an emphasis over the whole take,
+  // or one with an anchor (outside its frames the row follows the anchor): -1 (auto, the
+  // default) turns it on exactly then; 1 asks for it (an error with steps, layers, or frames
+  // without an anchor); 0 turns it off.
   int spread = -1;
 
   std::vector<float> curve;  // ground: per-frame factor over the clip (resampled to its length)

@@ -26,13 +26,21 @@ def emphasis_scale(emphasis):
     return max(0.0, 1.0 + 2.0 * float(emphasis))
 
 
+# An emphasised word whose measured activity covers less than this share of the take acts beside
+# other actions (a walk, then a wave): its emphasis is kept to those frames (see build()).
+LOCAL_SHARE = 0.8
+
+
 class WordControl:
     """One word's controls, as plain data (the add-on's word rows mirror it).
-    phrase: erase and ground act on the word's whole phrase (phrase_span), not the word alone."""
+    phrase: erase and ground act on the word's whole phrase (phrase_span), not the word alone.
+    active: the clip frames [begin, end) where the word acts in the take (its cross-attention at
+    least counting.ACTIVE of its peak), or None when not measured."""
 
     def __init__(self, index, text, emphasis=0.0, erase=False, erase_range=(0, -1), replace="", ground=False,
-                 ground_range=(0, -1), phrase=True):  # fmt: skip
+                 ground_range=(0, -1), phrase=True, active=None):  # fmt: skip
         self.phrase = bool(phrase)
+        self.active = None if active is None else (int(active[0]), int(active[1]))
         self.index = int(index)
         self.text = text
         self.emphasis = float(emphasis)
@@ -51,6 +59,13 @@ def _window(frame_range, frames):
     if end <= begin:
         raise ValueError(f"empty frame range [{begin}, {end}) for a clip of {frames} frames")
     return [begin, end]
+
+
+def _acts_locally(c, frames):
+    if c.active is None:
+        return False
+    begin, end = max(0, c.active[0]), min(frames, c.active[1])
+    return 0 < end - begin < LOCAL_SHARE * frames
 
 
 def edited_prompt(prompt, words, controls):
@@ -94,7 +109,11 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
     # Erasing part of a plain take keeps the rest of it: the unedited prompt runs as row 0 (the
     # same noise as the take) and the erased row follows it outside the window (engine "anchor").
     partial_erase = any(c.erase and _window(c.erase_range, frames) != [0, frames] for c in controls)
-    anchored = partial_erase and not needs_reference and not style_prompt
+    # Emphasising a word that acts on part of the take changes that part only, the same way: the
+    # other actions of the prompt (the walk before "waves") keep their frames. Over the whole take
+    # the scale moves the entire take towards the word, and the walk stopped (issue 15, item 11).
+    local = {c.index: _window(c.active, frames) for c in controls if c.emphasis != 0.0 and _acts_locally(c, frames)}
+    anchored = (partial_erase or bool(local)) and not needs_reference and not style_prompt
     prompts = [prompt] if needs_reference or anchored else []
     style_row = -1
     if style_prompt:
@@ -129,8 +148,17 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
         edits.append({"type": "style", "reference": style_row, "rows": [edited]})
     for c in controls:
         if c.emphasis != 0.0:
-            edits.append({"type": "emphasize", "word": ref(c.index), "scale": emphasis_scale(c.emphasis),
-                          "rows": [edited]})  # fmt: skip
+            emphasis = {
+                "type": "emphasize",
+                "word": ref(c.index),
+                "scale": emphasis_scale(c.emphasis),
+                "rows": [edited],
+            }
+            if anchored and c.index in local:
+                # Anchored, the scale still spreads into the other tokens (engine "spread"), so it
+                # is as strong inside the window as over a whole take.
+                emphasis.update(frames=local[c.index], anchor=0)
+            edits.append(emphasis)
         if c.ground:
             per_word("ground", c, _window(c.ground_range, frames))
         if c.erase:

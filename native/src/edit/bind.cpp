@@ -256,16 +256,20 @@ std::unique_ptr<AttentionController> clean_reweight(const Ctx& c, const Edit& e,
   return ctl;
 }
 
-// Whether an emphasis spreads its scale into the other tokens (Edit::spread): only over the
-// whole take, since the text is one per row for every frame, step and layer.
+// Whether an emphasis spreads its scale into the other tokens (Edit::spread): only where the
+// row's text change shows on the edited frames alone, since the text is one per row for every
+// frame, step and layer. That is an emphasis over the whole take, or one anchored to another row
+// over some frames: outside them the row follows its anchor, so the other actions of the prompt
+// stay as they were (issue 15: emphasising "waves" keeps the walk before it).
 bool spreads(const Edit& e, const std::string& at) {
   if (e.kind != EditKind::Emphasize || e.spread == 0) return false;
-  const bool whole = !e.frames.set && e.steps.begin == 0 && e.steps.end < 0 &&
-                     e.layers.begin == 0 && e.layers.end < 0;
+  const bool all_steps =
+      e.steps.begin == 0 && e.steps.end < 0 && e.layers.begin == 0 && e.layers.end < 0;
+  const bool whole = all_steps && (!e.frames.set || e.anchor >= 0);
   if (e.spread == 1 && !whole)
     fail(at,
-         "spread acts on the whole take: it cannot have frames, a window, steps or layers "
-         "(set \"spread\": false to scale only the word's columns there)");
+         "spread acts on the whole take: it cannot have steps, layers, or frames without an "
+         "anchor (set \"spread\": false to scale only the word's columns there)");
   return whole;
 }
 
