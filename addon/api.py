@@ -1,16 +1,19 @@
 """The generation pipeline shared by the panel's operators and the headless cli.py.
 
-prepare() checks everything that can be checked before the engine runs (the length, the rig's
-bones, the model, the edit plan's shape), so a bad request fails at once and changes nothing.
-Pending.finish() runs on the main thread after the engine finished and writes the take(s).
+Every generation is one engine request (a dict: the Request's JSON form, motionclr/request.h). A
+new take's request comes from the panel or the command line (new_request); an edit, a variation
+or the attention view replays the request stored on a take (takes.take_request) with the keys
+it changes. prepare() checks everything that can be checked before the engine runs (the length,
+the rig's bones, the model, the request's keys and edit plan, resolved by engine.request), so a
+bad request fails at once and changes nothing. Pending.finish() runs on the main thread after the
+engine finished and writes the take(s), each with the request as run.
 """
 
-import json
 import time
 
 import bpy
 
-from . import edit_plan, engine_host, native, prefs, reference_motion, scene_time, take_labels, takes
+from . import edit_plan, engine_host, prefs, reference_motion, scene_time, take_labels, takes
 
 # The prompt of a style row whose motion is a real clip (an action): the network still reads a text.
 STYLE_MOTION_PROMPT = "a person moves."
@@ -57,7 +60,10 @@ class Pending:
                 raise RuntimeError(f"the target armature '{self.target_name}' was deleted during generation")
         joints = job.result["joints"]
         frame_start = scene.frame_start
-        meta = dict(self.meta, seconds=job.seconds, preset=self.preset, frame_start=frame_start)
+        # The request as run, every default resolved: what the takes store and replay.
+        meta = dict(self.meta, request=job.result["request"], seconds=job.seconds, preset=self.preset,
+                    frame_start=frame_start)  # fmt: skip
+        seed = meta["request"]["seed"]
         made = []
         self.timings = {"engine": job.seconds, "retarget": 0.0, "keyframe": 0.0, "assign": 0.0}
         for k, row in enumerate(self.out_rows):
@@ -66,7 +72,7 @@ class Pending:
             what = (
                 f"{label} | {take_labels.short_prompt(meta['prompt'])}" if self.kind != "GENERATE" else meta["prompt"]
             )
-            name = takes.action_name(what, meta["seed"])
+            name = takes.action_name(what, seed)
             t0 = time.perf_counter()
             if self.kind == "VARIATION":
                 action, report = takes.retarget_apply.build_action(
@@ -110,14 +116,23 @@ def _snapshot(settings):
     return {"root_mode": settings.root_mode, "foot_lock": settings.foot_lock, "start": settings.start}
 
 
-def prepare(context, *, prompt, seconds, seed, steps=10, sampler="dpmpp", guidance=None, edits=None, arm=None,
-            model="", kind="GENERATE", prompts=None, out_rows=None, source_take="", capture=False,
-            on_progress=None, reference_motions=None):  # fmt: skip
-    """Checks the request and returns a Pending whose job is ready to run (sync or threaded)."""
+def new_request(prompt, seconds, **keys):
+    """The request of a new take: one prompt, its length in seconds (checked here), and any other
+    request keys given (seed, steps, sampler, guidance, edits); the engine fills in the rest, the
+    model's defaults included (engine.request)."""
+    return {"prompts": [prompt], "frames": takes.frames_for_seconds(seconds), **keys}
+
+
+def prepare(context, request, *, arm=None, model="", kind="GENERATE", out_rows=None, source_take="",
+            on_progress=None, reference_motions=None, threads=None):  # fmt: skip
+    """Checks the request (a dict of request keys) and returns a Pending whose job is ready to run
+    (sync or threaded). `out_rows`: the rows that become takes (default: the first); `threads`:
+    default the add-on preference."""
     settings = context.scene.motionclr
-    if not prompt.strip():
+    prompts = request.get("prompts") or [""]
+    out_rows = out_rows or [0]
+    if not all(isinstance(p, str) and p.strip() for p in prompts):
         raise ValueError("the prompt is empty: describe the motion, e.g. 'a person walks forward'")
-    frames = takes.frames_for_seconds(seconds)
     if arm is None:
         arm = takes.target_armature(context, create_preview=False)
     if arm is None:  # no rig selected and no preview yet: finish() builds the preview rig
@@ -131,32 +146,21 @@ def prepare(context, *, prompt, seconds, seed, steps=10, sampler="dpmpp", guidan
         target_name = arm.name
     model_path = prefs.resolved_model_path(context, model)
     engine = engine_host.engine_for(model_path)
-    if guidance is None:  # the model's own default (the bundled model samples best below 2.5)
-        guidance = float(engine.default_guidance)
-    if edits is not None:
-        _edit_plan_check(edits)  # fails here, naming the bad knob, before any work
-    request = engine_host.Request(
-        prompts if prompts is not None else [prompt], frames, seed, steps, sampler, guidance,
-        threads=prefs.get(context).threads, edits=edits, capture_attention=capture,
-        capture_steps=[steps - 1] if capture else None, reference_motions=reference_motions,
-    )  # fmt: skip
-    job = engine_host.GenerationJob(engine, request, on_progress=on_progress)
-    meta = {
-        "prompt": prompt,
-        "seed": seed,
-        "steps": steps,
-        "sampler": sampler,
-        "guidance": guidance,
-        "edit_plan": json.dumps(edits, sort_keys=True) if edits is not None else "",
-        "prompts": list(request.prompts),
-    }
-    return Pending(job, target_name, bone_map, preset, out_rows or [0], meta, kind, source_take, _snapshot(settings))
+    threads = prefs.get(context).threads if threads is None else threads
+    # Strict keys, the edit plan parsed, the model's defaults filled in: a bad knob fails here,
+    # naming it, before any work.
+    request = engine.request(dict(request, threads=threads))
+    job = engine_host.GenerationJob(engine, request, on_progress=on_progress, reference_motions=reference_motions)
+    meta = {"prompt": request["prompts"][out_rows[0]]}
+    return Pending(job, target_name, bone_map, preset, out_rows, meta, kind, source_take, _snapshot(settings))
 
 
 def prepare_from_settings(context, on_progress=None):
     s = context.scene.motionclr
-    return prepare(context, prompt=s.prompt, seconds=s.seconds, seed=s.seed, steps=s.steps, sampler=s.sampler,
-                   guidance=s.guidance, on_progress=on_progress)  # fmt: skip
+    keys = {"seed": s.seed, "steps": s.steps, "sampler": s.sampler}
+    if not s.guidance_from_model:
+        keys["guidance"] = s.guidance  # else the engine gives the model file's default_guidance
+    return prepare(context, new_request(s.prompt, s.seconds, **keys), on_progress=on_progress)
 
 
 def active_take(context):
@@ -214,12 +218,15 @@ def edit_label(settings, take, scene):
     return take_labels.join_parts(parts)
 
 
-def _prepare_from_take(context, take, **kw):
-    """prepare() with the take's own length, seed and sampling settings, onto its armature."""
-    return prepare(
-        context, seconds=take.frames / takes.FPS, seed=take.seed, steps=take.steps, sampler=take.sampler,
-        guidance=take.guidance, arm=take.armature, source_take=take.name, **kw,
-    )  # fmt: skip
+def take_request(context, take, model=""):
+    """The take's stored request (takes.take_request), resolved by the engine: every key there."""
+    engine = engine_host.engine_for(prefs.resolved_model_path(context, model))
+    return engine.request(takes.take_request(take))
+
+
+def _prepare_from_take(context, take, request, **kw):
+    """prepare() of a replayed request of the take, onto its armature."""
+    return prepare(context, request, arm=take.armature, source_take=take.name, **kw)
 
 
 def prepare_edits(context, on_progress=None, model=""):
@@ -257,9 +264,11 @@ def prepare_edits(context, on_progress=None, model=""):
         bone_map, _ = takes.bone_map_for(None if arm.name == takes.PREVIEW_NAME else s, arm)
         style_row = next(e["reference"] for e in plan["edits"] if e["type"] == "style")
         references = {style_row: reference_motion.sample_joints(arm, style_action, bone_map, take.frames + 1)}
+    # The source take's request with its prompts and plan replaced: same length, seed and sampling.
+    request = dict(take_request(context, take, model), prompts=prompts, edits=plan)
     pending = _prepare_from_take(
-        context, take, prompt=prompts[row], edits=plan, model=model, kind="EDIT", prompts=prompts, out_rows=[row],
-        on_progress=on_progress, reference_motions=references,
+        context, take, request, model=model, kind="EDIT", out_rows=[row], on_progress=on_progress,
+        reference_motions=references,
     )  # fmt: skip
     pending.style_action = style_action.name if style_action is not None else ""
     pending.label = edit_label(s, take, context.scene)
@@ -269,9 +278,10 @@ def prepare_edits(context, on_progress=None, model=""):
 def prepare_variations(context, on_progress=None, model=""):
     s = context.scene.motionclr
     take = _take_to_regenerate(context)
-    prompts, plan, rows = edit_plan.variations(take.prompt, s.variations, take.steps)
+    request = take_request(context, take, model)
+    prompts, plan, rows = edit_plan.variations(take.prompt, s.variations, request["steps"])
     return _prepare_from_take(
-        context, take, prompt=take.prompt, edits=plan, model=model, kind="VARIATION", prompts=prompts, out_rows=rows,
+        context, take, dict(request, prompts=prompts, edits=plan), model=model, kind="VARIATION", out_rows=rows,
         on_progress=on_progress,
     )  # fmt: skip
 
@@ -286,9 +296,3 @@ def run_sync(context, pending, label="MotionCLR"):
 
 def print_progress(done, total):
     print(f"MotionCLR: denoising step {done}/{total}", flush=True)
-
-
-def _edit_plan_check(edits):
-    mc = native.load()
-    check = getattr(mc, "edit_plan", None) or mc._motionclr.edit_plan
-    check(edits)

@@ -65,22 +65,19 @@ def _image(name, rgba_rows_top_first):
     return img
 
 
-def request_for(take, threads=0):
-    """The engine request that replays the take with attention capture at its last step (plain
-    data: a worker thread may run it, as Generate's does)."""
-    from .engine_host import Request
+def request_for(engine, take, threads=0):
+    """The engine request that replays the take with attention capture at its last step: the
+    take's stored request with capture on (plain data: a worker thread may run it, as Generate's
+    does)."""
+    from .takes import take_request
 
-    prompts = json.loads(take.prompts_json) if take.prompts_json else [take.prompt]
     if take.get("style_action"):
         raise ValueError(
             f"take '{take.name}' was styled from the action '{take['style_action']}': its attention cannot be "
             "replayed; show the attention of its source take instead"
         )
-    plan = json.loads(take.edit_plan) if take.edit_plan else None
-    return Request(
-        prompts, take.frames, take.seed, steps=take.steps, sampler=take.sampler, guidance=take.guidance,
-        threads=threads, edits=plan, capture_attention=True, capture_steps=[take.steps - 1],
-    )  # fmt: skip
+    request = engine.request(take_request(take))
+    return dict(request, threads=threads, capture_attention=True, capture_steps=[request["steps"] - 1])
 
 
 def analyse_result(out, take):
@@ -124,13 +121,7 @@ def analyse_result(out, take):
 
 def analyse(engine, take, threads=0):
     """Regenerates the take with capture (in this thread) and analyses it."""
-    r = request_for(take, threads)
-    out = engine.generate(
-        r.prompts if len(r.prompts) > 1 else r.prompts[0], frames=r.frames, seed=r.seed, steps=r.steps,
-        sampler=r.sampler, guidance=r.guidance, threads=r.threads, edits=r.edits, capture_attention=True,
-        capture_steps=r.capture_steps,
-    )  # fmt: skip
-    return analyse_result(out, take)
+    return analyse_result(engine.run(request_for(engine, take, threads)), take)
 
 
 def image_names(take):

@@ -2,7 +2,7 @@
 
     blender -b FILE.blend --python-exit-code 1 --python addon/cli.py -- \
         --prompt "a person waves" --armature Armature --out OUT.blend \
-        [--seconds 6 --seed 1 --steps 10 --sampler dpmpp --guidance 1.25 --edits plan.json \
+        [--seconds 6 --seed 1 --steps 10 --sampler dpmpp --guidance G --edits plan.json \
          --rig-map map.json --model M.safetensors --bvh OUT.bvh]
     python addon/cli.py -- --blend FILE.blend ...     (Blender as a Python module, PyPI's bpy)
 
@@ -92,7 +92,7 @@ def _parse(argv):
     p.add_argument("--steps", type=_int_in(1, 1000, "--steps"), default=10)
     p.add_argument("--sampler", default="dpmpp", choices=("ddim", "dpmpp", "dpmpp-sde"))
     p.add_argument(
-        "--guidance", type=_finite("--guidance"), default=None, help="default: the model's (1.25 for the bundled one)"
+        "--guidance", type=_finite("--guidance"), default=None, help="default: the model file's default_guidance"
     )
     p.add_argument("--edits", help="edit plan JSON file (docs/editing.md)")
     p.add_argument("--rig-map", help='JSON file {"joint": "bone", ...} overriding the detected bone map')
@@ -180,12 +180,14 @@ def main(argv):
             item.joint, item.bone, item.name = joint, str(bone), joint
     edits = _read_json(args.edits, "edit plan") if args.edits else None
 
+    # The panel's request, from the options: unset ones are the engine's (the model's) defaults.
+    keys = {"seed": args.seed, "steps": args.steps, "sampler": args.sampler}
+    keys.update({k: v for k, v in (("guidance", args.guidance), ("edits", edits)) if v is not None})
     try:
+        request = api.new_request(args.prompt, args.seconds, **keys)
         pending = api.prepare(
-            context, prompt=args.prompt, seconds=args.seconds, seed=args.seed, steps=args.steps, sampler=args.sampler,
-            guidance=args.guidance, edits=edits, arm=arm, model=args.model, on_progress=api.print_progress,
-        )  # fmt: skip
-        pending.job.request.threads = args.threads
+            context, request, arm=arm, model=args.model, on_progress=api.print_progress, threads=args.threads
+        )
         made = api.run_sync(context, pending)
     except retarget_apply.RigError as exc:
         _fail(str(exc))

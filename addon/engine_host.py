@@ -1,8 +1,9 @@
 """The engine behind the add-on: one loaded model per process, and generation jobs.
 
-A job runs engine.generate either on a worker thread (the UI stays live: the binding releases the
-GIL while the network runs) or synchronously (background Blender, where timers and modal operators
-never tick). The job never touches bpy data: its result is applied by the caller on the main thread.
+A job prepares one engine Run from a request and steps it, either on a worker thread (the UI stays
+live: the binding releases the GIL while the network runs) or synchronously (background Blender,
+where timers and modal operators never tick). The job never touches bpy data: its result is
+applied by the caller on the main thread.
 """
 
 import threading
@@ -33,81 +34,84 @@ def forget_engine():
         _engine_path = ""
 
 
-class Request:
-    """Everything one engine.generate call needs (plain data, safe to hand to a thread)."""
-
-    def __init__(self, prompts, frames, seed, steps=10, sampler="dpmpp", guidance=None, threads=0, edits=None,
-                 capture_attention=False, capture_steps=None, reference_motions=None):  # fmt: skip
-        self.prompts = list(prompts) if not isinstance(prompts, str) else [prompts]
-        self.frames = int(frames)
-        self.seed = int(seed)
-        self.steps = int(steps)
-        self.sampler = sampler
-        self.guidance = None if guidance is None else float(guidance)  # None: the model's default
-        self.threads = int(threads)
-        self.edits = edits
-        self.capture_attention = capture_attention
-        self.capture_steps = list(capture_steps or [])
-        self.reference_motions = reference_motions  # row -> joints/features of a real motion (style source)
+def cached_engine(model_path):
+    """The Engine of `model_path` if it is loaded already, else None. Never loads and never waits
+    (a panel's draw calls it while another thread may be loading the model under the lock)."""
+    engine, path = _engine, _engine_path
+    return engine if engine is not None and path == model_path else None
 
 
 class GenerationJob:
-    """One generation; progress and cancellation are safe to read/raise from the main thread."""
+    """One generation: engine.prepare(request), one run.step() per denoising step, run.finish().
 
-    def __init__(self, engine, request, on_progress=None):
+    `request` is a request dict (the engine's Request in its JSON form, as engine.request returns
+    and as a take stores it); reference motions are arrays of this run only and travel beside it.
+    Progress is the run's own, read after each step; cancel() calls run.cancel(), which the engine
+    answers between two U-Net blocks. Progress and cancellation are safe to read/raise from the
+    main thread while run() works on another.
+    """
+
+    def __init__(self, engine, request, on_progress=None, reference_motions=None):
         self.engine = engine
-        self.request = request
-        self.cancel_token = native.load().CancelToken()
+        self.request = dict(request)
+        self.reference_motions = reference_motions  # row -> joints/features of a real motion (style source)
         self.done_steps = 0
-        self.total_steps = max(1, request.steps)
+        self.total_steps = max(1, int(self.request.get("steps") or 1))
         self.result = None
         self.error = None
         self.cancelled = False
         self.seconds = 0.0
-        self._on_progress = on_progress
+        self.cancel_at = None  # perf_counter() of the first cancel(), and of the end of run()
+        self.stopped_at = None
+        self._on_progress = on_progress  # called after each step, in the thread that runs the job
         self._thread = None
-
-    # Called by the engine between denoising steps, with the GIL held.
-    def _progress(self, done, total):
-        self.done_steps = done
-        self.total_steps = max(1, total)
-        if self._on_progress is not None:
-            self._on_progress(done, total)
-        return not self.cancel_token.cancelled
+        self._lock = threading.Lock()  # guards _run and _cancel between the job's thread and the UI's
+        self._run = None
+        self._cancel = False
 
     def run(self):
         """Runs the generation in the calling thread; errors are kept in self.error."""
         mc = native.load()
-        r = self.request
         start = time.perf_counter()
         try:
-            self.result = self.engine.generate(
-                r.prompts if len(r.prompts) > 1 else r.prompts[0],
-                frames=r.frames,
-                seed=r.seed,
-                steps=r.steps,
-                sampler=r.sampler,
-                guidance=r.guidance,
-                threads=r.threads,
-                progress=self._progress,
-                cancel=self.cancel_token,
-                edits=r.edits,
-                capture_attention=r.capture_attention,
-                capture_steps=r.capture_steps,
-                **({"reference_motions": r.reference_motions} if r.reference_motions else {}),
-            )
+            extra = {"reference_motions": self.reference_motions} if self.reference_motions else {}
+            run = self.engine.prepare(self.request, **extra)
+            with self._lock:
+                self._run = run
+                if self._cancel:  # cancelled while the run was being prepared
+                    run.cancel()
+            self.done_steps, total = run.progress
+            self.total_steps = max(1, total)
+            while not run.done:
+                run.step()
+                done, total = run.progress
+                self.done_steps, self.total_steps = done, max(1, total)
+                if self._on_progress is not None:
+                    self._on_progress(done, total)
+            if self._cancel:  # raised after the last step: the artist asked for nothing
+                raise mc.Cancelled("cancelled")
+            self.result = run.finish()
         except mc.Cancelled:
             self.cancelled = True
         except (mc.Error, ValueError, RuntimeError, TypeError) as exc:
             self.error = str(exc)
-        self.seconds = time.perf_counter() - start
+        finally:
+            with self._lock:
+                self._run = None  # the run's buffers go with it
+            self.seconds = time.perf_counter() - start
+            self.stopped_at = time.perf_counter()
 
     def start(self):
         self._thread = threading.Thread(target=self.run, name="MotionCLR generate", daemon=True)
         self._thread.start()
 
     def cancel(self):
-        self.cancel_token.cancel()
+        with self._lock:
+            if not self._cancel:
+                self.cancel_at = time.perf_counter()
+            self._cancel = True
+            if self._run is not None:
+                self._run.cancel()
 
     @property
     def finished(self):

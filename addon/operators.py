@@ -261,16 +261,16 @@ class MOTIONCLR_OT_apply_take(bpy.types.Operator):
             bone_map, preset = takes.bone_map_for(s, arm)
             joints = takes.load_joints(take)
             label = f"{take.label or take_labels.short_prompt(take.prompt)} on {arm.name}"
+            request = takes.take_request(take)  # the new take was made by the same request
             action, report = takes.apply_joints(
-                arm, joints, takes.action_name(f"{label} | {take.prompt}", take.seed), bone_map, s,
+                arm, joints, takes.action_name(f"{label} | {take.prompt}", request["seed"]), bone_map, s,
                 frame_start=context.scene.frame_start,
             )  # fmt: skip
         except (ValueError, retarget_apply.RigError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        meta = {k: getattr(take, k) for k in ("prompt", "seed", "steps", "sampler", "guidance", "edit_plan")}
-        meta.update(preset=preset, frame_start=context.scene.frame_start, row=take.row)
-        meta["prompts"] = json.loads(take.prompts_json) if take.prompts_json else [take.prompt]
+        meta = {"prompt": take.prompt, "request": request, "preset": preset, "row": take.row,
+                "frame_start": context.scene.frame_start}  # fmt: skip
         takes.add_take(context.scene, arm, action, joints, meta, kind=take.kind, source_take=take.name, label=label)
         takes.fit_scene_range(context.scene, context.scene.frame_start, report["frames"])
         self.report({"INFO"}, f"MotionCLR: applied to '{arm.name}' with preset {preset}")
@@ -515,7 +515,7 @@ class MOTIONCLR_OT_attention(_GenerationOperator, bpy.types.Operator):
         from . import prefs
 
         engine = engine_host.engine_for(prefs.resolved_model_path(context))
-        request = attention_view.request_for(take, threads=prefs.get(context).threads)
+        request = attention_view.request_for(engine, take, threads=prefs.get(context).threads)
         return AttentionPending(engine_host.GenerationJob(engine, request, on_progress), take.name)
 
     def _finish(self, context, pending):

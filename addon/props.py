@@ -93,14 +93,21 @@ class MOTIONCLR_PG_bone_map(bpy.types.PropertyGroup):
 
 class MOTIONCLR_PG_take(bpy.types.PropertyGroup):
     """One generated take. The engine's joints are kept in the custom property "joints" (a flat
-    float array, [frames, 22, 3] in HumanML3D coordinates) so it can be re-applied or exported."""
+    float array, [frames, 22, 3] in HumanML3D coordinates) so it can be re-applied or exported;
+    the request it was made from is kept whole in request_json (takes.take_request reads it)."""
 
     prompt: bpy.props.StringProperty(name="Prompt")
+    # The engine request as run (result["request"]: prompts, frames, seed, sampler, guidance, edit
+    # plan, ...), JSON. Edits, variations and the attention view replay it with one key changed.
+    request_json: bpy.props.StringProperty(
+        name="Request", description="The engine request this take was made from (JSON)"
+    )
     # What the take is, in a few words ("waves x1.4", "variation 2"); the user may rename it. The
     # take's name stays its action's name, which other settings refer to.
     label: bpy.props.StringProperty(name="Label", description="A short name of this take (double-click to rename)")
+    frames: bpy.props.IntProperty(name="Frames")  # of the stored joints
+    # Takes saved before request_json kept these instead; read only for those (takes.take_request).
     seed: bpy.props.IntProperty(name="Seed")
-    frames: bpy.props.IntProperty(name="Frames")
     steps: bpy.props.IntProperty(name="Steps")
     sampler: bpy.props.StringProperty(name="Sampler")
     guidance: bpy.props.FloatProperty(name="Guidance")
@@ -135,6 +142,31 @@ def _preset_items(self, context):
     return items
 
 
+def model_guidance(context):
+    """The model file's default guidance as the engine resolves it, or None when the engine is not
+    loaded yet (never loads: the panel draws this)."""
+    from . import engine_host, prefs  # imported late: this module must register without the engine
+
+    try:
+        engine = engine_host.cached_engine(prefs.resolved_model_path(context))
+    except FileNotFoundError:
+        return None
+    return None if engine is None else engine.request()["guidance"]
+
+
+def _start_guidance_at_model(self, context):
+    """Unticking "Model's guidance" starts the value at the model's own, which the engine reads
+    from the model file (loaded here if it is not yet)."""
+    if self.guidance_from_model:
+        return
+    from . import engine_host, prefs
+
+    try:
+        self.guidance = engine_host.engine_for(prefs.resolved_model_path(context)).request()["guidance"]
+    except (FileNotFoundError, ImportError, ValueError) as exc:  # motionclr.Error is a ValueError
+        print(f"MotionCLR: the model's guidance is not known: {exc}")
+
+
 class MOTIONCLR_PG_settings(bpy.types.PropertyGroup):
     prompt: bpy.props.StringProperty(
         name="Prompt", description="What the character does", default="a person walks forward, then waves the right hand."
@@ -146,11 +178,17 @@ class MOTIONCLR_PG_settings(bpy.types.PropertyGroup):
     seed: bpy.props.IntProperty(name="Seed", default=1, min=0)
     steps: bpy.props.IntProperty(name="Steps", description="Denoising steps", default=10, min=1, max=1000)
     sampler: bpy.props.EnumProperty(name="Sampler", items=SAMPLERS, default="dpmpp")
+    guidance_from_model: bpy.props.BoolProperty(
+        name="Model's guidance",
+        description="Use the classifier-free guidance the model file recommends (its default_guidance); untick "
+        "to set your own",
+        default=True,
+        update=_start_guidance_at_model,
+    )
     guidance: bpy.props.FloatProperty(
         name="Guidance",
-        description="Classifier-free guidance scale. The bundled model samples best at 1.25 (higher: stronger "
-        "text match and edits, but sinking, shuffling feet); the released MotionCLR checkpoint at 2.5",
-        default=1.25,
+        description="Classifier-free guidance scale: higher gives a stronger text match and edits, but sinking, "
+        "shuffling feet. Starts at the model's own value",
         min=0.0,
         soft_max=10.0,
     )

@@ -4,7 +4,9 @@ Rules kept here:
 - the user's own animation is never overwritten: the action a rig had before its first take is
   kept (fake user) and its name recorded on the object, so it can be restored;
 - a take stores the engine's joints (custom property "joints", flat float32 values, [T, 22, 3]),
-  so it can be re-applied to another rig or exported after the file is reopened;
+  so it can be re-applied to another rig or exported after the file is reopened, and the request
+  it was made from, whole (request_json: the engine's result["request"]), so an edit, a variation
+  or the attention view replays it with the keys it changes;
 - nothing is written until the retarget succeeded (retarget_apply raises RigError first).
 """
 
@@ -279,12 +281,7 @@ def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take="", 
     take.name = action.name
     take.label = take_labels.unique(label or take_labels.short_prompt(meta["prompt"]), others)
     take.prompt = meta["prompt"]
-    take.seed = meta["seed"]
-    take.steps = meta["steps"]
-    take.sampler = meta["sampler"]
-    take.guidance = meta["guidance"]
-    take.edit_plan = meta.get("edit_plan", "")
-    take.prompts_json = json.dumps(meta.get("prompts", [meta["prompt"]]))
+    take.request_json = json.dumps(meta["request"])
     take.row = meta.get("row", 0)
     take.seconds_engine = meta.get("seconds", 0.0)
     take.kind = kind
@@ -305,6 +302,31 @@ def add_take(scene, arm, action, joints, meta, kind="GENERATE", source_take="", 
         except (retarget_apply.RigError, rig_presets.PresetError) as exc:  # the take is made; the list waits
             print(f"MotionCLR: bone map of {arm.name} not listed: {exc}")
     return take
+
+
+def take_request(take):
+    """The request `take` was made from, as a dict of request keys (the engine's Request JSON form):
+    its stored request_json. A take made before requests were stored (an older file) has none: its
+    request is rebuilt from the fields it kept instead, which the engine reads the same way."""
+    if take.request_json:
+        return json.loads(take.request_json)
+    request = {
+        "prompts": json.loads(take.prompts_json) if take.prompts_json else [take.prompt],
+        "frames": take.frames, "seed": take.seed, "steps": take.steps, "sampler": take.sampler or "auto",
+        "guidance": take.guidance,
+    }  # fmt: skip
+    if take.edit_plan:
+        request["edits"] = json.loads(take.edit_plan)
+    return request
+
+
+def take_edits(take):
+    """The take's edit plan as {"edits": [...], ...} when it has edits, else None. A stored request
+    holds the engine's full plan; an older take may hold the list or the single edit it was given."""
+    plan = take_request(take).get("edits")
+    if isinstance(plan, list) or (isinstance(plan, dict) and "type" in plan):
+        plan = {"edits": plan if isinstance(plan, list) else [plan]}
+    return plan if isinstance(plan, dict) and plan.get("edits") else None
 
 
 def take_fps(take, scene):

@@ -141,7 +141,17 @@ class MOTIONCLR_PT_main(_Panel, bpy.types.Panel):
         col.prop(s, "seed")
         col.prop(s, "steps")
         col.prop(s, "sampler")
-        col.prop(s, "guidance")
+        row = col.row(align=True)
+        if s.guidance_from_model:
+            from .props import model_guidance
+
+            model = model_guidance(context)  # None until the engine is loaded
+            row.prop(
+                s, "guidance_from_model", text="Guidance: model's" + (f" ({model:g})" if model is not None else "")
+            )
+        else:
+            row.prop(s, "guidance_from_model", text="")
+            row.prop(s, "guidance")
         target = takes.selected_armature(context)
         layout.label(text=f"Target: {target.name if target else 'preview rig'}", icon="ARMATURE_DATA")
         if status.running:
@@ -180,11 +190,14 @@ class MOTIONCLR_PT_takes(_Panel, bpy.types.Panel):
             col.label(text=line)
         if take.kind != "GENERATE":
             col.label(text=f"{take.kind.lower()} of {_label_of(s, take.source_take)}")
-        prompts = json.loads(take.prompts_json) if take.prompts_json else []
-        for line in take_labels.plan_lines(take.edit_plan, prompts):
+        request = takes.take_request(take)
+        plan = takes.take_edits(take)
+        for line in take_labels.plan_lines(json.dumps(plan) if plan else "", request["prompts"]):
             col.label(text=line, icon="DOT")
+        guidance = request.get("guidance")
         col.label(
-            text=f"seed {take.seed}, {take.frames / takes.FPS:g} s, {take.sampler} × {take.steps}, guidance {take.guidance:g}"
+            text=f"seed {request['seed']}, {take.frames / takes.FPS:g} s, {request['sampler']} × {request['steps']}, "
+            f"guidance {'model' if guidance is None else format(guidance, 'g')}"
         )
         if take.armature is not None:
             col.label(text=f"on {take.armature.name} ({take.preset})")

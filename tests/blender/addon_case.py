@@ -8,6 +8,16 @@ from _load_addon import ADDON_DIR, HERE, PACKAGE, REPO, submodule  # noqa: F401 
 from _load_addon import load as load_addon
 
 
+def take_request(take):
+    """The engine request a take was made from (a dict: request_json, or an older take's fields)."""
+    return submodule("takes").take_request(take)
+
+
+def take_plan(take):
+    """The edit plan of a take's request, as the engine filled it in ({"mode": ..., "edits": [...]})."""
+    return take_request(take)["edits"]
+
+
 def is_registered():
     return hasattr(bpy.types.Scene, "motionclr")
 

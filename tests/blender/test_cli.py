@@ -167,3 +167,32 @@ class CliTest(AddonTestCase):
         self.assertIn(f"{npy} exists and will be replaced", r.stdout)
         self.assertEqual(np.load(npy).shape, (20, 22, 3))
         self.assertEqual(sorted(f for f in os.listdir(self.tmp) if f.startswith(".")), [])
+
+    # ---- issue 16: the CLI's request is the panel's; the run is stepped, in this process --------
+
+    def test_progress_per_step_and_the_request_on_the_take(self):
+        out = os.path.join(self.tmp, "request.blend")
+        r = self.run_cli("--prompt", "a person jumps", "--armature", "DemoCharacter", "--out", out, "--seconds", "1",
+                         "--steps", "3", "--seed", "7", "--guidance", "2")  # fmt: skip
+        self.assertEqual(r.returncode, 0, r.stdout[-2000:] + r.stderr[-2000:])
+        steps = [line for line in r.stdout.splitlines() if line.startswith("MotionCLR: denoising step")]
+        self.assertEqual(steps, [f"MotionCLR: denoising step {i}/3" for i in (1, 2, 3)])
+        bpy.ops.wm.open_mainfile(filepath=out)
+        request = json.loads(bpy.context.scene.motionclr.takes[0].request_json)
+        self.assertEqual((request["prompts"], request["frames"], request["seed"]), (["a person jumps"], 20, 7))
+        self.assertEqual((request["steps"], request["sampler"], request["guidance"]), (3, "dpmpp", 2.0))
+        # Without --guidance the request gets the model file's.
+        r = self.run_cli("--prompt", "a person jumps", "--armature", "DemoCharacter", "--out", out, "--seconds", "1",
+                         "--steps", "1")  # fmt: skip
+        self.assertEqual(r.returncode, 0, r.stdout[-2000:] + r.stderr[-2000:])
+        bpy.ops.wm.open_mainfile(filepath=out)
+        request = json.loads(bpy.context.scene.motionclr.takes[0].request_json)
+        self.assertAlmostEqual(request["guidance"], self.engine().default_guidance, places=6)
+
+    def test_a_request_the_engine_refuses_exits_non_zero(self):
+        out = os.path.join(self.tmp, "never.blend")
+        r = self.run_cli("--prompt", "a person jumps", "--armature", "DemoCharacter", "--out", out, "--guidance", "25")
+        self.assertEqual(r.returncode, 2, r.stdout[-2000:] + r.stderr[-2000:])
+        self.assertIn("guidance must be in [0, 20], got 25", r.stderr)
+        self.assertNotIn("Traceback", r.stderr)
+        self.assertFalse(os.path.exists(out))

@@ -139,7 +139,7 @@ class CoverageUITest(AddonTestCase):
 
     def test_a_flagged_take_still_generates_and_reports_it(self):
         api = submodule("api")
-        pending = api.prepare(bpy.context, prompt="a person does a cartwheel", seconds=1.0, seed=1, steps=2)
+        pending = api.prepare(bpy.context, api.new_request("a person does a cartwheel", 1.0, seed=1, steps=2))
         made = api.run_sync(bpy.context, pending)
         self.assertEqual(len(made), 1)
         warnings = pending.coverage_warnings()

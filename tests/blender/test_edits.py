@@ -5,7 +5,7 @@ import json
 import bpy
 import demo_character
 import numpy as np
-from addon_case import AddonTestCase, submodule
+from addon_case import AddonTestCase, submodule, take_plan, take_request
 
 
 class EditsTest(AddonTestCase):
@@ -34,9 +34,10 @@ class EditsTest(AddonTestCase):
         s = self.settings
         self.assertEqual(len(s.takes), 2)
         edited = s.takes[1]
-        self.assertEqual((edited.kind, edited.seed, edited.source_take), ("EDIT", 4, s.takes[0].name))
-        plan = json.loads(edited.edit_plan)
-        self.assertEqual(plan["edits"], [{"type": "emphasize", "word": 5, "scale": 2.0, "rows": [0]}])
+        self.assertEqual((edited.kind, take_request(edited)["seed"], edited.source_take), ("EDIT", 4, s.takes[0].name))
+        plan = take_plan(edited)
+        emphasis = [{"type": "emphasize", "word": 5, "scale": 2.0, "rows": [0]}]
+        self.assertEqual(plan, self.engine.request({"edits": emphasis})["edits"])  # as the engine fills it in
         takes = submodule("takes")
         expect = self.engine.generate("a person walks forward and waves.", frames=60, seed=4, steps=4, edits=plan)
         np.testing.assert_allclose(takes.load_joints(edited), expect["joints"][0], atol=1e-6)
@@ -50,8 +51,8 @@ class EditsTest(AddonTestCase):
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
         s = self.settings
         edited = s.takes[1]
-        self.assertEqual(json.loads(edited.prompts_json), [s.prompt, s.prompt])  # row 0: the unedited take
-        (erase,) = json.loads(edited.edit_plan)["edits"]
+        self.assertEqual(take_request(edited)["prompts"], [s.prompt, s.prompt])  # row 0: the unedited take
+        (erase,) = take_plan(edited)["edits"]
         self.assertEqual((erase["anchor"], erase["rows"], erase["frames"]), (0, [1], [30, 60]))
         takes = submodule("takes")
         before, after = takes.load_joints(s.takes[0]), takes.load_joints(edited)
@@ -70,8 +71,8 @@ class EditsTest(AddonTestCase):
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
         edited = self.settings.takes[1]
         self.assertEqual(edited.prompt, "a person runs forward and waves.")
-        self.assertEqual(json.loads(edited.prompts_json), ["a person walks forward and waves.", edited.prompt])
-        kinds = {e["type"]: e for e in json.loads(edited.edit_plan)["edits"]}
+        self.assertEqual(take_request(edited)["prompts"], ["a person walks forward and waves.", edited.prompt])
+        kinds = {e["type"]: e for e in take_plan(edited)["edits"]}
         self.assertEqual(kinds["erase"]["frames"], [30, 60])
         self.assertEqual(kinds["ground"]["frames"], [0, 20])
         self.assertEqual(kinds["replace"]["rows"], [1])
@@ -83,18 +84,18 @@ class EditsTest(AddonTestCase):
         f = self.word("forward")  # also ticked, same range: its word is grounded once
         f.ground, f.ground_start, f.ground_end = True, 11, 40
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
-        plan = json.loads(self.settings.takes[1].edit_plan)["edits"]
+        plan = take_plan(self.settings.takes[1])["edits"]
         self.assertEqual(
             [(e["type"], e["word"], e["frames"]) for e in plan], [("ground", 2, [10, 40]), ("ground", 3, [10, 40])]
         )
         g.phrase = f.ground = False
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
-        plan = json.loads(self.settings.takes[2].edit_plan)["edits"]
+        plan = take_plan(self.settings.takes[2])["edits"]
         self.assertEqual([(e["type"], e["word"]) for e in plan], [("ground", 2)])
         # An erased phrase in part of the take: one anchor for its range.
         g.ground, g.phrase, g.erase, g.erase_start, g.erase_end = False, True, True, 31, 60
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
-        plan = json.loads(self.settings.takes[3].edit_plan)["edits"]
+        plan = take_plan(self.settings.takes[3])["edits"]
         self.assertEqual([(e["word"], e.get("anchor")) for e in plan], [(2, 0), (3, None)])
 
     def test_unknown_edit_input_changes_nothing(self):
@@ -162,9 +163,11 @@ class StyleFromActionTest(AddonTestCase):
         self.assertEqual(bpy.ops.motionclr.words_from_take(), {"FINISHED"})
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
         edited = s.takes[2]
-        plan = json.loads(edited.edit_plan)
-        self.assertEqual(plan["edits"], [{"type": "style", "reference": 0, "rows": [1]}])
-        prompts = json.loads(edited.prompts_json)
+        plan = take_plan(edited)
+        style = [{"type": "style", "reference": 0, "rows": [1]}]
+        self.assertEqual(plan, submodule("engine_host").engine_for(submodule("prefs").resolved_model_path()).request(
+            {"edits": style})["edits"])  # fmt: skip
+        prompts = take_request(edited)["prompts"]
         self.assertEqual(prompts, [submodule("api").STYLE_MOTION_PROMPT, "a person jumps."])
         engine = submodule("engine_host").engine_for(submodule("prefs").resolved_model_path())
         reference = refmo.sample_joints(arm, walk.action, bone_map, jump.frames + 1)

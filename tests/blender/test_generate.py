@@ -2,7 +2,7 @@
 
 import bpy
 import numpy as np
-from addon_case import AddonTestCase, submodule
+from addon_case import AddonTestCase, submodule, take_request
 
 
 class GenerateTest(AddonTestCase):
@@ -16,7 +16,7 @@ class GenerateTest(AddonTestCase):
         s = self.settings
         self.assertEqual(len(s.takes), 1)
         take = s.takes[0]
-        self.assertEqual((take.prompt, take.seed, take.frames), ("a person jumps forward", 3, 40))
+        self.assertEqual((take.prompt, take_request(take)["seed"], take.frames), ("a person jumps forward", 3, 40))
         arm = bpy.data.objects["MotionCLR Preview"]
         self.assertEqual(take.armature, arm)
         self.assertEqual(arm.animation_data.action, take.action)
@@ -36,7 +36,7 @@ class GenerateTest(AddonTestCase):
         self._generate(seed=1)
         self._generate(seed=2)
         s = self.settings
-        self.assertEqual([t.seed for t in s.takes], [1, 2])
+        self.assertEqual([take_request(t)["seed"] for t in s.takes], [1, 2])
         self.assertNotEqual(s.takes[0].action, s.takes[1].action)
         self.assertIsNotNone(bpy.data.actions.get(s.takes[0].action.name))
         self.assertEqual(s.active_take, 1)

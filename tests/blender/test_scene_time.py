@@ -6,13 +6,12 @@ errors speak in scene frames and seconds. Checked at 24, 30 and 60 fps and 23.97
 fps_base), on the evaluated pose.
 """
 
-import json
 import math
 
 import bpy
 import numpy as np
 import rig_builders
-from addon_case import AddonTestCase, submodule
+from addon_case import AddonTestCase, submodule, take_plan
 from test_retarget import JOINTS, EvaluatedPose, angle_deg, motions, to_blender
 
 RATES = ((24, 1.0), (30, 1.0), (60, 1.0), (24, 1.001))
@@ -112,7 +111,7 @@ class GenerateAtSceneRates(AddonTestCase):
             # Erase 1.5-3 s, typed in this scene's frames: clip frames [30, 60) whatever the rate.
             waves.erase, waves.erase_start, waves.erase_end = True, 1 + round(1.5 * rate), round(3.0 * rate)
             self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
-            plan = json.loads(self.settings.takes[1].edit_plan)
+            plan = take_plan(self.settings.takes[1])
             self.assertEqual(plan["edits"][0]["frames"], [30, 60], f"{rate:g} fps")
             # A range past the take is refused in scene frames and seconds, changing nothing.
             waves.erase_start, waves.erase_end = n + 20, n + 80

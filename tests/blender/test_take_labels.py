@@ -4,7 +4,7 @@ making a muted variation active. Item 10's redraw targets are checked here too (
 """
 
 import bpy
-from addon_case import AddonTestCase, submodule
+from addon_case import AddonTestCase, submodule, take_plan
 
 LONG = "a person walks forward slowly, then turns around and waves the right hand happily."
 
@@ -77,7 +77,7 @@ class TakeLabelsTest(AddonTestCase):
         self.assertEqual(edit.label, "waves x1.4")
         self.assertTrue(edit.action.name.startswith("waves x1.4 | walks forward"), edit.action.name)
         self.assertEqual(edit.source_take, base_name)
-        self.assertIn('"scale": 1.4', edit.edit_plan)
+        self.assertAlmostEqual(take_plan(edit)["edits"][0]["scale"], 1.4, places=6)
         self.assertEqual(edit.prompt, LONG)  # the full prompt is kept for the details
         # The word settings are still there, bound to the source take, so they can be tweaked...
         self.assertEqual(s.words_take, base_name)
@@ -90,7 +90,7 @@ class TakeLabelsTest(AddonTestCase):
         again = s.takes[s.active_take]
         self.assertEqual(again.source_take, base_name)
         self.assertEqual(again.label, "erase 'walks' 0-0.8 s, waves x1.6")
-        self.assertIn('"scale": 1.6', again.edit_plan)
+        self.assertIn(1.6, [round(e["scale"], 6) for e in take_plan(again)["edits"] if e["type"] == "emphasize"])
         # Renaming a label changes nothing else: the take's name and its references stay.
         again.label = "hero wave"
         self.assertEqual(again.source_take, base_name)

@@ -6,7 +6,7 @@ import threading
 import bpy
 import demo_character
 import numpy as np
-from addon_case import AddonTestCase, submodule
+from addon_case import AddonTestCase, submodule, take_request
 
 
 def _settings(s, prompt="a person walks forward", seconds=2.0, seed=5):
@@ -28,7 +28,7 @@ class TakesTest(AddonTestCase):
         bpy.ops.wm.open_mainfile(filepath=path)
         s = bpy.context.scene.motionclr
         self.assertEqual([t.prompt for t in s.takes], ["a person walks forward", "a person jumps"])
-        self.assertEqual([t.seed for t in s.takes], [5, 9])
+        self.assertEqual([take_request(t)["seed"] for t in s.takes], [5, 9])
         for take, before in zip(s.takes, joints):
             self.assertIsNotNone(take.action)
             np.testing.assert_array_equal(takes.load_joints(take), before)

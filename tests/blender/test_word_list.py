@@ -9,7 +9,7 @@ button reads the moved markers back, and Apply Edits turns them into clip frames
 import json
 
 import bpy
-from addon_case import AddonTestCase, submodule
+from addon_case import AddonTestCase, submodule, take_plan
 
 PROMPT = "a person walks forward, then waves."
 
@@ -86,7 +86,7 @@ class WordListTest(AddonTestCase):
         # Grounded now: its markers show the ground range (after being moved, they still match).
         waves.phrase = False
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
-        plan = json.loads(s.takes[1].edit_plan)["edits"]
+        plan = take_plan(s.takes[1])["edits"]
         self.assertEqual([(e["type"], e["word"], e["frames"]) for e in plan], [("ground", i, [30, 60])])
         # Clearing removes only the add-on's markers.
         self.assertEqual(bpy.ops.motionclr.word_markers(scope="CLEAR"), {"FINISHED"})
