@@ -1,15 +1,18 @@
 """One request end to end (issue 16): each take stores the engine's resolved request whole
 (request_json, the result's "request"), and Apply Edits, variations and the attention view replay
 it with the keys they change; defaults such as the guidance come from the model file through the
-engine. The job prepares one engine Run and steps it: progress per step, cancel through run.cancel()."""
+engine; takes saved before request_json (data/legacy_takes.blend) still replay from their fields.
+The job prepares one engine Run and steps it: progress per step, cancel through run.cancel()."""
 
 import json
 import os
+import shutil
 
 import bpy
 import numpy as np
-from addon_case import AddonTestCase, submodule
+from addon_case import HERE, AddonTestCase, submodule
 
+LEGACY = os.path.join(HERE, "data", "legacy_takes.blend")
 PROMPT = "a person walks forward and waves."
 # Keys a replay sets for itself: the machine's threads, and what the attention view captures.
 RUN_KEYS = ("threads", "capture_attention", "capture_steps")
@@ -169,3 +172,47 @@ class JobTest(AddonTestCase):
         job.run()
         self.assertFalse(job.cancelled)
         self.assertIn("steps", job.error)
+
+
+class LegacyTakeTest(AddonTestCase):
+    """A file saved by the add-on before request_json (made by make_legacy_takes.py with the add-on
+    of commit a362faa): its takes replay from the fields they kept."""
+
+    def setUp(self):
+        super().setUp()
+        path = os.path.join(self.tmp, "legacy.blend")
+        shutil.copy(LEGACY, path)
+        bpy.ops.wm.open_mainfile(filepath=path)
+        if not hasattr(bpy.types.Scene, "motionclr"):
+            self.addon.register()
+        self.engine = _engine()
+
+    def test_old_takes_replay_from_their_fields(self):
+        s = self.settings
+        self.assertEqual([t.kind for t in s.takes], ["GENERATE", "EDIT"])
+        takes = submodule("takes")
+        for take in s.takes:
+            self.assertEqual(take.request_json, "")
+            request = takes.take_request(take)
+            self.assertEqual((request["seed"], request["steps"], request["guidance"]), (4, 4, 2.0))
+            out = self.engine.run(request)["joints"][take.row]
+            np.testing.assert_allclose(takes.load_joints(take), out, atol=1e-5)
+        edit = s.takes[1]
+        self.assertEqual(len(takes.take_request(edit)["prompts"]), 2)
+        self.assertEqual(takes.take_edits(edit)["edits"][0]["type"], "erase")
+
+    def test_edits_variations_and_attention_of_an_old_take(self):
+        s = self.settings
+        s.active_take = 0
+        self.assertEqual(bpy.ops.motionclr.variations(), {"FINISHED"})
+        s.active_take = 0  # the variations became the active take: edit the old one
+        self.assertEqual(bpy.ops.motionclr.words_from_take(), {"FINISHED"})
+        next(w for w in s.words if w.text == "waves").emphasis = 0.3
+        self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+        new = [t for t in s.takes if t.request_json]
+        self.assertEqual([t.kind for t in new], ["VARIATION", "VARIATION", "EDIT"])
+        for t in new:  # the old take's guidance and seed, not the panel's or the model's
+            self.assertEqual((_request(t)["guidance"], _request(t)["seed"]), (2.0, 4))
+        s.active_take = 1  # the old edit: its two rows and anchored plan replay with capture
+        self.assertEqual(bpy.ops.motionclr.attention(), {"FINISHED"})
+        self.assertTrue(s.takes[1].get("word_activity"))
