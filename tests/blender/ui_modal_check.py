@@ -1,6 +1,13 @@
 """Run by test_ui_modal.py in a windowed Blender (Xvfb, --enable-event-simulate): the panel's
 Generate as the user gets it (INVOKE: worker thread + modal timer), then a second run cancelled
 with a simulated Esc. Prints one MODAL_REPORT json line and quits.
+
+The viewport's anti-aliasing is turned off first (MOTIONCLR_VIEWPORT_AA overrides): under Xvfb
+the 3D viewport is drawn in software, and with Blender's default 8 samples each change of the
+scene (the first take, the prompt set for the second run) is followed by 8 full redraws of about
+0.3 s each on a busy 2-core machine, during which no event reaches any handler. Esc then took
+1.7-3.7 s to be seen, none of it in the add-on or the engine; with the anti-aliasing off what is
+measured is the add-on's own path.
 """
 
 import json
@@ -17,6 +24,8 @@ import addon_case  # noqa: E402
 
 report = {}
 try:
+    bpy.context.preferences.system.viewport_aa = os.environ.get("MOTIONCLR_VIEWPORT_AA", "OFF")
+    report["viewport_aa"] = bpy.context.preferences.system.viewport_aa
     addon = addon_case.load_addon()
     addon.register()
 except Exception as exc:  # noqa: BLE001 - a windowed Blender would stay open on a script error
@@ -77,10 +86,19 @@ def _step(phase):
             window.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
             window.event_simulate(type="ESC", value="PRESS", x=x, y=y)
             report["esc_at"] = progress
-            state["esc_time"] = time.monotonic()
+            state["esc_time"] = time.perf_counter()
+            state["job"] = addon_case.submodule("operators")._current.job
     elif phase == "second" and not _running():
-        if "esc_time" in state:  # how long the UI took to end the run after Esc (reported, not gated)
-            report["esc_to_stop_s"] = round(time.monotonic() - state["esc_time"], 3)
+        if "esc_time" in state:  # how long the UI took to end the run after Esc
+            now = time.perf_counter()
+            report["esc_to_stop_s"] = round(now - state["esc_time"], 3)
+            # Where it went: Esc reaching the modal (its cancel()), the engine stopping, the panel
+            # going idle (perf_counter throughout).
+            job = state["job"]
+            if job.cancel_at is not None and job.stopped_at is not None:
+                report["esc_to_cancel_s"] = round(job.cancel_at - state["esc_time"], 3)
+                report["cancel_to_engine_stop_s"] = round(job.stopped_at - job.cancel_at, 3)
+                report["engine_stop_to_idle_s"] = round(now - job.stopped_at, 3)
         s = bpy.context.scene.motionclr
         report["takes_after_cancel"] = len(s.takes)
         report["actions_after_cancel"] = sorted(a.name for a in bpy.data.actions)
