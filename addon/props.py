@@ -98,7 +98,7 @@ class MOTIONCLR_PG_take(bpy.types.PropertyGroup):
 
     prompt: bpy.props.StringProperty(name="Prompt")
     # The engine request as run (result["request"]: prompts, frames, seed, sampler, guidance, edit
-    # plan, ...), JSON. Edits, variations and the attention view replay it with one key changed.
+    # plan, ...), JSON. Edits, variations and the attention view replay it with the keys they change.
     request_json: bpy.props.StringProperty(
         name="Request", description="The engine request this take was made from (JSON)"
     )

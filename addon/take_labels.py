@@ -104,10 +104,10 @@ def plan_lines(plan_json, prompts=()):
         if "scale" in e:
             bits.append(f"x{e['scale']:.3g}")
         if "frames" in e:
-            bits.append(f"clip frames {e['frames'][0]}-{e['frames'][1]}")
+            bits.append(f"clip frames {e['frames'][0]:g}-{e['frames'][1]:g}")
         if "offset" in e:
             bits.append(f"by {e['offset']:g} clip frames")
-        if "reference" in e:
+        if "reference" in e and kind in ("style", "style_transfer", "replace"):  # the engine writes one for all kinds
             ref = e["reference"]
             name = prompts[ref] if 0 <= ref < len(prompts) else ref
             bits.append(f"from {name!r}" if isinstance(name, str) else f"from row {name}")

@@ -102,6 +102,9 @@ class RequestTest(AddonTestCase):
             _without(varied, "prompts", "edits", *RUN_KEYS), _without(stored, "prompts", "edits", *RUN_KEYS)
         )
         self.assertEqual(varied["edits"]["edits"][0]["type"], "variations")
+        # The take's details read the plan of its request (every knob filled in by the engine).
+        lines = submodule("take_labels").plan_lines(json.dumps(takes.take_edits(variations[0])), varied["prompts"])
+        self.assertEqual(lines, ["variations rows [1, 2]"])
         out = self.engine.run(varied)["joints"]
         for t in variations:
             np.testing.assert_array_equal(takes.load_joints(t), out[t.row])
@@ -200,6 +203,10 @@ class LegacyTakeTest(AddonTestCase):
         edit = s.takes[1]
         self.assertEqual(len(takes.take_request(edit)["prompts"]), 2)
         self.assertEqual(takes.take_edits(edit)["edits"][0]["type"], "erase")
+        lines = submodule("take_labels").plan_lines(
+            json.dumps(takes.take_edits(edit)), takes.take_request(edit)["prompts"]
+        )
+        self.assertEqual(lines, ["erase word 5 clip frames 20-40"])
 
     def test_edits_variations_and_attention_of_an_old_take(self):
         s = self.settings
