@@ -1,7 +1,10 @@
-"""training.import_mocap: real CMU/CC_Base files, a unit/axis/rate twin, broken files."""
+"""training.import_mocap: real CMU/CC_Base files, Blender's own BVH importer as an independent
+reading, a unit/axis/rate twin, broken files."""
 
 import json
 import pathlib
+import shutil
+import subprocess
 import tarfile
 
 import numpy as np
@@ -12,7 +15,8 @@ from training.data import mocap_captions as mc
 from training.data import skeleton
 from training.data.bvh import BvhError, parse_bvh
 
-CMU = pathlib.Path(__file__).resolve().parents[3] / "shared" / "data" / "cmu-iclone"
+REPO = pathlib.Path(__file__).resolve().parents[2]
+CMU = REPO.parent / "shared" / "data" / "cmu-iclone"
 
 
 def _write_bvh(path, unit=0.01, z_up=False, fps=60, seconds=3.0, names=None):
@@ -109,6 +113,33 @@ def test_twin_units_axis_rate(tmp_path):
     assert np.abs(fa - fb).max() < 0.01  # 24 fps -> 20 fps is interpolated: within 1 cm
 
 
+def test_twin_gives_the_same_dataset(tmp_path):
+    """The whole import (captions, split, windows, mirrors, features) of the cm/Y-up/60 fps file and
+    of its metres/Z-up/24 fps twin: the same motions, the same captions, joints within 1 cm."""
+    out = {}
+    for tag, unit, z_up, fps in (("cm", 0.01, False, 60), ("m", 1.0, True, 24)):
+        src = tmp_path / tag
+        src.mkdir()
+        _write_bvh(src / "take.bvh", unit=unit, z_up=z_up, fps=fps, seconds=12.0)  # long: two windows
+        caps = _captions(src, ["take.bvh"], text="a person walks in place, swinging the left leg.")
+        rep = import_mocap.import_library(src, caps, tmp_path / f"ds-{tag}", name="twin", log=lambda *_: None)
+        assert not rep["rejected_files"] and not rep["rejected_rows"], rep
+        index = json.loads((tmp_path / f"ds-{tag}" / "index.json").read_text())
+        out[tag] = (index, np.load(tmp_path / f"ds-{tag}" / "features.npy"), rep["files"]["take.bvh"])
+    (ia, fa, info_a), (ib, fb, info_b) = out["cm"], out["m"]
+    assert (info_a["unit"], info_a["up"], info_b["unit"], info_b["up"]) == ("cm", "+Y", "m", "+Z")
+    keys = ("id", "length", "split", "captions", "mirrored", "content")
+    assert [{k: it[k] for k in keys} for it in ia["items"]] == [{k: it[k] for k in keys} for it in ib["items"]]
+    assert len(ia["items"]) == 4  # two windows of 196 frames, each mirrored
+    assert any("right leg" in c for it in ia["items"] if it["mirrored"] for c in it["captions"])
+    worst = 0.0
+    for a, b in zip(ia["items"], ib["items"]):
+        ja = skeleton.features_to_joints(fa[a["start"] : a["start"] + a["length"]])
+        jb = skeleton.features_to_joints(fb[b["start"] : b["start"] + b["length"]])
+        worst = max(worst, float(np.abs(ja - jb).max()))
+    assert worst < 0.01, worst  # metres: the 24 -> 20 fps resampling interpolates
+
+
 def test_topology_fallback(tmp_path):
     names = {k: f"bone{i:02d}" for i, k in enumerate(
         ["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RightUpLeg", "RightLeg", "RightFoot",
@@ -195,3 +226,43 @@ def test_every_cmu_file(cmu_dir, tmp_path):
     for it in index["items"][:40]:
         j = skeleton.features_to_joints(feats[it["start"] : it["start"] + it["length"]])
         assert abs(j[..., 1].min()) < 0.02, it["id"]  # feet on the floor
+
+
+# Blender's importer on three kinds of motion: jumps, a cartwheel with pirouettes, swordplay.
+BLENDER_FILES = ["001_01.bvh", "005_06.bvh", "002_07.bvh"]
+
+
+@pytest.mark.parametrize("name", BLENDER_FILES)
+def test_joints_match_blenders_bvh_importer(cmu_dir, tmp_path, name):
+    """The imported clip's 22 joints (metres, Y up, 20 fps) against the bone heads of Blender's
+    io_anim_bvh importer (run under blender -b, tests/blender/bvh_joints.py) at the same source
+    frames, put through the same skeleton map: within 1 cm."""
+    from training.data import mocap_skeleton as ms
+    from training.data.bvh import world_positions
+
+    if shutil.which("blender") is None:
+        pytest.skip("blender is not installed (Debian: apt-get install blender)")
+    path = next(cmu_dir.rglob(name))
+    out = tmp_path / "blender.json"
+    script = REPO / "tests" / "blender" / "bvh_joints.py"
+    cmd = ["blender", "-b", "--factory-startup", "-noaudio", "--python-exit-code", "1", "--python", str(script),
+           "--", "--bvh", str(path), "--out", str(out), "--every", "3"]  # fmt: skip
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0 and out.exists(), run.stdout[-2000:] + run.stderr[-2000:]
+    ref = json.loads(out.read_text())
+    joints, info = import_mocap.load_clip(path, None)
+    assert (info["unit"], info["up"], round(info["source_fps"])) == ("cm", "+Y", 60)
+    motion = parse_bvh(path)
+    names = list(ref["names"])
+    heads = np.asarray(ref["heads"])[:, [names.index(n) for n in motion.names]]
+    # Blender's world is Z up (the importer's default axis conversion: forward -Z, up Y): back to
+    # the file's Y-up axes, centimetres -> metres
+    heads = np.stack([heads[..., 0], heads[..., 2], -heads[..., 1]], -1) * 0.01
+    smap = ms.resolve(motion, world_positions(motion)[0], None)
+    blender_joints = ms.to_joints(heads, motion.names, smap)
+    # source frame 3k is the imported clip's frame k (60 -> 20 fps)
+    assert list(ref["frames"][: len(joints)]) == [3 * k for k in range(len(joints))]
+    n = min(len(joints), len(blender_joints))
+    assert n >= len(joints) - 1
+    err = np.linalg.norm(joints[:n] - blender_joints[:n], axis=-1)
+    assert err.max() < 0.01, (name, float(err.max()))
