@@ -46,6 +46,9 @@ def _check_type(section: str, key: str, value: Any, annotation: Any) -> Any:
     if annotation is tuple or origin is tuple:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"config key '{where}' must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis and dataclasses.is_dataclass(args[0]):
+            # a list of sections (data.sources): each one is read strictly, named by its position
+            return tuple(strict_from_dict(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
         return tuple(value)
     if origin is dict or annotation is dict:
         if not isinstance(value, dict):
@@ -85,17 +88,46 @@ class BalanceConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class SourceConfig:
+    """One entry of data.sources (data.kind "mixture"): a built dataset and its share of every batch."""
+
+    root: str | None = None  # a built dataset folder; None: the Bandai cache (data.cache), built when needed
+    share: float = 0.0  # the fraction of every batch drawn from this source
+    name: str | None = None  # default: the index's "name", else the folder's name
+    licence: str | None = None  # the data's licence (the model card names it); default: the index's
+    balance: BalanceConfig | None = None  # group balance within this source (None: uniform over its motions)
+
+
+@dataclasses.dataclass(frozen=True)
 class DataConfig:
-    kind: str = "bandai"  # "bandai" (the built dataset cache) or "humanml3d"
+    kind: str = "bandai"  # "bandai" (the built dataset cache), "humanml3d" or "mixture" (data.sources)
     root: str | None = None  # a built dataset folder (bandai) or the HumanML3D folder
     cache: str = ".cache/dataset"  # where the bandai dataset is built when root is not given
     balance: BalanceConfig | None = None
+    sources: tuple[SourceConfig, ...] = ()  # kind "mixture": the datasets and their shares (summing to 1)
+    # kind "mixture": a model file (.safetensors) or dataset folder whose mean/std normalise every
+    # source (a fine-tune keeps its model's); default: the first source's
+    stats: str | None = None
 
     def __post_init__(self):
-        if self.kind not in ("bandai", "humanml3d"):
-            raise ConfigError(f"config key 'data.kind' must be 'bandai' or 'humanml3d', got {self.kind!r}")
+        if self.kind not in ("bandai", "humanml3d", "mixture"):
+            raise ConfigError(f"config key 'data.kind' must be 'bandai', 'humanml3d' or 'mixture', got {self.kind!r}")
         if self.kind == "humanml3d" and not self.root:
             raise ConfigError("config key 'data.root' is required for data.kind 'humanml3d'")
+        if self.kind != "mixture":
+            if self.sources:
+                raise ConfigError(f"config key 'data.sources' needs data.kind 'mixture', not {self.kind!r}")
+            return
+        if not self.sources:
+            raise ConfigError("config key 'data.sources' must list at least one source for data.kind 'mixture'")
+        if self.balance is not None:
+            raise ConfigError("config key 'data.balance' is per source in a mixture: data.sources[i].balance")
+        for i, s in enumerate(self.sources):
+            if not 0.0 < s.share <= 1.0:
+                raise ConfigError(f"config key 'data.sources[{i}].share' must be in (0, 1], got {s.share!r}")
+        total = sum(s.share for s in self.sources)
+        if abs(total - 1.0) > 1e-6:
+            raise ConfigError(f"config key 'data.sources' shares must sum to 1, got {total:.6g}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,9 +189,11 @@ class TrainingConfig:
 
         def plain(value):
             if dataclasses.is_dataclass(value):
-                return {k: plain(v) for k, v in dataclasses.asdict(value).items() if v is not None}
-            if isinstance(value, tuple):
-                return list(value)
+                value = dataclasses.asdict(value)
+            if isinstance(value, dict):
+                return {k: plain(v) for k, v in value.items() if v is not None}
+            if isinstance(value, tuple | list):
+                return [plain(v) for v in value]
             return value
 
         out = {"name": self.name, "model": json.loads(self.model.to_json())}

@@ -46,6 +46,10 @@ class RunOptions:
     export: pathlib.Path | None = None
     init_from: pathlib.Path | None = None
     model_name: str = "motionclr"  # metadata model_name when the config has no "name"
+    # With init_from: start a schedule of its own at step 0 (a fine-tune) instead of continuing the
+    # file's at its train_steps.
+    restart_schedule: bool = False
+    metadata: dict | None = None  # replaces entries of the checkpoint's (and export's) metadata
 
 
 def make_dataset(data_cfg: DataConfig, split: str, max_frames: int):
@@ -53,6 +57,10 @@ def make_dataset(data_cfg: DataConfig, split: str, max_frames: int):
 
     if data_cfg.kind == "humanml3d":
         return HumanML3DDataset(pathlib.Path(data_cfg.root), split, max_frames)
+    if data_cfg.kind == "mixture":
+        from training.data.datasets import mixture_from_config
+
+        return mixture_from_config(data_cfg, split, max_frames)
     root = data_cfg.root
     if not root:
         from training.data.build_dataset import build, default_source
@@ -183,8 +191,14 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
     cumulative = list(itertools.accumulate(weights)) if weights is not None else None
     population = range(len(data))
 
+    source_of = getattr(data, "source_of", None)  # a mixture: count the draws per source
+    sampled: dict = {}
+
     def pick(rng: random.Random) -> int:
-        return rng.choices(population, cum_weights=cumulative)[0] if cumulative else rng.randrange(len(data))
+        i = rng.choices(population, cum_weights=cumulative)[0] if cumulative else rng.randrange(len(data))
+        if source_of is not None:
+            sampled[source_of(i)] = sampled.get(source_of(i), 0) + 1
+        return i
 
     model = MotionCLR(mcfg).to(device)
     ema = copy.deepcopy(model).eval().requires_grad_(False)
@@ -224,6 +238,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         opt.load_state_dict(ck["opt"])
         sched.load_state_dict(ck["sched"])
         step = ck["step"]
+        sampled.update(ck.get("sampled") or {})
         if rank == 0:
             print(f"resumed {ckpt_path} at step {step} (saved by {ck.get('world', 1)} processes)", flush=True)
     elif args.init_from:
@@ -233,7 +248,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         init, _, _, init_meta = load_exported(args.init_from)
         model.load_state_dict(init.state_dict())
         ema.load_state_dict(init.state_dict())
-        step = int(init_meta.get("train_steps", 0))
+        step = 0 if args.restart_schedule else int(init_meta.get("train_steps", 0))
         for _ in range(step):
             sched.step()
         if rank == 0:
@@ -250,6 +265,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
     }
     if cfg.sampling.guidance is not None:  # what the engine samples this model with by default
         meta["default_guidance"] = cfg.sampling.guidance
+    meta.update(args.metadata or {})
 
     def save():
         if rank != 0:
@@ -260,6 +276,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
                 "model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
                 "sched": sched.state_dict(), "step": step, "config": json.loads(mcfg.to_json()),
                 "mean": data.mean, "std": data.std, "world": world, "metadata": meta, "train_config": cfg.to_dict(),
+                "sampled": dict(sampled),
             },
             tmp,
         )  # fmt: skip
@@ -332,7 +349,14 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         step_seconds.append(time.perf_counter() - step_start)
         if rank == 0:
             bar.update(1)
-            bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}", refresh=False)
+            postfix = {"loss": f"{loss_value:.4f}", "lr": f"{sched.get_last_lr()[0]:.2e}"}
+            # A budget may end the sitting before the bar's ETA (which is the whole schedule's).
+            if args.max_minutes:
+                postfix["wall_left"] = f"{max(0.0, args.max_minutes - (time.time() - start) / 60):.1f}min"
+            if args.max_cpu_minutes:
+                cpu_left = args.max_cpu_minutes - (time.process_time() - cpu_start) / 60
+                postfix["cpu_left"] = f"{max(0.0, cpu_left):.1f}min"
+            bar.set_postfix(postfix, refresh=False)
             log.write(f"{step}\t{loss_value:.5f}\t{time.time() - start:.1f}\n")
             if step % 50 == 0:
                 log.flush()
@@ -368,5 +392,6 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
     return {
         "device": str(device), "world": world, "rank": rank, "first_step": first_step, "steps": step - first_step,
         "step_seconds": step_seconds, "global_batch": batch, "peak_memory_bytes": int(peak),
-        "parameters": sum(p.numel() for p in model.parameters()),
+        "parameters": sum(p.numel() for p in model.parameters()), "step": step, "steps_total": steps_total,
+        "sampled": dict(sampled),
     }  # fmt: skip

@@ -1,12 +1,15 @@
-"""Motion-text datasets for the trainer: our Bandai-Namco build and the HumanML3D layout.
+"""Motion-text datasets for the trainer: our Bandai-Namco build (and libraries imported in the same
+format by training.import_mocap), the HumanML3D layout, and mixtures of built datasets at stated
+shares (MixtureDataset, data.kind "mixture": fine-tuning).
 
-Both yield (caption, normalised features [L, 263], L) with random captions and random crops, and
+All yield (caption, normalised features [L, 263], L) with random captions and random crops, and
 both expose `captions()` (every caption the split can produce) so the trainer can precompute the
 frozen text encoder's features once.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import random
@@ -131,3 +134,125 @@ class HumanML3DDataset(MotionTextDataset):
         std[0:4] /= feat_bias
         std[259:263] /= feat_bias
         super().__init__(motions, mean, std, max_frames)
+
+
+class MixtureDataset:
+    """Several datasets drawn at stated shares of every batch (fine-tuning: the new data beside the
+    original, so the old actions are not forgotten). The one place sources are mixed; the trainer
+    sees an ordinary dataset whose sampling weights carry the shares.
+
+    `sources` is a list of (name, dataset, share, balance): source s gets `share` of the draws
+    whatever its size, and within it a motion is drawn uniformly or by that source's own group
+    balance (MotionTextDataset.sampling_weights). Every source is normalised with one mean/std
+    (`mean`, `std`: a fine-tune keeps its model's), since the model has a single normalisation.
+    """
+
+    def __init__(self, sources: list, mean: np.ndarray, std: np.ndarray):
+        if not sources:
+            raise ValueError("a mixture needs at least one source")
+        total = sum(share for _, _, share, _ in sources)
+        if abs(total - 1.0) > 1e-6 or any(share <= 0 for _, _, share, _ in sources):
+            raise ValueError(f"mixture shares must be positive and sum to 1, got {[s for _, _, s, _ in sources]}")
+        self.names = [name for name, _, _, _ in sources]
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"mixture sources need distinct names, got {self.names}")
+        self.datasets = [ds for _, ds, _, _ in sources]
+        self.shares = {name: float(share) for name, _, share, _ in sources}
+        self.balances = [balance for _, _, _, balance in sources]
+        self.mean = np.asarray(mean, np.float32)
+        self.std = np.asarray(std, np.float32)
+        for ds in self.datasets:
+            ds.mean, ds.std = self.mean, self.std  # their sample() normalises with these
+        self.offsets = [0]
+        for ds in self.datasets:
+            self.offsets.append(self.offsets[-1] + len(ds))
+        self.max_frames = min(ds.max_frames for ds in self.datasets)
+
+    def __len__(self) -> int:
+        return self.offsets[-1]
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """(source number, index within that source) of a mixture index."""
+        import bisect
+
+        k = bisect.bisect_right(self.offsets, index) - 1
+        return k, index - self.offsets[k]
+
+    def source_of(self, index: int) -> str:
+        return self.names[self.locate(index)[0]]
+
+    def captions(self) -> list:
+        return sorted({c for ds in self.datasets for c in ds.captions()})
+
+    def sampling_weights(self, balance: dict | None = None) -> list:
+        """Per-motion probabilities: share of the source x the motion's probability within it."""
+        if balance:
+            raise ValueError("data.balance is per source in a mixture (data.sources[i].balance)")
+        weights = []
+        for ds, balance_s, name in zip(self.datasets, self.balances, self.names):
+            inner = ds.sampling_weights(balance_s) or [1.0 / len(ds)] * len(ds)
+            scale = self.shares[name] / sum(inner)
+            weights.extend(w * scale for w in inner)
+        self.group_shares = dict(self.shares)  # what the trainer prints as the sampling shares
+        return weights
+
+    def sample(self, index: int, rng: random.Random) -> tuple:
+        k, i = self.locate(index)
+        return self.datasets[k].sample(i, rng)
+
+
+BANDAI_LICENCE = "CC BY-NC 4.0 (Bandai-Namco-Research-Motiondataset, Bandai Namco Research Inc.)"
+
+
+def dataset_info(root: pathlib.Path) -> dict:
+    """What a built dataset's index says about itself: name, licence, version, train motions.
+
+    Imported libraries (training.import_mocap) carry a name and licence; a Bandai-Namco build
+    (version bn-*) carries neither, and its licence is the Bandai-Namco dataset's."""
+    root = pathlib.Path(root)
+    index = json.loads((root / "index.json").read_text())
+    version = str(index.get("version", ""))
+    bandai = version.startswith("bn-")
+    licence = index.get("licence") or (BANDAI_LICENCE if bandai else None)
+    name = index.get("name") or ("bandai-namco" if bandai else root.name)
+    train = sum(1 for it in index["items"] if it["split"] == "train" and it["length"] >= 40)
+    return {"name": name, "licence": licence, "version": version, "train_motions": train, "root": str(root)}
+
+
+def resolve_sources(data_cfg) -> list:
+    """data.sources of a mixture config -> [{name, root, share, licence, balance, ...}], building the
+    Bandai cache for a source without a root."""
+    out = []
+    for s in data_cfg.sources:
+        root = s.root
+        if not root:
+            from training.data.build_dataset import build, default_source
+
+            root = build(default_source(), pathlib.Path(data_cfg.cache))
+        info = dataset_info(pathlib.Path(root))
+        info["name"] = s.name or info["name"]
+        info["licence"] = s.licence or info["licence"]
+        info["share"] = s.share
+        info["balance"] = dataclasses.asdict(s.balance) if s.balance is not None else None
+        out.append(info)
+    return out
+
+
+def load_stats(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
+    """mean, std of a model file (.safetensors: meta.mean, meta.std) or of a dataset folder."""
+    path = pathlib.Path(path)
+    if path.suffix == ".safetensors":
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="np") as f:
+            return f.get_tensor("meta.mean").astype(np.float32), f.get_tensor("meta.std").astype(np.float32)
+    return np.load(path / "mean.npy").astype(np.float32), np.load(path / "std.npy").astype(np.float32)
+
+
+def mixture_from_config(data_cfg, split: str, max_frames: int) -> MixtureDataset:
+    sources = resolve_sources(data_cfg)
+    datasets = [BandaiDataset(pathlib.Path(s["root"]), split, max_frames) for s in sources]
+    mean, std = load_stats(pathlib.Path(data_cfg.stats or sources[0]["root"]))
+    mix = MixtureDataset([(s["name"], ds, s["share"], s["balance"]) for s, ds in zip(sources, datasets)], mean, std)
+    mix.sources = sources
+    return mix
