@@ -47,7 +47,7 @@ class RunOptions:
     init_from: pathlib.Path | None = None
     model_name: str = "motionclr"  # metadata model_name when the config has no "name"
     # With init_from: start a schedule of its own at step 0 (a fine-tune) instead of continuing the
-    # file's at its train_steps.
+    # file's at its train_steps; the EMA then keeps its full decay from the first step.
     restart_schedule: bool = False
     metadata: dict | None = None  # replaces entries of the checkpoint's (and export's) metadata
 
@@ -342,7 +342,9 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         sched.step()
         step += 1
         with torch.no_grad():
-            d = min(ema_decay, (1 + step) / (10 + step))  # short warm-up of the average
+            # A short warm-up of the average, except in a fine-tune: there the average starts from
+            # trained weights, and a warm-up would hand it the first noisy steps of a fresh optimiser.
+            d = ema_decay if args.restart_schedule else min(ema_decay, (1 + step) / (10 + step))
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 pe.mul_(d).add_(pm.detach(), alpha=1 - d)
         loss_value = float(loss_sum.item())  # waits for the device: the step is done here
