@@ -143,9 +143,10 @@ def farthest_points(x: np.ndarray, n: int) -> list[int]:
     return sorted(chosen)
 
 
-def build_vocabulary(index: dict, encoder, per_action: int = 48, pool: int = 256, log=print):
-    """(embeddings float16 [rows, D], actions) from a dataset index."""
-    clauses = training_clauses(index)
+def build_vocabulary(index: dict, encoder, per_action: int = 48, pool: int = 256, log=print, clauses=None):
+    """(embeddings float16 [rows, D], actions) from a dataset index (or from `clauses`, content ->
+    set of clause texts, when given)."""
+    clauses = training_clauses(index) if clauses is None else clauses
     rows, actions = [], []
     for content in sorted(clauses, key=_action_order):
         texts = _stable_order(clauses[content])[:pool]
