@@ -67,7 +67,7 @@ def test_unknown_key_in_each_section_is_refused_by_name(config, named):
         ({"train": {"steps": "10"}}, "'train.steps' must be an integer"),
         ({"train": {"lr": True}}, "'train.lr' must be a number"),
         ({"model": {"dim_mults": 2}}, "'model.dim_mults' must be a list"),
-        ({"data": {"kind": "hml"}}, "'data.kind' must be 'bandai' or 'humanml3d'"),
+        ({"data": {"kind": "hml"}}, "'data.kind' must be 'bandai', 'humanml3d' or 'mixture'"),
         ({"data": {"balance": []}}, "'data.balance' must be an object"),
     ],
 )
