@@ -9,11 +9,12 @@ bad request fails at once and changes nothing. Pending.finish() runs on the main
 engine finished and writes the take(s), each with the request as run.
 """
 
+import json
 import time
 
 import bpy
 
-from . import engine_host, prefs, reference_motion, scene_time, take_labels, takes
+from . import engine_host, native, prefs, reference_motion, scene_time, take_labels, takes
 from .native import plans
 
 # The prompt of a style row whose motion is a real clip (an action): the network still reads a text.
@@ -35,6 +36,7 @@ class Pending:
         self.settings_snapshot = settings_snapshot
         self.timings = {}
         self.style_action = ""  # name of the action a style edit read its motion from
+        self.read_activity = False  # the run captured cross-attention for the takes' word activity
         self.label = ""  # an edit's short label ("waves x1.4"); generated takes and variations make theirs
 
     def coverage_warnings(self):
@@ -60,10 +62,11 @@ class Pending:
             if arm is None or arm.type != "ARMATURE":
                 raise RuntimeError(f"the target armature '{self.target_name}' was deleted during generation")
         joints = job.result["joints"]
+        clip_frames = joints.shape[1]
         frame_start = scene.frame_start
         # The request as run, every default resolved: what the takes store and replay.
-        meta = dict(self.meta, request=job.result["request"], seconds=job.seconds, preset=self.preset,
-                    frame_start=frame_start)  # fmt: skip
+        meta = dict(self.meta, request=self.meta.get("request", job.result["request"]), seconds=job.seconds,
+                    preset=self.preset, frame_start=frame_start)  # fmt: skip
         seed = meta["request"]["seed"]
         made = []
         self.timings = {"engine": job.seconds, "retarget": 0.0, "keyframe": 0.0, "assign": 0.0}
@@ -93,13 +96,14 @@ class Pending:
             )
             if self.style_action:
                 take["style_action"] = self.style_action
+            if self.read_activity:  # clip frames [begin, end) and strength per word, as Show Attention writes
+                take["word_activity"] = json.dumps(native.load().counting.activity_of(job.result, clip_frames, row))
             total = time.perf_counter() - t0
             timing = report.get("timings_s", {}) if isinstance(report, dict) else {}
             self.timings["retarget"] += timing.get("retarget", 0.0)
             self.timings["keyframe"] += timing.get("keyframe", 0.0)
             self.timings["assign"] += max(0.0, total - timing.get("retarget", 0.0) - timing.get("keyframe", 0.0))
             made.append((take, report))
-        clip_frames = joints.shape[1]
         takes.fit_scene_range(
             scene, frame_start, scene_time.scene_frame_count(clip_frames, scene_time.scene_fps(scene))
         )
@@ -151,9 +155,17 @@ def prepare(context, request, *, arm=None, model="", kind="GENERATE", out_rows=N
     # Strict keys, the edit plan parsed, the model's defaults filled in: a bad knob fails here,
     # naming it, before any work.
     request = engine.request(dict(request, threads=threads))
-    job = engine_host.GenerationJob(engine, request, on_progress=on_progress, reference_motions=reference_motions)
-    meta = {"prompt": request["prompts"][out_rows[0]]}
-    return Pending(job, target_name, bone_map, preset, out_rows, meta, kind, source_take, _snapshot(settings))
+    run_request = request
+    if kind == "GENERATE" and not request["capture_attention"]:
+        # The last step's cross-attention tells where each word acts (the word list's "acts"
+        # ranges, and the frames an emphasis keeps to: plans.build). It costs a copy of small maps;
+        # the take stores the request without it.
+        run_request = dict(request, capture_attention=True, capture_self=False, capture_steps=[request["steps"] - 1])
+    job = engine_host.GenerationJob(engine, run_request, on_progress=on_progress, reference_motions=reference_motions)
+    meta = {"prompt": request["prompts"][out_rows[0]], "request": request}
+    pending = Pending(job, target_name, bone_map, preset, out_rows, meta, kind, source_take, _snapshot(settings))
+    pending.read_activity = run_request is not request
+    return pending
 
 
 def prepare_from_settings(context, on_progress=None):
@@ -183,15 +195,18 @@ def word_controls(settings, take, scene=None):
             return (0, -1)
         return scene_time.clip_window(first, last, take.frame_start, take.frames, fps, what=what)
 
+    # Where each word acts in the take (clip frames), measured at Generate or by Show Attention.
+    activity = json.loads(take.get("word_activity") or "null") or []
     out = []
     for w in settings.words:
+        act = activity[w.index] if 0 <= w.index < len(activity) else None
         out.append(
             plans.WordControl(
                 w.index, w.text, emphasis=w.emphasis, erase=w.erase,
                 erase_range=window(w.erase, w.erase_start, w.erase_end, f"'{w.text}' erase"),
                 replace=w.replace, ground=w.ground,
                 ground_range=window(w.ground, w.ground_start, w.ground_end, f"'{w.text}' ground"),
-                phrase=w.phrase,
+                phrase=w.phrase, active=act[:2] if act else None,
             )
         )  # fmt: skip
     return out

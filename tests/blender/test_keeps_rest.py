@@ -15,6 +15,7 @@ import tempfile
 
 import bpy
 import demo_character
+import numpy as np
 from addon_case import HERE, AddonTestCase, submodule
 from test_cli import blender_binary
 
@@ -99,6 +100,53 @@ class KeepsTheRestTest(AddonTestCase):
         self.assert_artist_work_intact()
         # The word settings are still there to apply again.
         self.assertAlmostEqual(next(w for w in s.words if w.text == "waves").emphasis, 0.4)
+
+
+def travel(joints):
+    """The root's path length over the floor (m)."""
+    return float(np.linalg.norm(np.diff(joints[:, 0, [0, 2]], axis=0), axis=1).sum())
+
+
+def hand_lift(joints, frames):
+    """The right wrist's mean height above the right shoulder over clip frames [a, b) (m)."""
+    a, b = frames
+    return float((joints[a:b, 21, 1] - joints[a:b, 17, 1]).mean())
+
+
+class EmphasisKeepsTheOtherActionTest(AddonTestCase):
+    """Item 11: +0.4 on "waves" in "walks forward, then waves the right hand" makes the wave
+    stronger where it happens and keeps the walk before it (the whole-take emphasis took the walk
+    from 4.35 m to 0.27 m on seed 1). Generate measures where each word acts (its cross-attention),
+    and the emphasis stays in those frames, anchored to the unedited take (plans.build)."""
+
+    def test_emphasis_on_waves_keeps_the_walk(self):
+        s = self.settings
+        s.prompt, s.seconds, s.steps = "a person walks forward, then waves the right hand.", 6.0, 10
+        takes = submodule("takes")
+        for seed in (1, 2, 3):
+            s.seed = seed
+            self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+            source = s.takes[len(s.takes) - 1]
+            activity = json.loads(source["word_activity"])
+            bpy.ops.motionclr.words_from_take()
+            waves = next(w for w in s.words if w.text == "waves")
+            window = activity[waves.index][:2]
+            self.assertLess(window[1] - window[0], 0.8 * source.frames, "waves acts on part of the take")
+            waves.emphasis = 0.4
+            self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+            edit = s.takes[len(s.takes) - 1]
+            plan = takes.take_edits(edit)
+            emphasis = next(e for e in plan["edits"] if e["type"] == "emphasize")
+            self.assertEqual((emphasis.get("anchor"), list(emphasis["frames"])), (0, window))
+            before, after = takes.load_joints(source), takes.load_joints(edit)
+            walk_before, walk_after = travel(before), travel(after)
+            lift_before, lift_after = hand_lift(before, window), hand_lift(after, window)
+            print(f"  seed {seed}: waves acts {window}; walk {walk_before:.2f} -> {walk_after:.2f} m, "
+                  f"right hand above the shoulder {lift_before:+.3f} -> {lift_after:+.3f} m")  # fmt: skip
+            # The walk stays within 10 % (measured 0.94-0.97 of it) and the wave grows by at least
+            # 5 cm in its frames (measured +0.14 to +0.30 m).
+            self.assertGreater(walk_after, 0.9 * walk_before)
+            self.assertGreater(lift_after, lift_before + 0.05)
 
 
 class UndoAfterEditTest(AddonTestCase):

@@ -408,6 +408,12 @@ def test_spread_emphasis_matches_the_reference(engine, small_model_file):
             frames,
             [{"type": "emphasize", "word": "walks", "scale": 2, "frames": [0, 9], "spread": True}],
         )
+    # Anchored to another row, a windowed emphasis spreads too ("auto" is "true" there): outside
+    # its frames the row follows the anchor, so the row-wide text change shows only inside them.
+    anchored = [{"type": "emphasize", "word": "walks", "scale": 2.0, "frames": [16, 32], "anchor": 0, "rows": [1]}]
+    auto = gen(engine, [A, A], frames, anchored, x=x)
+    assert np.array_equal(auto, gen(engine, [A, A], frames, [{**anchored[0], "spread": True}], x=x))
+    assert nmse(auto, gen(engine, [A, A], frames, [{**anchored[0], "spread": False}], x=x)) > 1e-6
     # Over a window, "auto" scales only the columns.
     windowed = [{"type": "emphasize", "word": "walks", "scale": 2.0, "frames": [0, 16]}]
     off = [{**windowed[0], "spread": False}]

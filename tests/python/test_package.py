@@ -230,6 +230,30 @@ def test_plan_rows_for_replace_shift_style_and_partial_erase(motionclr_module, e
         plans.build(prompt, 40, [plans.WordControl(40, "x", emphasis=0.1)], engine.tokenize)
 
 
+def test_emphasis_of_a_word_acting_on_part_of_the_take_stays_there(motionclr_module, engine):
+    """A word measured to act on part of the take (under LOCAL_SHARE of it) is emphasised in those
+    frames only, anchored to the unedited prompt; over (nearly) the whole take, or when the word's
+    activity is unknown, the emphasis is the whole-take one."""
+    plans = motionclr_module.plans
+    prompt = "a person walks forward, then waves the right hand."
+    waves = [w["text"] for w in engine.tokenize(prompt)["words"]].index("waves")
+    prompts, plan, edited = plans.build(prompt, 120, [plans.WordControl(waves, "waves", 0.4, active=(63, 106))],
+                                        engine.tokenize)  # fmt: skip
+    assert (prompts, edited) == ([prompt, prompt], 1)
+    assert plan["edits"] == [{"type": "emphasize", "word": waves, "scale": 1.8, "rows": [1], "frames": [63, 106],
+                              "anchor": 0}]  # fmt: skip
+    bound = motionclr_module._motionclr.edit_plan(plan)["edits"][0]
+    assert bound["spread"] == "auto"
+    for active in (None, (0, 120), (5, 110)):
+        prompts, plan, edited = plans.build(prompt, 120, [plans.WordControl(waves, "waves", 0.4, active=active)],
+                                            engine.tokenize)  # fmt: skip
+        assert (prompts, edited) == ([prompt], 0) and "anchor" not in plan["edits"][0], active
+    # With a reference row (a replaced word) the emphasis stays whole-take: row 0 is the reference.
+    walks = [plans.WordControl(2, "walks", replace="runs"), plans.WordControl(waves, "waves", 0.4, active=(63, 106))]
+    prompts, plan, edited = plans.build(prompt, 120, walks, engine.tokenize)
+    assert "anchor" not in plan["edits"][-1]
+
+
 def test_variations_plan(motionclr_module, engine):
     plans = motionclr_module.plans
     prompts, plan, rows = plans.variations("a person bows", 3, 10, seed=7)

@@ -79,6 +79,14 @@ def count_per_word(self_clip, words, curves):
     return counts
 
 
+def activity_of(out, frames, row=0):
+    """Each word's activity (word_activity) in one row of a run that captured cross-attention
+    only: what Generate keeps on a take so that edits know where each word acts."""
+    cross, padded = finest(out["attention"], "cross", row)
+    words = out["tokens"][row]["words"]
+    return word_activity(words, [word_curve([cross], w, frames, padded) for w in words])
+
+
 def read(out, frames, row=0):
     """Everything the attention of one row of a captured run tells: the words, the word matrix
     [frames, words], the self map [frames, frames], each word's activity, the per-word counts and
