@@ -23,10 +23,12 @@ void bind_clip(py::module_& m);  // bind_clip.cpp
 PYBIND11_MODULE(_motionclr_testing, m) {
   m.doc() = "Test-only bindings of the MotionCLR engine's internals (not part of the product)";
   // This module links its own copy of the engine, so its errors are translated here, to the
-  // product module's exception types the tests catch.
+  // product module's exception types the tests catch. The translator is local to this module:
+  // pybind11 tries global translators newest first for every module, so a global one here would
+  // also turn the product module's Cancelled into a plain Error once this module is imported.
   py::module_ product = py::module_::import("motionclr");
   static py::object error = product.attr("Error");
-  py::register_exception_translator([](std::exception_ptr p) {
+  py::register_local_exception_translator([](std::exception_ptr p) {
     try {
       if (p) std::rethrow_exception(p);
     } catch (const Error& e) {
