@@ -9,7 +9,7 @@ applied by the caller on the main thread.
 import threading
 import time
 
-from . import native
+from . import native, paths
 
 _engine = None
 _engine_path = ""
@@ -21,10 +21,27 @@ def engine_for(model_path):
     global _engine, _engine_path
     with _engine_lock:
         if _engine is None or _engine_path != model_path:
-            mc = native.load()
-            _engine = mc.Engine(model_path)
+            _engine = load_engine(model_path)
             _engine_path = model_path
         return _engine
+
+
+_NO_ENCODER = "no MiniLM text encoder file found"
+
+
+def load_engine(model_path):
+    """A new Engine for `model_path`. The engine looks for the text encoder where the model says,
+    then MOTIONCLR_TEXT_ENCODER, then beside the model; a model file picked from anywhere (a
+    fine-tune with nothing beside it) falls back on the add-on's own encoder, the one the bundled
+    model uses (a MotionCLR fine-tune keeps its base's encoder)."""
+    mc = native.load()
+    try:
+        return mc.Engine(model_path)
+    except mc.Error as exc:
+        fallback = paths.text_encoder_path()
+        if _NO_ENCODER not in str(exc) or not fallback:
+            raise
+        return mc.Engine(model_path, text_encoder=fallback)
 
 
 def forget_engine():

@@ -39,6 +39,18 @@ def default_model_path():
     return ""
 
 
+def text_encoder_path():
+    """The add-on's own MiniLM text encoder file (packaged, or the checkout's models/), or "".
+
+    A model file the artist picked (a fine-tune written anywhere) usually has no encoder beside
+    it; the engine then gets this one (engine_host.engine_for)."""
+    for folder in model_search_paths():
+        candidate = os.path.join(folder, TEXT_ENCODER_NAME)
+        if os.path.isfile(candidate):
+            return candidate
+    return ""
+
+
 def user_data_dir(package):
     """A writable folder for this user's presets and caches (created on demand).
 

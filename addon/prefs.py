@@ -1,5 +1,7 @@
 """Add-on preferences: which model to load and how many CPU threads the engine may use."""
 
+import os
+
 import bpy
 
 from . import paths
@@ -10,7 +12,8 @@ class MOTIONCLR_AP_preferences(bpy.types.AddonPreferences):
 
     model_file: bpy.props.StringProperty(
         name="Model file",
-        description="MotionCLR weights (.safetensors); empty uses the default model shipped with the add-on",
+        description="MotionCLR weights (.safetensors), e.g. your fine-tuned model; empty uses the default "
+        "model shipped with the add-on. A file with no text encoder beside it uses the add-on's",
         subtype="FILE_PATH",
         default="",
     )
@@ -28,7 +31,22 @@ class MOTIONCLR_AP_preferences(bpy.types.AddonPreferences):
         layout.prop(self, "threads")
         default = paths.default_model_path()
         layout.label(text=f"Default model: {default or 'not found'}")
-        layout.label(text=paths.WEIGHTS_LICENCE_NOTE, icon="INFO")
+        if self.model_file:
+            chosen = bpy.path.abspath(self.model_file)
+            if not os.path.isfile(chosen):
+                layout.label(text=f"Not found: {chosen}", icon="ERROR")
+            elif not _encoder_beside(chosen) and paths.text_encoder_path():
+                layout.label(text=f"Text encoder: the add-on's ({paths.TEXT_ENCODER_NAME})", icon="INFO")
+            layout.label(text="The sidebar's Model panel shows its name, licence and vocabulary")
+        else:
+            layout.label(text=paths.WEIGHTS_LICENCE_NOTE, icon="INFO")
+
+
+def _encoder_beside(model):
+    folder = os.path.dirname(model)
+    return os.environ.get("MOTIONCLR_TEXT_ENCODER") or any(
+        os.path.isfile(os.path.join(folder, *sub, paths.TEXT_ENCODER_NAME)) for sub in ((), ("text",))
+    )
 
 
 class _Defaults:

@@ -241,6 +241,9 @@ class MOTIONCLR_PG_status(bpy.types.PropertyGroup):
     show_known_actions: bpy.props.BoolProperty(
         name="Known actions", description="List the actions the model was trained on", default=False
     )
+    show_vocabulary: bpy.props.BoolProperty(
+        name="Vocabulary", description="List the action phrases the model knows (its coverage check)", default=False
+    )
 
 
 classes = (

@@ -5,7 +5,7 @@ import textwrap
 
 import bpy
 
-from . import coverage_view, paths, rigify_controls, take_labels, takes
+from . import coverage_view, model_view, rigify_controls, take_labels, takes
 from .native import words as prompt_words
 
 
@@ -162,8 +162,20 @@ class MOTIONCLR_PT_main(_Panel, bpy.types.Panel):
             layout.operator("motionclr.generate", icon="PLAY")
         box = layout.box()
         box.scale_y = 0.7
-        box.label(text="Weights: " + paths.WEIGHTS_LICENCE, icon="INFO")
-        box.label(text="Trained on Bandai-Namco data: non-commercial use")
+        for k, text in enumerate(model_view.licence_lines(model_view.lookup(context))):
+            box.label(text=text, icon="INFO" if k == 0 else "BLANK1")
+
+
+class MOTIONCLR_PT_model(_Panel, bpy.types.Panel):
+    """Which model generates: its name, file and licence from the model card, and its vocabulary."""
+
+    bl_label = "Model"
+    bl_parent_id = "MOTIONCLR_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        model_view.draw(self.layout, context, context.window_manager.motionclr_status)
+        self.layout.label(text="Pick another in the add-on's preferences", icon="PREFERENCES")
 
 
 class MOTIONCLR_PT_takes(_Panel, bpy.types.Panel):
@@ -345,6 +357,7 @@ classes = (
     MOTIONCLR_UL_bones,
     MOTIONCLR_UL_words,
     MOTIONCLR_PT_main,
+    MOTIONCLR_PT_model,
     MOTIONCLR_PT_takes,
     MOTIONCLR_PT_rig,
     MOTIONCLR_PT_words,
