@@ -22,6 +22,9 @@ written (another root, such as an IK target, is left out). import_mocap finds un
 frame rate itself and detects the skeleton from the same presets; when --skeleton was needed
 here, pass the same --skeleton to import_mocap (the command this prints does).
 
+On Debian's Blender 3.4 two importers need a shim, both applied here: the BVH importer's 'rU'
+open mode (gone in Python 3.11) and the glTF importer's `numpy.bool` (gone in NumPy 1.24-1.26).
+
 Exit status: 0 on success, 2 with one `export_mocap: error: ...` line when the file cannot be
 imported, has no armature or no animation on it, or its skeleton lacks joints the motion needs
 (named).
@@ -72,6 +75,21 @@ def _numpy_bool_shim():
         numpy.bool = bool
 
 
+def _bvh_open_shim():
+    """Blender 3.4's BVH importer opens files with mode 'rU', which Python 3.11 removed; its
+    module's open() drops the 'U' (newer importers open with 'r')."""
+    try:
+        from io_anim_bvh import import_bvh
+    except ImportError:
+        return
+    import builtins
+
+    def open_without_u(file, mode="r", *args, **kwargs):
+        return builtins.open(file, mode.replace("U", ""), *args, **kwargs)
+
+    import_bvh.open = open_without_u  # a module global shadows the builtin in read_bvh
+
+
 def import_file(path):
     """Imports `path` into an empty scene with Blender's importer for its extension."""
     if not os.path.isfile(path):
@@ -83,6 +101,8 @@ def import_file(path):
     bpy.ops.wm.read_homefile(use_empty=True)
     if ext in (".glb", ".gltf"):
         _numpy_bool_shim()
+    elif ext == ".bvh":
+        _bvh_open_shim()
     try:
         if ext == ".fbx":
             result = bpy.ops.import_scene.fbx(filepath=path)

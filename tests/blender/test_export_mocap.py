@@ -159,6 +159,19 @@ class ExportMocapTest(AddonTestCase):
                 self.assertEqual(report["summary"]["skeletons"], ["mixamo"])
                 self.assertEqual(report["rejected_files"], [])
 
+        # A BVH goes through Blender's BVH importer (Blender 3.4's needs its 'rU' mode shimmed)
+        # and comes out as the same motion.
+        again = os.path.join(self.tmp, "mocap_bvh")
+        res = self._export(os.path.join(self.tmp, "mocap_glb", "walker.bvh"), again)
+        self.assertEqual(res.returncode, 0, res.stdout[-2000:] + res.stderr[-3000:])
+        first, second = (
+            json.loads(run([python3(), "-c", _READ, os.path.join(d, "walker.bvh")]).stdout.splitlines()[-1])["joints"]
+            for d in (os.path.join(self.tmp, "mocap_glb"), again)
+        )
+        self.assertEqual(len(first), len(second))
+        worst = max((Vector(a) - Vector(b)).length for fa, fb in zip(first, second) for a, b in zip(fa, fb))
+        self.assertLess(worst, 1e-4)
+
     def test_errors_name_the_problem(self):
         # A mesh alone: no armature.
         bpy.ops.mesh.primitive_cube_add()
