@@ -92,9 +92,28 @@ class WordListTest(AddonTestCase):
         self.assertEqual(bpy.ops.motionclr.word_markers(scope="CLEAR"), {"FINISHED"})
         self.assertEqual([m.name for m in scene.timeline_markers], [own.name])
 
+    def test_generate_measures_when_each_word_acts(self):
+        # Generate keeps the last step's cross-attention reading on the take: the word rows have
+        # their "acts" ranges (scene frames) without a Show Attention run.
+        s = self.settings
+        activity = json.loads(self.take["word_activity"])
+        self.assertEqual(len(activity), len(s.words))
+        for w, act in zip(s.words, activity):
+            if not any(ch.isalnum() for ch in w.text):
+                self.assertIsNone(act)
+                self.assertLess(w.active_end, w.active_start)
+            elif act is not None:
+                self.assertTrue(0 <= act[0] < act[1] <= self.take.frames and 0 < act[2] <= 1)
+                self.assertGreaterEqual(w.active_end, w.active_start)
+        self.assertTrue(any(act is not None for act in activity))
+
     def test_markers_show_edit_ranges_without_attention(self):
         scene = bpy.context.scene
         s = self.settings
+        # A take from before Generate measured word activity (none on the take or the rows).
+        del self.take["word_activity"]
+        for w in s.words:
+            w.active_start, w.active_end, w.activity = 0, -1, 0.0
         walks = s.words[self.index("walks")]
         walks.erase, walks.erase_start, walks.erase_end = True, 10, 30
         s.active_word = self.index("walks")
