@@ -203,17 +203,27 @@ TEST(Dispatch, EveryRunnableFamilyComputesTheSameElementwiseOps) {
   const std::vector<float> shift = random_vec(static_cast<size_t>(c), 8, 0.2f);
   const std::vector<float> probs_in = random_vec(static_cast<size_t>(11 * 23), 9);
   const std::vector<float> v = random_vec(static_cast<size_t>(23 * 16), 10);
+  // Wide inputs reach the clamps (Mish's exponent at 20, exp's range, GELU's flushed left tail).
+  const std::vector<float> wide = random_vec(static_cast<size_t>(rows * c), 11, 30.0f);
+  // Narrow heads: every vector layout (one partial / one full / two with a partial / two full
+  // vectors per value row), both without and with accumulation.
+  const int head_dims[] = {5, 8, 13, 16};
   struct Outputs {
-    std::vector<float> softmax, mish, gelu, layer_norm, group_norm, narrow;
+    std::vector<float> softmax, mish, gelu, mish_wide, gelu_wide, layer_norm, group_norm;
+    std::vector<std::vector<float>> narrow;  // per head_dims entry, then accumulate
   };
   auto run = [&](const KernelTable& kt) {
     Outputs o;
     o.softmax = x;
     kt.softmax_scaled(o.softmax.data(), rows, c - 3, c, 0.7f);  // a tail past the vector width
     o.mish = x;
-    kt.mish(o.mish.data(), rows * c);
+    kt.mish(o.mish.data(), rows * c - 3);  // a tail past the vector width
     o.gelu = x;
-    kt.gelu(o.gelu.data(), rows * c);
+    kt.gelu(o.gelu.data(), rows * c - 3);
+    o.mish_wide = wide;
+    kt.mish(o.mish_wide.data(), rows * c);
+    o.gelu_wide = wide;
+    kt.gelu(o.gelu_wide.data(), rows * c);
     o.layer_norm.assign(x.size(), 0.0f);
     for (int64_t r = 0; r < rows; ++r)
       kt.layer_norm_row(x.data() + r * c, c, gamma.data(), beta.data(), 1e-5f,
@@ -222,20 +232,29 @@ TEST(Dispatch, EveryRunnableFamilyComputesTheSameElementwiseOps) {
     for (int64_t r = 0; r < rows; ++r)
       kt.group_norm_row(o.group_norm.data() + r * c, c, groups, gamma.data(), beta.data(), 1e-5f,
                         r % 2 ? scale.data() : nullptr, shift.data(), r % 3 != 0);
-    if (kt.head_apply_narrow) {
-      o.narrow.assign(static_cast<size_t>(11 * 16), 0.5f);
-      kt.head_apply_narrow(probs_in.data(), v.data(), 16, 11, 23, 13, o.narrow.data(), 16, true);
-    }
+    if (kt.head_apply_narrow)
+      for (int d : head_dims)
+        for (bool acc : {false, true}) {
+          std::vector<float> out(static_cast<size_t>(11 * 16), 0.5f);
+          kt.head_apply_narrow(probs_in.data(), v.data(), 16, 11, 23, d, out.data(), 16, acc);
+          o.narrow.push_back(out);
+        }
     return o;
   };
   // The generic family is the reference; the fused families differ from it by FMA rounding only.
   const Outputs ref = run(*generic_table());
-  std::vector<float> narrow_want(static_cast<size_t>(11 * 16), 0.5f);
-  for (int i = 0; i < 11; ++i)
-    for (int d = 0; d < 13; ++d) {
-      double s = 0.5;
-      for (int j = 0; j < 23; ++j) s += static_cast<double>(probs_in[i * 23 + j]) * v[j * 16 + d];
-      narrow_want[i * 16 + d] = static_cast<float>(s);
+  std::vector<std::vector<float>> narrow_want;
+  for (int hd : head_dims)
+    for (bool acc : {false, true}) {
+      std::vector<float> want(static_cast<size_t>(11 * 16), 0.5f);
+      for (int i = 0; i < 11; ++i)
+        for (int d = 0; d < hd; ++d) {
+          double s = acc ? 0.5 : 0.0;
+          for (int j = 0; j < 23; ++j)
+            s += static_cast<double>(probs_in[i * 23 + j]) * v[j * 16 + d];
+          want[i * 16 + d] = static_cast<float>(s);
+        }
+      narrow_want.push_back(want);
     }
   for (const KernelTable* kt : runnable_tables()) {
     const Outputs o = run(*kt);
@@ -243,12 +262,18 @@ TEST(Dispatch, EveryRunnableFamilyComputesTheSameElementwiseOps) {
     EXPECT_LE(nmse(o.softmax, ref.softmax), 1e-12) << name;
     EXPECT_LE(nmse(o.mish, ref.mish), 1e-12) << name;
     EXPECT_LE(nmse(o.gelu, ref.gelu), 1e-12) << name;
+    EXPECT_LE(nmse(o.mish_wide, ref.mish_wide), 1e-12) << name;
+    EXPECT_LE(nmse(o.gelu_wide, ref.gelu_wide), 1e-12) << name;
     EXPECT_LE(nmse(o.layer_norm, ref.layer_norm), 1e-12) << name;
     EXPECT_LE(nmse(o.group_norm, ref.group_norm), 1e-12) << name;
     if (kt->head_apply_narrow) {
-      EXPECT_LE(nmse(o.narrow, narrow_want), 1e-12) << name;
-      for (int i = 0; i < 11; ++i)  // columns past d are never written
-        for (int d = 13; d < 16; ++d) EXPECT_EQ(o.narrow[i * 16 + d], 0.5f) << name;
+      ASSERT_EQ(o.narrow.size(), narrow_want.size()) << name;
+      for (size_t t = 0; t < o.narrow.size(); ++t) {
+        const int hd = head_dims[t / 2];
+        EXPECT_LE(nmse(o.narrow[t], narrow_want[t]), 1e-12) << name << " d=" << hd;
+        for (int i = 0; i < 11; ++i)  // columns past d are never written
+          for (int d = hd; d < 16; ++d) EXPECT_EQ(o.narrow[t][i * 16 + d], 0.5f) << name;
+      }
     }
   }
   // Softmax rows sum to one, and the columns past `cols` are left alone.

@@ -193,7 +193,6 @@ inline void store_tile(const VReg (&acc)[kMR][kNV], float* c, int64_t ldc, int m
   for (int i = 0; i < mr; ++i)
     for (int v = 0; v < kNV; ++v) vstore_n(c + i * ldc + v * kLanes, acc[i][v], nr - v * kLanes);
 }
-
 // One register tile: C[mr x nr] (+)= A_tile[kc x MR] * B_panel[kc x NR].
 // a: packed A tile, k-major (MR values per k: one sequential stream, which the hardware
 // prefetcher follows better than MR row streams); b: packed W^T panel (k-major, NR per k).
@@ -202,6 +201,37 @@ inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, i
                          int nr, Init init, const float* bias) {
   VReg acc[kMR][kNV];
   init_tile(acc, c, ldc, mr, nr, init, bias);
+#if defined(MOTIONCLR_K_AVX2)
+  // The 12 accumulators as named locals: with the array form GCC keeps acc in memory (init_tile
+  // and store_tile index it before the loops are unrolled) and stores all 12 back on every k
+  // step, so the loop ran at about half the FMA rate. Same products in the same order as the
+  // array form below, hence the same bits.
+  static_assert(kMR == 6 && kNV == 2, "the AVX2 register tile is 6 x 16");
+#define MOTIONCLR_K_ROWS(X) X(0) X(1) X(2) X(3) X(4) X(5)
+#define MOTIONCLR_K_DECL(i) VReg c##i##0 = acc[i][0], c##i##1 = acc[i][1];
+#define MOTIONCLR_K_STEP(i)                 \
+  {                                         \
+    const VReg av = vbroadcast(a + (i));    \
+    c##i##0 = vfma(av, b0, c##i##0);        \
+    c##i##1 = vfma(av, b1, c##i##1);        \
+  }
+#define MOTIONCLR_K_BACK(i) \
+  acc[i][0] = c##i##0;      \
+  acc[i][1] = c##i##1;
+  MOTIONCLR_K_ROWS(MOTIONCLR_K_DECL)
+  for (int64_t k = 0; k < kc; ++k) {
+    const VReg b0 = vload(b);
+    const VReg b1 = vload(b + kLanes);
+    MOTIONCLR_K_ROWS(MOTIONCLR_K_STEP)
+    a += kMR;
+    b += kNR;
+  }
+  MOTIONCLR_K_ROWS(MOTIONCLR_K_BACK)
+#undef MOTIONCLR_K_BACK
+#undef MOTIONCLR_K_STEP
+#undef MOTIONCLR_K_DECL
+#undef MOTIONCLR_K_ROWS
+#else
   for (int64_t k = 0; k < kc; ++k) {
     VReg bv[kNV];
     for (int v = 0; v < kNV; ++v) bv[v] = vload(b + v * kLanes);
@@ -212,6 +242,7 @@ inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, i
     a += kMR;
     b += kNR;
   }
+#endif
   store_tile(acc, c, ldc, mr, nr);
 }
 
@@ -475,12 +506,78 @@ inline float gelu1(float x) {
   return x * phi;
 }
 
+#if defined(MOTIONCLR_K_AVX2)
+// The same maths on 8 lanes. GCC leaves the scalar loops above unvectorised ("control flow in
+// loop": the clamps and the sign test), so on AVX2 they ran one float at a time (the softmax
+// alone was 13% of a default-model generation). Each step is the scalar one, with the FMA
+// contractions the compiler makes there, and the min/max operand order chosen so that NaN inputs
+// take the same branch as the scalar comparisons.
+inline __m256 kmin8(__m256 a, __m256 b) { return _mm256_min_ps(b, a); }  // kmin(a, b)
+inline __m256 kmax8(__m256 a, __m256 b) { return _mm256_max_ps(b, a); }  // kmax(a, b)
+
+inline __m256 exp8(__m256 x) {
+  x = kmin8(_mm256_set1_ps(88.0f), kmax8(_mm256_set1_ps(-87.3365447504f), x));
+  const __m256 magic = _mm256_set1_ps(12582912.0f);
+  const __m256 n =
+      _mm256_sub_ps(_mm256_fmadd_ps(x, _mm256_set1_ps(1.44269504088896341f), magic), magic);
+  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693145751953125f), x);
+  r = _mm256_fnmadd_ps(n, _mm256_set1_ps(1.42860682030941723212e-6f), r);
+  __m256 p = _mm256_set1_ps(1.0f / 5040.0f);
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.0f / 720.0f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.0f / 120.0f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.0f / 24.0f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.0f / 6.0f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(0.5f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.0f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.0f));
+  const __m256i e = _mm256_add_epi32(_mm256_cvttps_epi32(n), _mm256_set1_epi32(127));
+  return _mm256_mul_ps(p, _mm256_castsi256_ps(_mm256_slli_epi32(e, 23)));
+}
+
+inline __m256 mish8(__m256 x) {
+  const __m256 two = _mm256_set1_ps(2.0f);
+  const __m256 e = exp8(kmin8(x, _mm256_set1_ps(20.0f)));
+  const __m256 n = _mm256_mul_ps(e, _mm256_add_ps(e, two));
+  return _mm256_mul_ps(x, _mm256_div_ps(n, _mm256_add_ps(n, two)));
+}
+
+inline __m256 gelu8(__m256 x) {
+  const __m256 one = _mm256_set1_ps(1.0f);
+  const __m256 half = _mm256_set1_ps(0.5f);
+  const __m256 z = _mm256_mul_ps(_mm256_andnot_ps(_mm256_set1_ps(-0.0f), x),
+                                 _mm256_set1_ps(0.70710678118654752f));
+  const __m256 t = _mm256_div_ps(one, _mm256_fmadd_ps(_mm256_set1_ps(0.3275911f), z, one));
+  __m256 q = _mm256_set1_ps(1.061405429f);
+  q = _mm256_fmsub_ps(q, t, _mm256_set1_ps(1.453152027f));
+  q = _mm256_fmadd_ps(q, t, _mm256_set1_ps(1.421413741f));
+  q = _mm256_fmsub_ps(q, t, _mm256_set1_ps(0.284496736f));
+  q = _mm256_fmadd_ps(q, t, _mm256_set1_ps(0.254829592f));
+  q = _mm256_mul_ps(q, t);
+  const __m256 nz2 = _mm256_mul_ps(_mm256_xor_ps(z, _mm256_set1_ps(-0.0f)), z);  // -z * z
+  const __m256 erfc_z = _mm256_mul_ps(q, exp8(nz2));
+  const __m256 pos = _mm256_cmp_ps(x, _mm256_setzero_ps(), _CMP_GE_OQ);
+  __m256 phi = _mm256_blendv_ps(_mm256_mul_ps(half, erfc_z), _mm256_fnmadd_ps(half, erfc_z, one),
+                                pos);
+  const __m256 tiny = _mm256_cmp_ps(phi, _mm256_set1_ps(1.17549435e-38f), _CMP_LT_OQ);
+  phi = _mm256_andnot_ps(tiny, phi);
+  return _mm256_mul_ps(x, phi);
+}
+#endif
+
 void mish(float* x, int64_t n) {
-  for (int64_t i = 0; i < n; ++i) x[i] = mish1(x[i]);
+  int64_t i = 0;
+#if defined(MOTIONCLR_K_AVX2)
+  for (; i + 8 <= n; i += 8) _mm256_storeu_ps(x + i, mish8(_mm256_loadu_ps(x + i)));
+#endif
+  for (; i < n; ++i) x[i] = mish1(x[i]);
 }
 
 void gelu(float* x, int64_t n) {
-  for (int64_t i = 0; i < n; ++i) x[i] = gelu1(x[i]);
+  int64_t i = 0;
+#if defined(MOTIONCLR_K_AVX2)
+  for (; i + 8 <= n; i += 8) _mm256_storeu_ps(x + i, gelu8(_mm256_loadu_ps(x + i)));
+#endif
+  for (; i < n; ++i) x[i] = gelu1(x[i]);
 }
 
 // Mean and 1/sqrt(var + eps) of n floats, accumulated in double with a fixed lane order.
@@ -532,8 +629,7 @@ void group_norm_row(float* xr, int64_t c, int groups, const float* gamma, const 
   }
   if (sc)
     for (int64_t i = 0; i < c; ++i) xr[i] = xr[i] * (1.0f + sc[i]) + sh[i];
-  if (apply_mish)
-    for (int64_t i = 0; i < c; ++i) xr[i] = mish1(xr[i]);
+  if (apply_mish) mish(xr, c);
 }
 
 #if defined(MOTIONCLR_K_AVX512)
@@ -661,6 +757,136 @@ void head_apply_narrow(const float* probs, const float* v, int64_t ldv, int tq, 
     _mm512_mask_storeu_ps(out + i0 * ldo, m, acc);
   }
 }
+#elif defined(MOTIONCLR_K_AVX2)
+// The generic softmax below, in intrinsics (it stayed scalar: see exp8). Two vectors are its 16
+// lane accumulators, and the lanes are combined in its order, so the sums are the same.
+void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
+  const __m256 vscale = _mm256_set1_ps(scale);
+  for (int64_t r = 0; r < rows; ++r) {
+    float* xr = x + r * ld;
+    __m256 max0 = _mm256_set1_ps(-INFINITY), max1 = max0;
+    int64_t i = 0;
+    for (; i + 16 <= cols; i += 16) {
+      max0 = _mm256_max_ps(_mm256_loadu_ps(xr + i), max0);  // x > lane ? x : lane
+      max1 = _mm256_max_ps(_mm256_loadu_ps(xr + i + 8), max1);
+    }
+    float mx = -INFINITY;
+    for (; i < cols; ++i) mx = kmax(mx, xr[i]);
+    alignas(32) float lane[16];
+    _mm256_store_ps(lane, max0);
+    _mm256_store_ps(lane + 8, max1);
+    for (int l = 0; l < 16; ++l) mx = kmax(mx, lane[l]);
+    const __m256 vmx = _mm256_set1_ps(mx);
+    __m256 acc0 = _mm256_setzero_ps(), acc1 = acc0;
+    i = 0;
+    for (; i + 16 <= cols; i += 16) {
+      const __m256 e0 = exp8(_mm256_mul_ps(_mm256_sub_ps(_mm256_loadu_ps(xr + i), vmx), vscale));
+      const __m256 e1 =
+          exp8(_mm256_mul_ps(_mm256_sub_ps(_mm256_loadu_ps(xr + i + 8), vmx), vscale));
+      _mm256_storeu_ps(xr + i, e0);
+      _mm256_storeu_ps(xr + i + 8, e1);
+      acc0 = _mm256_add_ps(acc0, e0);
+      acc1 = _mm256_add_ps(acc1, e1);
+    }
+    float sum = 0.0f;
+    for (; i < cols; ++i) {
+      const float e = fast_exp((xr[i] - mx) * scale);
+      xr[i] = e;
+      sum += e;
+    }
+    _mm256_store_ps(lane, acc0);
+    _mm256_store_ps(lane + 8, acc1);
+    for (int l = 0; l < 16; ++l) sum += lane[l];
+    const float inv = 1.0f / sum;
+    const __m256 vinv = _mm256_set1_ps(inv);
+    int64_t j = 0;
+    for (; j + 8 <= cols; j += 8)
+      _mm256_storeu_ps(xr + j, _mm256_mul_ps(_mm256_loadu_ps(xr + j), vinv));
+    for (; j < cols; ++j) xr[j] *= inv;
+  }
+}
+
+// probs v for heads of at most 16 channels, as the AVX-512 version: a GEMM pads the output to its
+// 16-column panel (half of it wasted for 8-channel heads) and first packs probs, which costs as
+// much as the product here. A value row is NV vectors; kRows query rows accumulate side by side
+// as named registers, reading probs in place. Per output element the products are added in key
+// order from 0 (or from out when accumulating), one FMA each: the GEMM's order, so its bits.
+// Full: d is 8 * NV, so every load and store is a plain one (masked moves are slow on AMD).
+template <int NV, bool Full>
+void head_apply_rows(const float* probs, const float* v, int64_t ldv, int tq, int tk, int d,
+                     float* out, int64_t ldo, bool accumulate) {
+  constexpr int R = 8 / NV;  // query rows per block: 8 accumulators c[r * NV + q]
+  const int last = Full ? 8 : d - (NV - 1) * 8;  // live lanes of a row's last vector
+  auto width = [last](int q) { return q + 1 < NV ? 8 : last; };
+  int i0 = 0;
+  for (; i0 + R <= tq; i0 += R) {
+    __m256 init[8];
+    for (int u = 0; u < 8; ++u)
+      init[u] = accumulate ? vload_n(out + (i0 + u / NV) * ldo + (u % NV) * 8, width(u % NV))
+                           : _mm256_setzero_ps();
+    // Named accumulators: GCC keeps an array of them in memory (see micro_kernel).
+    __m256 c0 = init[0], c1 = init[1], c2 = init[2], c3 = init[3];
+    __m256 c4 = init[4], c5 = init[5], c6 = init[6], c7 = init[7];
+    const float* p = probs + static_cast<int64_t>(i0) * tk;
+    for (int j = 0; j < tk; ++j) {
+      const float* pj = p + j;
+      const float* vj = v + j * ldv;
+      if (NV == 1) {
+        const __m256 w = vload_n(vj, last);
+        c0 = _mm256_fmadd_ps(_mm256_broadcast_ss(pj + 0 * tk), w, c0);
+        c1 = _mm256_fmadd_ps(_mm256_broadcast_ss(pj + 1 * tk), w, c1);
+        c2 = _mm256_fmadd_ps(_mm256_broadcast_ss(pj + 2 * tk), w, c2);
+        c3 = _mm256_fmadd_ps(_mm256_broadcast_ss(pj + 3 * tk), w, c3);
+        c4 = _mm256_fmadd_ps(_mm256_broadcast_ss(pj + 4 * tk), w, c4);
+        c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(pj + 5 * tk), w, c5);
+        c6 = _mm256_fmadd_ps(_mm256_broadcast_ss(pj + 6 * tk), w, c6);
+        c7 = _mm256_fmadd_ps(_mm256_broadcast_ss(pj + 7 * tk), w, c7);
+      } else {
+        const __m256 w0 = _mm256_loadu_ps(vj);
+        const __m256 w1 = vload_n(vj + 8, last);
+        const __m256 b0 = _mm256_broadcast_ss(pj + 0 * tk);
+        const __m256 b1 = _mm256_broadcast_ss(pj + 1 * tk);
+        const __m256 b2 = _mm256_broadcast_ss(pj + 2 * tk);
+        const __m256 b3 = _mm256_broadcast_ss(pj + 3 * tk);
+        c0 = _mm256_fmadd_ps(b0, w0, c0);
+        c1 = _mm256_fmadd_ps(b0, w1, c1);
+        c2 = _mm256_fmadd_ps(b1, w0, c2);
+        c3 = _mm256_fmadd_ps(b1, w1, c3);
+        c4 = _mm256_fmadd_ps(b2, w0, c4);
+        c5 = _mm256_fmadd_ps(b2, w1, c5);
+        c6 = _mm256_fmadd_ps(b3, w0, c6);
+        c7 = _mm256_fmadd_ps(b3, w1, c7);
+      }
+    }
+    const __m256 res[8] = {c0, c1, c2, c3, c4, c5, c6, c7};
+    for (int u = 0; u < 8; ++u)
+      vstore_n(out + (i0 + u / NV) * ldo + (u % NV) * 8, res[u], width(u % NV));
+  }
+  for (; i0 < tq; ++i0) {
+    __m256 acc[NV];
+    for (int q = 0; q < NV; ++q)
+      acc[q] = accumulate ? vload_n(out + i0 * ldo + q * 8, width(q)) : _mm256_setzero_ps();
+    const float* p = probs + static_cast<int64_t>(i0) * tk;
+    for (int j = 0; j < tk; ++j) {
+      const __m256 pj = _mm256_broadcast_ss(p + j);
+      for (int q = 0; q < NV; ++q)
+        acc[q] = _mm256_fmadd_ps(pj, vload_n(v + j * ldv + q * 8, width(q)), acc[q]);
+    }
+    for (int q = 0; q < NV; ++q) vstore_n(out + i0 * ldo + q * 8, acc[q], width(q));
+  }
+}
+
+void head_apply_narrow(const float* probs, const float* v, int64_t ldv, int tq, int tk, int d,
+                       float* out, int64_t ldo, bool accumulate) {
+  if (d == 8)
+    head_apply_rows<1, true>(probs, v, ldv, tq, tk, d, out, ldo, accumulate);
+  else if (d < 8)
+    head_apply_rows<1, false>(probs, v, ldv, tq, tk, d, out, ldo, accumulate);
+  else if (d == 16)
+    head_apply_rows<2, true>(probs, v, ldv, tq, tk, d, out, ldo, accumulate);
+  else
+    head_apply_rows<2, false>(probs, v, ldv, tq, tk, d, out, ldo, accumulate);
+}
 #else
 void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
   constexpr int L = 16;
@@ -728,7 +954,7 @@ const KernelTable kTable = {
     &gelu,
     &layer_norm_row,
     &group_norm_row,
-#if defined(MOTIONCLR_K_AVX512)
+#if defined(MOTIONCLR_K_AVX512) || defined(MOTIONCLR_K_AVX2)
     &head_apply_narrow,
 #else
     nullptr,
