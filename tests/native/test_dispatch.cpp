@@ -13,6 +13,8 @@
 #include <string>
 #include <vector>
 
+#include <Eigen/Core>
+
 #include "motionclr/safetensors.h"
 #include "ops/dispatch.h"
 #include "ops/kernels.h"
@@ -283,6 +285,39 @@ TEST(Dispatch, EveryRunnableFamilyComputesTheSameElementwiseOps) {
     EXPECT_NEAR(s, 1.0, 1e-5);
     for (int64_t i = c - 3; i < c; ++i) EXPECT_EQ(ref.softmax[r * c + i], x[r * c + i]);
   }
+}
+
+// dot_rows_sse_order (the MiniLM encoder's Dot linears, layers/linear.cpp) must give the very
+// bits of Eigen's coefficient-based product as this baseline-compiled file computes it, for
+// every inner size (each tail of the packet loop), row count and output count (each block shape).
+TEST(Dispatch, DotRowsGiveTheBitsOfEigensCoefficientProduct) {
+#if defined(EIGEN_VECTORIZE_SSE) && !defined(EIGEN_VECTORIZE_AVX) && !defined(__FMA__) && \
+    (defined(__x86_64__) || defined(_M_X64))
+  using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  int checked = 0;
+  for (const KernelTable* kt : runnable_tables()) {
+    if (!kt->dot_rows_sse_order) continue;
+    for (int64_t k : {1, 3, 4, 5, 7, 8, 9, 12, 13, 15, 16, 17, 20, 31, 384, 389})
+      for (int64_t rows : {1, 2, 3, 4, 5, 7, 9})
+        for (int64_t out : {1, 2, 3, 4, 5, 8}) {
+          const int64_t ldx = k + 3;  // a strided input, as the encoder's sub-layers pass
+          const std::vector<float> xv = random_vec(static_cast<size_t>(rows * ldx), 20 + k);
+          const std::vector<float> wv = random_vec(static_cast<size_t>(out * k), 40 + rows);
+          const Eigen::Map<const RowMat, 0, Eigen::OuterStride<>> x(xv.data(), rows, k,
+                                                                   Eigen::OuterStride<>(ldx));
+          const Eigen::Map<const RowMat> w(wv.data(), out, k);
+          const RowMat want = x.lazyProduct(w.transpose());
+          std::vector<float> got(static_cast<size_t>(rows * out), -1.0f);
+          kt->dot_rows_sse_order(xv.data(), rows, ldx, wv.data(), out, k, got.data());
+          ASSERT_EQ(std::memcmp(got.data(), want.data(), got.size() * sizeof(float)), 0)
+              << isa_name(kt->isa) << " k=" << k << " rows=" << rows << " out=" << out;
+          ++checked;
+        }
+  }
+  if (checked == 0) GTEST_SKIP() << "no family here has dot_rows_sse_order";
+#else
+  GTEST_SKIP() << "this build's Eigen does not use 4-float SSE packets";
+#endif
 }
 
 }  // namespace

@@ -3,9 +3,22 @@
 #include <stdexcept>
 #include <utility>
 
+#include "ops/dispatch.h"
 #include "ops/ops.h"
 
 namespace motionclr::layers {
+
+namespace {
+// Whether this file's Eigen computes the Dot kernel's coefficients the way
+// KernelTable::dot_rows_sse_order reproduces: 4-float SSE packets, no FMA (the x86-64 baseline
+// and MSVC's x64 default). A native build (AVX packets) or another target keeps Eigen's product.
+#if defined(EIGEN_VECTORIZE_SSE) && !defined(EIGEN_VECTORIZE_AVX) && !defined(__FMA__) && \
+    (defined(__x86_64__) || defined(_M_X64))
+constexpr bool kEigenDotIsSseOrder = Eigen::internal::packet_traits<float>::size == 4;
+#else
+constexpr bool kEigenDotIsSseOrder = false;
+#endif
+}  // namespace
 
 Linear Linear::packed(PackedWeight w, std::vector<float> bias) {
   if (!bias.empty() && static_cast<int64_t>(bias.size()) != w.n())
@@ -54,7 +67,16 @@ void Linear::forward(const float* x, int64_t rows, int64_t ldx, float* y, int64_
   // The product first, then the bias, then (when accumulating) the residual: the order the
   // encoder was verified with. Coefficient-based products compute each output as one dot
   // product, so the result does not depend on the buffers' strides or addresses.
-  Mat t = xm.lazyProduct(dense_.transpose());
+  Mat t(rows, out_);
+  const auto dot_rows = kernels::active().dot_rows_sse_order;
+  if (kEigenDotIsSseOrder && dot_rows && in_ > 0 && rows > 0) {
+    // The same coefficients, register-blocked (4 rows x 3 outputs share their loads) and 8 lanes
+    // wide: Eigen's coefficient product re-reads the whole weight for every row, which made the
+    // MiniLM encoder a quarter of a default-model generation.
+    dot_rows(x, rows, ldx, dense_.data(), out_, in_, t.data());
+  } else {
+    t.noalias() = xm.lazyProduct(dense_.transpose());
+  }
   t.rowwise() += dense_b_;
   StridedOut ym(y, rows, out_, Eigen::OuterStride<>(ldy));
   if (accumulate)

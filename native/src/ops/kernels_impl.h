@@ -925,6 +925,127 @@ void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scal
 
 }  // namespace
 
+#if defined(MOTIONCLR_K_AVX2)
+// ---- dot products in the order of Eigen's SSE coefficient product (dot_rows_sse_order) ----
+// That order multiplies and adds separately. GCC contracts a multiply feeding an add into an FMA
+// even across intrinsics (-ffp-contract=fast, and this file has -mfma), so each product passes
+// through an empty asm statement the compiler cannot look into. MSVC does not contract
+// intrinsics; Clang contracts only inside one source expression.
+#if defined(__GNUC__) || defined(__clang__)
+inline __m256 kept(__m256 p) {
+  __asm__("" : "+x"(p));
+  return p;
+}
+inline __m128 kept(__m128 p) {
+  __asm__("" : "+x"(p));
+  return p;
+}
+inline float kept(float p) {
+  __asm__("" : "+x"(p));
+  return p;
+}
+#else
+inline __m256 kept(__m256 p) { return p; }
+inline __m128 kept(__m128 p) { return p; }
+inline float kept(float p) { return p; }
+#endif
+
+// Eigen's redux over k >= 8 products (Redux.h, LinearVectorizedTraversal, packet size 4): `acc`
+// holds its two packet accumulators (lanes 0-3 and 4-7) over k < k/8*8; then p0 + p1, one more
+// packet when k % 8 >= 4, the packet sum, and the scalar products past k/4*4 in order.
+inline float finish_dot(__m256 acc, const float* x, const float* w, int64_t k) {
+  __m128 q = _mm_add_ps(_mm256_castps256_ps128(acc), _mm256_extractf128_ps(acc, 1));
+  const int64_t k8 = k / 8 * 8, k4 = k / 4 * 4;
+  if (k4 > k8) q = _mm_add_ps(q, kept(_mm_mul_ps(_mm_loadu_ps(x + k8), _mm_loadu_ps(w + k8))));
+  const __m128 t = _mm_add_ps(q, _mm_movehl_ps(q, q));
+  float res = _mm_cvtss_f32(_mm_add_ss(t, _mm_shuffle_ps(t, t, 1)));
+  for (int64_t i = k4; i < k; ++i) res = res + kept(x[i] * w[i]);
+  return res;
+}
+
+// The same for k < 8: one packet and the scalar tail, or (k < 4) the plain scalar sum.
+inline float short_dot(const float* x, const float* w, int64_t k) {
+  if (k >= 4) {
+    const __m128 q = kept(_mm_mul_ps(_mm_loadu_ps(x), _mm_loadu_ps(w)));
+    const __m128 t = _mm_add_ps(q, _mm_movehl_ps(q, q));
+    float res = _mm_cvtss_f32(_mm_add_ss(t, _mm_shuffle_ps(t, t, 1)));
+    for (int64_t i = 4; i < k; ++i) res = res + kept(x[i] * w[i]);
+    return res;
+  }
+  float res = kept(x[0] * w[0]);
+  for (int64_t i = 1; i < k; ++i) res = res + kept(x[i] * w[i]);
+  return res;
+}
+
+// RI rows of x by RJ rows of w (RI <= 4, RJ <= 3), k >= 8: each W chunk is loaded once for RI
+// rows. Named accumulators (an array of them stays in memory with GCC; see micro_kernel).
+template <int RI, int RJ>
+void dot_block(const float* x, int64_t ldx, const float* w, int64_t k, float* t, int64_t ldt) {
+  const float* x0 = x;
+  const float* x1 = x + (RI > 1 ? ldx : 0);
+  const float* x2 = x + (RI > 2 ? 2 * ldx : 0);
+  const float* x3 = x + (RI > 3 ? 3 * ldx : 0);
+  const float* w0 = w;
+  const float* w1 = w + (RJ > 1 ? k : 0);
+  const float* w2 = w + (RJ > 2 ? 2 * k : 0);
+  __m256 a00, a01, a02, a10, a11, a12, a20, a21, a22, a30, a31, a32;
+#define MOTIONCLR_K_DOT(i, j, first)                                                   \
+  if (RI > (i) && RJ > (j)) {                                                          \
+    const __m256 p = kept(_mm256_mul_ps(xv##i, wv##j));                                \
+    a##i##j = (first) ? p : _mm256_add_ps(a##i##j, p);                                 \
+  }
+#define MOTIONCLR_K_DOT_STEP(kk, first)                                                \
+  {                                                                                    \
+    const __m256 xv0 = _mm256_loadu_ps(x0 + (kk));                                     \
+    const __m256 xv1 = RI > 1 ? _mm256_loadu_ps(x1 + (kk)) : xv0;                      \
+    const __m256 xv2 = RI > 2 ? _mm256_loadu_ps(x2 + (kk)) : xv0;                      \
+    const __m256 xv3 = RI > 3 ? _mm256_loadu_ps(x3 + (kk)) : xv0;                      \
+    const __m256 wv0 = _mm256_loadu_ps(w0 + (kk));                                     \
+    const __m256 wv1 = RJ > 1 ? _mm256_loadu_ps(w1 + (kk)) : wv0;                      \
+    const __m256 wv2 = RJ > 2 ? _mm256_loadu_ps(w2 + (kk)) : wv0;                      \
+    MOTIONCLR_K_DOT(0, 0, first) MOTIONCLR_K_DOT(0, 1, first) MOTIONCLR_K_DOT(0, 2, first) \
+    MOTIONCLR_K_DOT(1, 0, first) MOTIONCLR_K_DOT(1, 1, first) MOTIONCLR_K_DOT(1, 2, first) \
+    MOTIONCLR_K_DOT(2, 0, first) MOTIONCLR_K_DOT(2, 1, first) MOTIONCLR_K_DOT(2, 2, first) \
+    MOTIONCLR_K_DOT(3, 0, first) MOTIONCLR_K_DOT(3, 1, first) MOTIONCLR_K_DOT(3, 2, first) \
+  }
+  MOTIONCLR_K_DOT_STEP(0, true)
+  const int64_t k8 = k / 8 * 8;
+  for (int64_t kk = 8; kk < k8; kk += 8) MOTIONCLR_K_DOT_STEP(kk, false)
+#undef MOTIONCLR_K_DOT_STEP
+#undef MOTIONCLR_K_DOT
+#define MOTIONCLR_K_DOT_OUT(i, j) \
+  if (RI > (i) && RJ > (j)) t[(i) * ldt + (j)] = finish_dot(a##i##j, x##i, w##j, k);
+  MOTIONCLR_K_DOT_OUT(0, 0) MOTIONCLR_K_DOT_OUT(0, 1) MOTIONCLR_K_DOT_OUT(0, 2)
+  MOTIONCLR_K_DOT_OUT(1, 0) MOTIONCLR_K_DOT_OUT(1, 1) MOTIONCLR_K_DOT_OUT(1, 2)
+  MOTIONCLR_K_DOT_OUT(2, 0) MOTIONCLR_K_DOT_OUT(2, 1) MOTIONCLR_K_DOT_OUT(2, 2)
+  MOTIONCLR_K_DOT_OUT(3, 0) MOTIONCLR_K_DOT_OUT(3, 1) MOTIONCLR_K_DOT_OUT(3, 2)
+#undef MOTIONCLR_K_DOT_OUT
+}
+
+template <int RI>
+void dot_row_block(const float* x, int64_t ldx, const float* w, int64_t out, int64_t k, float* t) {
+  int64_t j = 0;
+  for (; j + 3 <= out; j += 3) dot_block<RI, 3>(x, ldx, w + j * k, k, t + j, out);
+  if (out - j == 2) dot_block<RI, 2>(x, ldx, w + j * k, k, t + j, out);
+  if (out - j == 1) dot_block<RI, 1>(x, ldx, w + j * k, k, t + j, out);
+}
+
+void dot_rows_sse_order(const float* x, int64_t rows, int64_t ldx, const float* w, int64_t out,
+                        int64_t k, float* t) {
+  if (k < 8) {
+    for (int64_t i = 0; i < rows; ++i)
+      for (int64_t j = 0; j < out; ++j) t[i * out + j] = short_dot(x + i * ldx, w + j * k, k);
+    return;
+  }
+  int64_t i = 0;
+  for (; i + 4 <= rows; i += 4) dot_row_block<4>(x + i * ldx, ldx, w, out, k, t + i * out);
+  const int64_t left = rows - i;
+  if (left == 3) dot_row_block<3>(x + i * ldx, ldx, w, out, k, t + i * out);
+  if (left == 2) dot_row_block<2>(x + i * ldx, ldx, w, out, k, t + i * out);
+  if (left == 1) dot_row_block<1>(x + i * ldx, ldx, w, out, k, t + i * out);
+}
+#endif
+
 // The family's entry points (ops/kernels.h).
 const KernelTable kTable = {
 #if MOTIONCLR_KERNEL_FAMILY == 3
@@ -956,6 +1077,11 @@ const KernelTable kTable = {
     &group_norm_row,
 #if defined(MOTIONCLR_K_AVX512) || defined(MOTIONCLR_K_AVX2)
     &head_apply_narrow,
+#else
+    nullptr,
+#endif
+#if defined(MOTIONCLR_K_AVX2)
+    &dot_rows_sse_order,
 #else
     nullptr,
 #endif
