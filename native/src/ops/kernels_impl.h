@@ -923,8 +923,6 @@ void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scal
 }
 #endif
 
-}  // namespace
-
 #if defined(MOTIONCLR_K_AVX2)
 // ---- dot products in the order of Eigen's SSE coefficient product (dot_rows_sse_order) ----
 // That order multiplies and adds separately. GCC contracts a multiply feeding an add into an FMA
@@ -1045,6 +1043,8 @@ void dot_rows_sse_order(const float* x, int64_t rows, int64_t ldx, const float* 
   if (left == 1) dot_row_block<1>(x + i * ldx, ldx, w, out, k, t + i * out);
 }
 #endif
+
+}  // namespace
 
 // The family's entry points (ops/kernels.h).
 const KernelTable kTable = {
