@@ -3,6 +3,7 @@
 #include <stdexcept>
 #include <utility>
 
+#include "core/threading.h"
 #include "ops/dispatch.h"
 #include "ops/ops.h"
 
@@ -73,7 +74,13 @@ void Linear::forward(const float* x, int64_t rows, int64_t ldx, float* y, int64_
     // The same coefficients, register-blocked (4 rows x 3 outputs share their loads) and 8 lanes
     // wide: Eigen's coefficient product re-reads the whole weight for every row, which made the
     // MiniLM encoder a quarter of a default-model generation.
-    dot_rows(x, rows, ldx, dense_.data(), out_, in_, t.data());
+    // Rows split over the pool: each coefficient is computed alone, so the split changes no bit.
+    parallel_for(
+        pool, 0, rows,
+        [&](int64_t r0, int64_t r1, int) {
+          dot_rows(x + r0 * ldx, r1 - r0, ldx, dense_.data(), out_, in_, t.data() + r0 * out_);
+        },
+        4);
   } else {
     t.noalias() = xm.lazyProduct(dense_.transpose());
   }

@@ -39,7 +39,8 @@ class Linear {
   size_t bytes() const;
 
   // y[rows, out] (stride ldy) = x W^T + b, or y += x W^T + b when accumulating; x is [rows, in]
-  // (stride ldx). The pool splits the Packed kernel's GEMM; the Dot kernel runs on the caller.
+  // (stride ldx). The pool splits the Packed kernel's GEMM, and the Dot kernel's rows where the
+  // kernel family reproduces Eigen's coefficients (else the Dot kernel runs on the caller).
   void forward(const float* x, int64_t rows, int64_t ldx, float* y, int64_t ldy, bool accumulate,
                ThreadPool* pool) const;
 

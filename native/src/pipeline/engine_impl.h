@@ -54,7 +54,7 @@ struct Engine::Impl {
   // encoder is causal and is left as it is).
   Mat encode(const text::Encoding& enc, ThreadPool* pool,
              const std::vector<int>& hidden = {}) const {
-    return clip ? clip->encode(enc, pool) : text->encode(enc, hidden);
+    return clip ? clip->encode(enc, pool) : text->encode(enc, hidden, pool);
   }
   int max_tokens() const { return clip ? clip->max_tokens() : text->max_tokens(); }
   // Validates a prompt (empty, too long, not UTF-8, unknown words) and returns its encoding.

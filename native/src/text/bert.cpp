@@ -142,8 +142,8 @@ BertEncoder::BertEncoder(const SafeTensors& st) {
   }
 }
 
-Mat BertEncoder::encode(const std::vector<int32_t>& ids,
-                        const std::vector<uint8_t>& attention_mask) const {
+Mat BertEncoder::encode(const std::vector<int32_t>& ids, const std::vector<uint8_t>& attention_mask,
+                        ThreadPool* pool) const {
   const int n = static_cast<int>(ids.size());
   if (n == 0) throw Error("BERT encode: empty token sequence");
   if (n > cfg_.max_positions) {
@@ -179,7 +179,7 @@ Mat BertEncoder::encode(const std::vector<int32_t>& ids,
   layers::AttentionMask mask;
   mask.keep_keys = keep.data();
   layers::EncoderScratch scratch;
-  for (const layers::TransformerEncoderLayer& l : layers_) l.forward(x, mask, scratch, nullptr);
+  for (const layers::TransformerEncoderLayer& l : layers_) l.forward(x, mask, scratch, pool);
   return x;
 }
 
@@ -204,11 +204,12 @@ BertTextEncoder::BertTextEncoder(const SafeTensors& st, int max_tokens)
   }
 }
 
-Mat BertTextEncoder::encode(const Encoding& enc, const std::vector<int>& hidden) const {
+Mat BertTextEncoder::encode(const Encoding& enc, const std::vector<int>& hidden,
+                            ThreadPool* pool) const {
   std::vector<uint8_t> mask = enc.attention_mask();
   for (int p : hidden)
     if (p >= 0 && p < static_cast<int>(mask.size())) mask[static_cast<size_t>(p)] = 0;
-  return bert_.encode(enc.ids, mask);
+  return bert_.encode(enc.ids, mask, pool);
 }
 
 Mat BertTextEncoder::encode(const std::string& text, Encoding* enc) const {

@@ -47,8 +47,9 @@ class BertEncoder {
   // attending to the real tokens, exactly as in the reference. Throws for an empty sequence,
   // one longer than max_positions, an id outside the vocabulary, a mask of the wrong size or
   // a mask with no real token.
-  Mat encode(const std::vector<int32_t>& ids,
-             const std::vector<uint8_t>& attention_mask = {}) const;
+  // The pool, when given, splits the layers' products (the result does not depend on it).
+  Mat encode(const std::vector<int32_t>& ids, const std::vector<uint8_t>& attention_mask = {},
+             ThreadPool* pool = nullptr) const;
 
  private:
   BertConfig cfg_;
@@ -76,7 +77,8 @@ class BertTextEncoder {
   Encoding tokenize(const std::string& text) const { return tokenizer_.encode(text, max_tokens_); }
   // Features [enc.ids.size(), dim]; positions from enc.length on are masked as keys, and so are
   // the `hidden` positions (an isolating erase: no other token reads the erased word).
-  Mat encode(const Encoding& enc, const std::vector<int>& hidden = {}) const;
+  Mat encode(const Encoding& enc, const std::vector<int>& hidden = {},
+             ThreadPool* pool = nullptr) const;
   // Tokenizes and encodes; the tokenization is returned through `enc` when given.
   Mat encode(const std::string& text, Encoding* enc = nullptr) const;
 
