@@ -156,6 +156,9 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   }
   const double flops = unet_flops(engine->info().config_json, frames, 2) * steps;
   const double peak = gemm_peak_gflops();
+  // The same GEMM on the run's threads (1024^3, so that each thread gets a 512-column share):
+  // the reference for "% of the multi-core GEMM peak".
+  const double peak_threads = threads > 1 ? gemm_peak_gflops(1024, threads) : peak;
   const double gflops = flops / best / 1e9;
   const double rss = peak_rss_mb();
   std::printf("model            %s (%.1f M parameters)\n", model.c_str(),
@@ -164,8 +167,9 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
               sampler.c_str(), threads);
   std::printf(
       "C++              %.3f s  (%.1f GFLOP/s; single-core GEMM peak %.1f GFLOP/s, %.0f%% of %d x "
-      "peak)\n",
-      best, gflops, peak, 100.0 * gflops / (peak * threads), threads);
+      "peak; %d-thread GEMM peak %.1f GFLOP/s, %.0f%% of it)\n",
+      best, gflops, peak, 100.0 * gflops / (peak * threads), threads, threads, peak_threads,
+      100.0 * gflops / peak_threads);
   const CpuKernelInfo info = cpu_kernel_info();
   std::printf("kernel           %s (%s; cpu: %s)\n", info.kernel.c_str(), info.chosen_by.c_str(),
               cpu_feature_list().c_str());
@@ -182,6 +186,7 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   j["cpp_s"] = best;
   j["gflops"] = gflops;
   j["gemm_peak_gflops_1core"] = peak;
+  j["gemm_peak_gflops_threads"] = peak_threads;
   j["peak_rss_mb"] = rss;
   j["precision"] = precision;
   j["kernel"] = cpu_kernel_info().kernel;

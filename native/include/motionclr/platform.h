@@ -45,8 +45,9 @@ struct CpuKernelInfo {
 };
 CpuKernelInfo cpu_kernel_info();
 
-// Single-core float GEMM throughput in GFLOP/s of the engine's own GEMM (the kernel family in
-// use) for n x n by n x n, best of five; the benchmark's reference peak. (ops/platform_info.cpp)
-double gemm_peak_gflops(int n = 512);
+// Float GEMM throughput in GFLOP/s of the engine's own GEMM (the kernel family in use) for
+// n x n by n x n on `threads` threads (1: the calling thread alone), best of five; the
+// benchmark's reference peak. (ops/platform_info.cpp)
+double gemm_peak_gflops(int n = 512, int threads = 1);
 
 }  // namespace motionclr

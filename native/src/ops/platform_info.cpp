@@ -2,9 +2,11 @@
 // CLI, the Python module) report the dispatch without including the ops internals.
 #include <algorithm>
 #include <chrono>
+#include <memory>
 #include <random>
 #include <vector>
 
+#include "core/threading.h"
 #include "motionclr/platform.h"
 #include "ops/dispatch.h"
 #include "ops/gemm.h"
@@ -22,8 +24,10 @@ CpuKernelInfo cpu_kernel_info() {
   return info;
 }
 
-double gemm_peak_gflops(int n) {
+double gemm_peak_gflops(int n, int threads) {
   n = std::max(n, 16);
+  std::unique_ptr<ThreadPool> pool;
+  if (threads > 1) pool = std::make_unique<ThreadPool>(threads);
   std::mt19937 rng(1);
   std::uniform_real_distribution<float> u(-1.0f, 1.0f);
   const auto count = static_cast<size_t>(n) * static_cast<size_t>(n);
@@ -32,7 +36,8 @@ double gemm_peak_gflops(int n) {
   for (float& v : b) v = u(rng);
   const PackedWeight w = PackedWeight::from_rows(b.data(), n, n);
   auto product = [&] {
-    gemm(GemmA::matrix(a.data(), n, n, n), w, nullptr, c.data(), n, false, nullptr, Precision::F32);
+    gemm(GemmA::matrix(a.data(), n, n, n), w, nullptr, c.data(), n, false, pool.get(),
+         Precision::F32);
   };
   product();  // warm-up: first-touch pages and the kernel table
   double best = 1e30;
