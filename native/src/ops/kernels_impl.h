@@ -817,7 +817,7 @@ void head_apply_rows(const float* probs, const float* v, int64_t ldv, int tq, in
                      float* out, int64_t ldo, bool accumulate) {
   constexpr int R = 8 / NV;  // query rows per block: 8 accumulators c[r * NV + q]
   const int last = Full ? 8 : d - (NV - 1) * 8;  // live lanes of a row's last vector
-  auto width = [last](int q) { return q + 1 < NV ? 8 : last; };
+  auto width = [&](int q) { return q + 1 < NV ? 8 : last; };
   int i0 = 0;
   for (; i0 + R <= tq; i0 += R) {
     __m256 init[8];
