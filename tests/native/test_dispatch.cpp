@@ -304,7 +304,7 @@ TEST(Dispatch, DotRowsGiveTheBitsOfEigensCoefficientProduct) {
           const std::vector<float> xv = random_vec(static_cast<size_t>(rows * ldx), 20 + k);
           const std::vector<float> wv = random_vec(static_cast<size_t>(out * k), 40 + rows);
           const Eigen::Map<const RowMat, 0, Eigen::OuterStride<>> x(xv.data(), rows, k,
-                                                                   Eigen::OuterStride<>(ldx));
+                                                                    Eigen::OuterStride<>(ldx));
           const Eigen::Map<const RowMat> w(wv.data(), out, k);
           const RowMat want = x.lazyProduct(w.transpose());
           std::vector<float> got(static_cast<size_t>(rows * out), -1.0f);

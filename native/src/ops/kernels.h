@@ -92,8 +92,8 @@ struct KernelTable {
   // on 4-float packets (SSE, the baseline's; layers/linear.cpp): two packet accumulators, a
   // separate multiply and add per product, the packet sum (a0 + a2) + (a1 + a3), then the scalar
   // tail. So it gives that product's bits, with register blocking. Null where the family has none.
-  void (*dot_rows_sse_order)(const float* x, int64_t rows, int64_t ldx, const float* w,
-                             int64_t out, int64_t k, float* t);
+  void (*dot_rows_sse_order)(const float* x, int64_t rows, int64_t ldx, const float* w, int64_t out,
+                             int64_t k, float* t);
 };
 
 // The families compiled into this build (null where a family is not, e.g. the x86 ones on ARM64).

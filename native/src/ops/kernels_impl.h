@@ -209,11 +209,11 @@ inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, i
   static_assert(kMR == 6 && kNV == 2, "the AVX2 register tile is 6 x 16");
 #define MOTIONCLR_K_ROWS(X) X(0) X(1) X(2) X(3) X(4) X(5)
 #define MOTIONCLR_K_DECL(i) VReg c##i##0 = acc[i][0], c##i##1 = acc[i][1];
-#define MOTIONCLR_K_STEP(i)                 \
-  {                                         \
-    const VReg av = vbroadcast(a + (i));    \
-    c##i##0 = vfma(av, b0, c##i##0);        \
-    c##i##1 = vfma(av, b1, c##i##1);        \
+#define MOTIONCLR_K_STEP(i)              \
+  {                                      \
+    const VReg av = vbroadcast(a + (i)); \
+    c##i##0 = vfma(av, b0, c##i##0);     \
+    c##i##1 = vfma(av, b1, c##i##1);     \
   }
 #define MOTIONCLR_K_BACK(i) \
   acc[i][0] = c##i##0;      \
@@ -556,8 +556,8 @@ inline __m256 gelu8(__m256 x) {
   const __m256 nz2 = _mm256_mul_ps(_mm256_xor_ps(z, _mm256_set1_ps(-0.0f)), z);  // -z * z
   const __m256 erfc_z = _mm256_mul_ps(q, exp8(nz2));
   const __m256 pos = _mm256_cmp_ps(x, _mm256_setzero_ps(), _CMP_GE_OQ);
-  __m256 phi = _mm256_blendv_ps(_mm256_mul_ps(half, erfc_z), _mm256_fnmadd_ps(half, erfc_z, one),
-                                pos);
+  __m256 phi =
+      _mm256_blendv_ps(_mm256_mul_ps(half, erfc_z), _mm256_fnmadd_ps(half, erfc_z, one), pos);
   const __m256 tiny = _mm256_cmp_ps(phi, _mm256_set1_ps(1.17549435e-38f), _CMP_LT_OQ);
   phi = _mm256_andnot_ps(tiny, phi);
   return _mm256_mul_ps(x, phi);
@@ -987,24 +987,25 @@ void dot_block(const float* x, int64_t ldx, const float* w, int64_t k, float* t,
   const float* w1 = w + (RJ > 1 ? k : 0);
   const float* w2 = w + (RJ > 2 ? 2 * k : 0);
   __m256 a00, a01, a02, a10, a11, a12, a20, a21, a22, a30, a31, a32;
-#define MOTIONCLR_K_DOT(i, j, first)                                                   \
-  if (RI > (i) && RJ > (j)) {                                                          \
-    const __m256 p = kept(_mm256_mul_ps(xv##i, wv##j));                                \
-    a##i##j = (first) ? p : _mm256_add_ps(a##i##j, p);                                 \
+#define MOTIONCLR_K_DOT(i, j, first)                    \
+  if (RI > (i) && RJ > (j)) {                           \
+    const __m256 p = kept(_mm256_mul_ps(xv##i, wv##j)); \
+    a##i##j = (first) ? p : _mm256_add_ps(a##i##j, p);  \
   }
-#define MOTIONCLR_K_DOT_STEP(kk, first)                                                \
-  {                                                                                    \
-    const __m256 xv0 = _mm256_loadu_ps(x0 + (kk));                                     \
-    const __m256 xv1 = RI > 1 ? _mm256_loadu_ps(x1 + (kk)) : xv0;                      \
-    const __m256 xv2 = RI > 2 ? _mm256_loadu_ps(x2 + (kk)) : xv0;                      \
-    const __m256 xv3 = RI > 3 ? _mm256_loadu_ps(x3 + (kk)) : xv0;                      \
-    const __m256 wv0 = _mm256_loadu_ps(w0 + (kk));                                     \
-    const __m256 wv1 = RJ > 1 ? _mm256_loadu_ps(w1 + (kk)) : wv0;                      \
-    const __m256 wv2 = RJ > 2 ? _mm256_loadu_ps(w2 + (kk)) : wv0;                      \
-    MOTIONCLR_K_DOT(0, 0, first) MOTIONCLR_K_DOT(0, 1, first) MOTIONCLR_K_DOT(0, 2, first) \
-    MOTIONCLR_K_DOT(1, 0, first) MOTIONCLR_K_DOT(1, 1, first) MOTIONCLR_K_DOT(1, 2, first) \
-    MOTIONCLR_K_DOT(2, 0, first) MOTIONCLR_K_DOT(2, 1, first) MOTIONCLR_K_DOT(2, 2, first) \
-    MOTIONCLR_K_DOT(3, 0, first) MOTIONCLR_K_DOT(3, 1, first) MOTIONCLR_K_DOT(3, 2, first) \
+#define MOTIONCLR_K_DOT_STEP(kk, first)                                                            \
+  {                                                                                                \
+    const __m256 xv0 = _mm256_loadu_ps(x0 + (kk));                                                 \
+    const __m256 xv1 = RI > 1 ? _mm256_loadu_ps(x1 + (kk)) : xv0;                                  \
+    const __m256 xv2 = RI > 2 ? _mm256_loadu_ps(x2 + (kk)) : xv0;                                  \
+    const __m256 xv3 = RI > 3 ? _mm256_loadu_ps(x3 + (kk)) : xv0;                                  \
+    const __m256 wv0 = _mm256_loadu_ps(w0 + (kk));                                                 \
+    const __m256 wv1 = RJ > 1 ? _mm256_loadu_ps(w1 + (kk)) : wv0;                                  \
+    const __m256 wv2 = RJ > 2 ? _mm256_loadu_ps(w2 + (kk)) : wv0;                                  \
+    MOTIONCLR_K_DOT(0, 0, first)                                                                   \
+    MOTIONCLR_K_DOT(0, 1, first) MOTIONCLR_K_DOT(0, 2, first) MOTIONCLR_K_DOT(1, 0, first)         \
+        MOTIONCLR_K_DOT(1, 1, first) MOTIONCLR_K_DOT(1, 2, first) MOTIONCLR_K_DOT(2, 0, first)     \
+            MOTIONCLR_K_DOT(2, 1, first) MOTIONCLR_K_DOT(2, 2, first) MOTIONCLR_K_DOT(3, 0, first) \
+                MOTIONCLR_K_DOT(3, 1, first) MOTIONCLR_K_DOT(3, 2, first)                          \
   }
   MOTIONCLR_K_DOT_STEP(0, true)
   const int64_t k8 = k / 8 * 8;
@@ -1012,11 +1013,12 @@ void dot_block(const float* x, int64_t ldx, const float* w, int64_t k, float* t,
 #undef MOTIONCLR_K_DOT_STEP
 #undef MOTIONCLR_K_DOT
 #define MOTIONCLR_K_DOT_OUT(i, j) \
-  if (RI > (i) && RJ > (j)) t[(i) * ldt + (j)] = finish_dot(a##i##j, x##i, w##j, k);
-  MOTIONCLR_K_DOT_OUT(0, 0) MOTIONCLR_K_DOT_OUT(0, 1) MOTIONCLR_K_DOT_OUT(0, 2)
-  MOTIONCLR_K_DOT_OUT(1, 0) MOTIONCLR_K_DOT_OUT(1, 1) MOTIONCLR_K_DOT_OUT(1, 2)
-  MOTIONCLR_K_DOT_OUT(2, 0) MOTIONCLR_K_DOT_OUT(2, 1) MOTIONCLR_K_DOT_OUT(2, 2)
-  MOTIONCLR_K_DOT_OUT(3, 0) MOTIONCLR_K_DOT_OUT(3, 1) MOTIONCLR_K_DOT_OUT(3, 2)
+  if (RI > (i) && RJ > (j)) t[(i)*ldt + (j)] = finish_dot(a##i##j, x##i, w##j, k);
+  MOTIONCLR_K_DOT_OUT(0, 0)
+  MOTIONCLR_K_DOT_OUT(0, 1) MOTIONCLR_K_DOT_OUT(0, 2) MOTIONCLR_K_DOT_OUT(1, 0)
+      MOTIONCLR_K_DOT_OUT(1, 1) MOTIONCLR_K_DOT_OUT(1, 2) MOTIONCLR_K_DOT_OUT(2, 0)
+          MOTIONCLR_K_DOT_OUT(2, 1) MOTIONCLR_K_DOT_OUT(2, 2) MOTIONCLR_K_DOT_OUT(3, 0)
+              MOTIONCLR_K_DOT_OUT(3, 1) MOTIONCLR_K_DOT_OUT(3, 2)
 #undef MOTIONCLR_K_DOT_OUT
 }
 
