@@ -42,11 +42,7 @@ def load_model(path: pathlib.Path):
             raise SystemExit(f"{path}: not a MotionCLR safetensors file (format={meta.get('format')!r})")
         cfg = MotionCLRConfig.from_dict(json.loads(meta["config"]))
         # known_actions.* is the file's vocabulary (training/coverage.py), data rather than weights.
-        state = {
-            k: f.get_tensor(k).float()
-            for k in f.keys()
-            if not k.startswith(("meta.", "known_actions."))
-        }
+        state = {k: f.get_tensor(k).float() for k in f.keys() if not k.startswith(("meta.", "known_actions."))}
     clip_state = {k[len(CLIP_PREFIX) :]: state.pop(k) for k in list(state) if k.startswith(CLIP_PREFIX)}
     model = MotionCLR(cfg)
     missing, unexpected = model.load_state_dict(state, strict=False)
