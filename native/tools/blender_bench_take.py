@@ -39,9 +39,9 @@ def main(argv):
     rows = []
     for i in range(args.runs):
         t0 = time.perf_counter()
-        pending = api.prepare(bpy.context, prompt="a person walks forward, then waves the right hand.",
-                              seconds=args.frames / 20.0, seed=i + 1, steps=10, arm=arm)  # fmt: skip
-        pending.job.request.threads = args.threads
+        request = api.new_request("a person walks forward, then waves the right hand.", args.frames / 20.0,
+                                  seed=i + 1, steps=10)  # fmt: skip
+        pending = api.prepare(bpy.context, request, arm=arm, threads=args.threads)
         prep = time.perf_counter() - t0
         pending.job.run()
         pending.finish(bpy.context)
