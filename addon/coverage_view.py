@@ -8,16 +8,9 @@ Under `blender -b` there is no UI to keep live and no timer ever fires: the chec
 """
 
 import textwrap
-import threading
 
-import bpy
-
-from . import engine_host, native, prefs
-
-_CACHE_SIZE = 256
-_cache = {}  # (model path, prompt) -> record (engine.coverage's dict + known actions, or "error")
-_pending = set()
-_lock = threading.Lock()
+from . import engine_host, prefs
+from .background_lookup import BackgroundLookup
 
 
 def _compute(key):
@@ -30,28 +23,13 @@ def _compute(key):
         record["known_sequences"] = sum(1 for a in actions if a["sequence"])
     except (ImportError, FileNotFoundError, RuntimeError, ValueError) as exc:  # motionclr.Error is a ValueError
         record = {"error": str(exc)}
-    with _lock:
-        if len(_cache) >= _CACHE_SIZE:
-            _cache.pop(next(iter(_cache)))  # the oldest entry: dicts keep insertion order
-        _cache[key] = record
-        _pending.discard(key)
     return record
 
 
-def _redraw_when_done(key):
-    def tick():
-        with _lock:
-            waiting = key in _pending
-        if waiting:
-            return 0.1
-        wm = bpy.context.window_manager
-        for window in wm.windows if wm else ():
-            for area in window.screen.areas:
-                if area.type == "VIEW_3D":
-                    area.tag_redraw()
-        return None
-
-    return tick
+# (model path, prompt) -> record (engine.coverage's dict + known actions, or "error")
+# _compute is looked up at each call, so a test may wrap it.
+_lookups = BackgroundLookup("MotionCLR coverage", lambda key: _compute(key), size=256)
+_cache = _lookups.cache  # what the panel reads (tests fill it directly)
 
 
 def lookup(context, prompt):
@@ -63,27 +41,12 @@ def lookup(context, prompt):
         model = prefs.resolved_model_path(context)
     except FileNotFoundError as exc:
         return {"error": str(exc)}
-    key = (model, prompt)
-    with _lock:
-        hit = _cache.get(key)
-        if hit is not None:
-            return hit
-        busy = key in _pending
-        if not busy:
-            _pending.add(key)
-    if busy:
-        return None
-    if bpy.app.background or not native.available():
-        return _compute(key)
-    threading.Thread(target=_compute, args=(key,), name="MotionCLR coverage", daemon=True).start()
-    bpy.app.timers.register(_redraw_when_done(key), first_interval=0.05)
-    return None
+    return _lookups.get((model, prompt))
 
 
 def forget():
     """Drops every cached answer (another model was chosen, or tests)."""
-    with _lock:
-        _cache.clear()
+    _lookups.forget()
 
 
 def warning_lines(record):

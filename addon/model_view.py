@@ -9,15 +9,9 @@ so a draw never waits. Under `blender -b` it is loaded at once.
 """
 
 import os
-import threading
 
-import bpy
-
-from . import engine_host, native, paths, prefs
-
-_cache = {}  # (model path, mtime) -> info dict, or {"error": ...}
-_pending = set()
-_lock = threading.Lock()
+from . import engine_host, paths, prefs
+from .background_lookup import BackgroundLookup
 
 
 def _key(model):
@@ -51,28 +45,15 @@ def describe(engine):
 
 def _compute(key):
     try:
-        record = describe(engine_host.engine_for(key[0]))
+        return describe(engine_host.engine_for(key[0]))
     except (ImportError, OSError, RuntimeError, ValueError) as exc:  # motionclr.Error is a ValueError
-        record = {"error": str(exc), "path": key[0], "file": os.path.basename(key[0])}
-    with _lock:
-        _cache[key] = record
-        _pending.discard(key)
-    return record
+        return {"error": str(exc), "path": key[0], "file": os.path.basename(key[0])}
 
 
-def _redraw_when_done(key):
-    def tick():
-        with _lock:
-            if key in _pending:
-                return 0.1
-        wm = bpy.context.window_manager
-        for window in wm.windows if wm else ():
-            for area in window.screen.areas:
-                if area.type == "VIEW_3D":
-                    area.tag_redraw()
-        return None
-
-    return tick
+# (model path, mtime) -> info dict, or {"error": ...}
+# _compute is looked up at each call, so a test may wrap it.
+_lookups = BackgroundLookup("MotionCLR model", lambda key: _compute(key))
+_cache = _lookups.cache  # what the panel reads (tests fill it directly)
 
 
 def lookup(context):
@@ -82,26 +63,11 @@ def lookup(context):
         model = prefs.resolved_model_path(context)
     except FileNotFoundError as exc:
         return {"error": str(exc), "path": "", "file": ""}
-    key = _key(model)
-    with _lock:
-        hit = _cache.get(key)
-        if hit is not None:
-            return hit
-        busy = key in _pending
-        if not busy:
-            _pending.add(key)
-    if busy:
-        return None
-    if bpy.app.background or not native.available():
-        return _compute(key)
-    threading.Thread(target=_compute, args=(key,), name="MotionCLR model", daemon=True).start()
-    bpy.app.timers.register(_redraw_when_done(key), first_interval=0.05)
-    return None
+    return _lookups.get(_key(model))
 
 
 def forget():
-    with _lock:
-        _cache.clear()
+    _lookups.forget()
 
 
 def licence_lines(info):
