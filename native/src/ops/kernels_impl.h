@@ -987,38 +987,58 @@ void dot_block(const float* x, int64_t ldx, const float* w, int64_t k, float* t,
   const float* w1 = w + (RJ > 1 ? k : 0);
   const float* w2 = w + (RJ > 2 ? 2 * k : 0);
   __m256 a00, a01, a02, a10, a11, a12, a20, a21, a22, a30, a31, a32;
-#define MOTIONCLR_K_DOT(i, j, first)                    \
-  if (RI > (i) && RJ > (j)) {                           \
-    const __m256 p = kept(_mm256_mul_ps(xv##i, wv##j)); \
-    a##i##j = (first) ? p : _mm256_add_ps(a##i##j, p);  \
-  }
-#define MOTIONCLR_K_DOT_STEP(kk, first)                                                            \
-  {                                                                                                \
-    const __m256 xv0 = _mm256_loadu_ps(x0 + (kk));                                                 \
-    const __m256 xv1 = RI > 1 ? _mm256_loadu_ps(x1 + (kk)) : xv0;                                  \
-    const __m256 xv2 = RI > 2 ? _mm256_loadu_ps(x2 + (kk)) : xv0;                                  \
-    const __m256 xv3 = RI > 3 ? _mm256_loadu_ps(x3 + (kk)) : xv0;                                  \
-    const __m256 wv0 = _mm256_loadu_ps(w0 + (kk));                                                 \
-    const __m256 wv1 = RJ > 1 ? _mm256_loadu_ps(w1 + (kk)) : wv0;                                  \
-    const __m256 wv2 = RJ > 2 ? _mm256_loadu_ps(w2 + (kk)) : wv0;                                  \
-    MOTIONCLR_K_DOT(0, 0, first)                                                                   \
-    MOTIONCLR_K_DOT(0, 1, first) MOTIONCLR_K_DOT(0, 2, first) MOTIONCLR_K_DOT(1, 0, first)         \
-        MOTIONCLR_K_DOT(1, 1, first) MOTIONCLR_K_DOT(1, 2, first) MOTIONCLR_K_DOT(2, 0, first)     \
-            MOTIONCLR_K_DOT(2, 1, first) MOTIONCLR_K_DOT(2, 2, first) MOTIONCLR_K_DOT(3, 0, first) \
-                MOTIONCLR_K_DOT(3, 1, first) MOTIONCLR_K_DOT(3, 2, first)                          \
-  }
-  MOTIONCLR_K_DOT_STEP(0, true)
+// Token pasting names the twelve accumulators; each use is one statement so that the
+// unused ones (RI, RJ below 4 and 3) compile away.
+#define MOTIONCLR_K_DOT(i, j, first)                      \
+  do {                                                    \
+    if (RI > (i) && RJ > (j)) {                           \
+      const __m256 p = kept(_mm256_mul_ps(xv##i, wv##j)); \
+      a##i##j = (first) ? p : _mm256_add_ps(a##i##j, p);  \
+    }                                                     \
+  } while (false)
+#define MOTIONCLR_K_DOT_STEP(kk, first)                           \
+  do {                                                            \
+    const __m256 xv0 = _mm256_loadu_ps(x0 + (kk));                \
+    const __m256 xv1 = RI > 1 ? _mm256_loadu_ps(x1 + (kk)) : xv0; \
+    const __m256 xv2 = RI > 2 ? _mm256_loadu_ps(x2 + (kk)) : xv0; \
+    const __m256 xv3 = RI > 3 ? _mm256_loadu_ps(x3 + (kk)) : xv0; \
+    const __m256 wv0 = _mm256_loadu_ps(w0 + (kk));                \
+    const __m256 wv1 = RJ > 1 ? _mm256_loadu_ps(w1 + (kk)) : wv0; \
+    const __m256 wv2 = RJ > 2 ? _mm256_loadu_ps(w2 + (kk)) : wv0; \
+    MOTIONCLR_K_DOT(0, 0, first);                                 \
+    MOTIONCLR_K_DOT(0, 1, first);                                 \
+    MOTIONCLR_K_DOT(0, 2, first);                                 \
+    MOTIONCLR_K_DOT(1, 0, first);                                 \
+    MOTIONCLR_K_DOT(1, 1, first);                                 \
+    MOTIONCLR_K_DOT(1, 2, first);                                 \
+    MOTIONCLR_K_DOT(2, 0, first);                                 \
+    MOTIONCLR_K_DOT(2, 1, first);                                 \
+    MOTIONCLR_K_DOT(2, 2, first);                                 \
+    MOTIONCLR_K_DOT(3, 0, first);                                 \
+    MOTIONCLR_K_DOT(3, 1, first);                                 \
+    MOTIONCLR_K_DOT(3, 2, first);                                 \
+  } while (false)
+  MOTIONCLR_K_DOT_STEP(0, true);
   const int64_t k8 = k / 8 * 8;
-  for (int64_t kk = 8; kk < k8; kk += 8) MOTIONCLR_K_DOT_STEP(kk, false)
+  for (int64_t kk = 8; kk < k8; kk += 8) MOTIONCLR_K_DOT_STEP(kk, false);
 #undef MOTIONCLR_K_DOT_STEP
 #undef MOTIONCLR_K_DOT
-#define MOTIONCLR_K_DOT_OUT(i, j) \
-  if (RI > (i) && RJ > (j)) t[(i)*ldt + (j)] = finish_dot(a##i##j, x##i, w##j, k);
-  MOTIONCLR_K_DOT_OUT(0, 0)
-  MOTIONCLR_K_DOT_OUT(0, 1) MOTIONCLR_K_DOT_OUT(0, 2) MOTIONCLR_K_DOT_OUT(1, 0)
-      MOTIONCLR_K_DOT_OUT(1, 1) MOTIONCLR_K_DOT_OUT(1, 2) MOTIONCLR_K_DOT_OUT(2, 0)
-          MOTIONCLR_K_DOT_OUT(2, 1) MOTIONCLR_K_DOT_OUT(2, 2) MOTIONCLR_K_DOT_OUT(3, 0)
-              MOTIONCLR_K_DOT_OUT(3, 1) MOTIONCLR_K_DOT_OUT(3, 2)
+#define MOTIONCLR_K_DOT_OUT(i, j)                                                    \
+  do {                                                                               \
+    if (RI > (i) && RJ > (j)) t[(i)*ldt + (j)] = finish_dot(a##i##j, x##i, w##j, k); \
+  } while (false)
+  MOTIONCLR_K_DOT_OUT(0, 0);
+  MOTIONCLR_K_DOT_OUT(0, 1);
+  MOTIONCLR_K_DOT_OUT(0, 2);
+  MOTIONCLR_K_DOT_OUT(1, 0);
+  MOTIONCLR_K_DOT_OUT(1, 1);
+  MOTIONCLR_K_DOT_OUT(1, 2);
+  MOTIONCLR_K_DOT_OUT(2, 0);
+  MOTIONCLR_K_DOT_OUT(2, 1);
+  MOTIONCLR_K_DOT_OUT(2, 2);
+  MOTIONCLR_K_DOT_OUT(3, 0);
+  MOTIONCLR_K_DOT_OUT(3, 1);
+  MOTIONCLR_K_DOT_OUT(3, 2);
 #undef MOTIONCLR_K_DOT_OUT
 }
 
