@@ -13,6 +13,7 @@ import json
 import time
 
 import bpy
+import numpy as np
 
 from . import engine_host, native, prefs, reference_motion, scene_time, take_labels, takes
 from .native import plans
@@ -245,6 +246,16 @@ def _prepare_from_take(context, take, request, **kw):
     return prepare(context, request, arm=take.armature, source_take=take.name, **kw)
 
 
+def style_take_motion(style, frames):
+    """The style take's joints as the reference motion of an edit `frames` long: its first
+    `frames` frames, or, when it is shorter, held on its last pose to that length (a style is a
+    manner of moving, so the take is not stretched in time)."""
+    joints = takes.load_joints(style)
+    if len(joints) >= frames:
+        return joints[:frames]
+    return np.concatenate([joints, np.repeat(joints[-1:], frames - len(joints), axis=0)])
+
+
 def prepare_edits(context, on_progress=None, model=""):
     """Regenerates the active take from its seed with the word controls, shift and style."""
     s = context.scene.motionclr
@@ -275,11 +286,15 @@ def prepare_edits(context, on_progress=None, model=""):
     if not plan["edits"]:
         raise ValueError("no edits set: change a word's emphasis, erase, replace or ground it, or set a shift or style")
     references = None
+    style_row = next((e["reference"] for e in plan["edits"] if e["type"] == "style"), None)
     if style_action is not None:
         arm = take.armature if take.armature is not None else takes.target_armature(context)
         bone_map, _ = takes.bone_map_for(None if arm.name == takes.PREVIEW_NAME else s, arm)
-        style_row = next(e["reference"] for e in plan["edits"] if e["type"] == "style")
         references = {style_row: reference_motion.sample_joints(arm, style_action, bone_map, take.frames + 1)}
+    elif s.style_take:
+        # The style row is the style take itself (its stored joints), not its prompt sampled again
+        # from other noise: the artist picked that motion.
+        references = {style_row: style_take_motion(style, take.frames)}
     # The source take's request with its prompts and plan replaced: same length, seed and sampling.
     request = dict(take_request(context, take, model), prompts=prompts, edits=plan)
     pending = _prepare_from_take(

@@ -164,13 +164,13 @@ class StyleFromActionTest(AddonTestCase):
         self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
         edited = s.takes[2]
         plan = take_plan(edited)
-        style = [{"type": "style", "reference": 0, "rows": [1]}]
+        style = [{"type": "style", "reference": 1, "rows": [0]}]
         self.assertEqual(plan, submodule("engine_host").engine_for(submodule("prefs").resolved_model_path()).request(
             {"edits": style})["edits"])  # fmt: skip
         prompts = take_request(edited)["prompts"]
-        self.assertEqual(prompts, [submodule("api").STYLE_MOTION_PROMPT, "a person jumps."])
+        self.assertEqual(prompts, ["a person jumps.", submodule("api").STYLE_MOTION_PROMPT])
         engine = submodule("engine_host").engine_for(submodule("prefs").resolved_model_path())
         reference = refmo.sample_joints(arm, walk.action, bone_map, jump.frames + 1)
-        expect = engine.generate(prompts, frames=40, seed=8, steps=4, edits=plan, reference_motions={0: reference})
-        np.testing.assert_allclose(takes.load_joints(edited), expect["joints"][1], atol=1e-5)
+        expect = engine.generate(prompts, frames=40, seed=8, steps=4, edits=plan, reference_motions={1: reference})
+        np.testing.assert_allclose(takes.load_joints(edited), expect["joints"][0], atol=1e-5)
         self.assertGreater(float(np.abs(takes.load_joints(edited) - takes.load_joints(jump)).max()), 1e-4)

@@ -149,6 +149,63 @@ class EmphasisKeepsTheOtherActionTest(AddonTestCase):
             self.assertGreater(lift_after, lift_before + 0.05)
 
 
+class StyleFromTakeKeepsTheActionsTest(AddonTestCase):
+    """Item 11, second half: a style from another take changes how the take moves and keeps what
+    it does. The edited row used to come after the style row, so it started from other noise than
+    the take: "walks forward, then waves the right hand" styled from a bow came back as another
+    take, without its wave. Now the edited row is row 0 (the take's own noise) and the style row is
+    the style take's stored motion (api.style_take_motion)."""
+
+    def test_style_from_a_bow_keeps_the_walk_and_the_wave(self):
+        s = self.settings
+        takes, api = submodule("takes"), submodule("api")
+        s.prompt, s.seconds, s.steps, s.seed = "a person bows.", 6.0, 10, 4
+        self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+        # Names, not items: a collection item's Python reference goes stale as takes are added.
+        bow, bow_prompt = s.takes[len(s.takes) - 1].name, s.takes[len(s.takes) - 1].prompt
+        s.prompt, s.seconds = "a person raises both hands.", 3.0  # shorter than the take it styles
+        self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+        short = s.takes[len(s.takes) - 1].name
+        s.prompt, s.seconds = "a person walks forward, then waves the right hand.", 6.0
+        for seed in (1, 2, 3):
+            s.seed = seed
+            self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+            source = s.takes[len(s.takes) - 1]
+            waves = json.loads(source["word_activity"])
+            bpy.ops.motionclr.words_from_take()
+            window = waves[next(w.index for w in s.words if w.text == "waves")][:2]
+            s.style_take = bow
+            self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+            s.style_take = ""
+            edit = s.takes[len(s.takes) - 1]
+            self.assertEqual(takes.take_request(edit)["prompts"], [source.prompt, bow_prompt])
+            style = [(e["type"], e["reference"], e["rows"]) for e in takes.take_edits(edit)["edits"]]
+            self.assertEqual(style, [("style", 1, [0])])
+            before, after = takes.load_joints(source), takes.load_joints(edit)
+            change = float(np.linalg.norm(after - before, axis=-1).mean())
+            walk_before, walk_after = travel(before), travel(after)
+            lift_before, lift_after = hand_lift(before, window), hand_lift(after, window)
+            print(f"  seed {seed}: styled from a bow: joints move {change:.3f} m on average; walk "
+                  f"{walk_before:.2f} -> {walk_after:.2f} m; right hand above the shoulder in 'waves' {window} "
+                  f"{lift_before:+.3f} -> {lift_after:+.3f} m")  # fmt: skip
+            self.assertGreater(change, 0.01, "the style changes the take")
+            # A bow's manner slows the walk (measured 0.50-0.75 of it, with the style row first it
+            # was another take) and the right hand is as high in the wave's frames as in the take
+            # or higher (measured +0.04 to +0.19 m higher).
+            self.assertGreater(walk_after, 0.4 * walk_before)
+            self.assertGreater(lift_after, lift_before - 0.1)
+        # A style take shorter than the take is held on its last pose to the take's length.
+        source = s.takes[len(s.takes) - 2]
+        n, short_frames = source.frames, takes.find_take(s, short)[1].frames
+        held = api.style_take_motion(takes.find_take(s, short)[1], n)
+        self.assertEqual(held.shape, (n, 22, 3))
+        np.testing.assert_array_equal(held[short_frames:], np.repeat(held[short_frames - 1 : short_frames],
+                                                                      n - short_frames, axis=0))  # fmt: skip
+        s.active_take = len(s.takes) - 1
+        s.style_take = short
+        self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
+
+
 class UndoAfterEditTest(AddonTestCase):
     def test_undo_in_a_window_takes_the_edit_back(self):
         blender, xvfb = blender_binary(), shutil.which("xvfb-run")

@@ -211,11 +211,11 @@ def test_plan_rows_for_replace_shift_style_and_partial_erase(motionclr_module, e
     prompts, plan, edited = plans.build(
         prompt, 40, replace, engine.tokenize, shift_frames=5, style_prompt="a person dances"
     )
-    assert prompts == [prompt, "a person dances", "a person jumps forward slowly."]
-    assert edited == 2
+    assert prompts == [prompt, "a person jumps forward slowly.", "a person dances"]
+    assert edited == 1
     assert [e["type"] for e in plan["edits"]] == ["replace", "shift", "style", "emphasize"]
-    assert plan["edits"][2]["reference"] == 1 and plan["edits"][3] == {"type": "emphasize", "word": 4, "scale": 0.5,
-                                                                          "rows": [2]}  # fmt: skip
+    assert plan["edits"][2] == {"type": "style", "reference": 2, "rows": [1]}
+    assert plan["edits"][3] == {"type": "emphasize", "word": 4, "scale": 0.5, "rows": [1]}
     out = engine.generate(prompts, frames=40, seed=2, steps=2, threads=2, edits=plan)
     assert out["joints"].shape[0] == 3
     # A partial erase of a plain take keeps the take: the prompt runs unedited as row 0 (the anchor).

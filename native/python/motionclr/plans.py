@@ -4,10 +4,14 @@ generation, and of variations.
 Pure Python (no compiled module). Row layout of an edited generation:
 
   row 0            the take's own prompt: the reference that replacement and shifting read from
-  row S (optional) the style source's prompt, when style comes from another take
-  row E (last)     the edited motion, the one that becomes the new take
+  row E            the edited motion, the one that becomes the new take
+  row S (optional) the style source (its prompt, or a real motion passed as a reference motion)
 
-With only per-word edits (emphasis, erase, grounding) no reference is needed and E = 0. The edits
+With only per-word edits (emphasis, erase, grounding) or a style, no reference is needed and
+E = 0. The style row comes after the edited one because the engine draws x_T row by row from the
+seed: row 0 of an edit then starts from the take's own noise, and a style keeps the take's actions
+(with the style row first, the edited row started from other noise and a walk-then-wave came back
+without its wave: issue 15, item 11). The edits
 follow docs/editing.md: words are addressed by their index in the row's word list, frame windows
 are clip frames [begin, end).
 """
@@ -115,12 +119,12 @@ def build(prompt, frames, controls, tokenize, shift_frames=0, style_prompt=""):
     local = {c.index: _window(c.active, frames) for c in controls if c.emphasis != 0.0 and _acts_locally(c, frames)}
     anchored = (partial_erase or bool(local)) and not needs_reference and not style_prompt
     prompts = [prompt] if needs_reference or anchored else []
+    prompts.append(new_prompt)  # the prompt itself when nothing is replaced
+    edited = len(prompts) - 1
     style_row = -1
     if style_prompt:
         style_row = len(prompts)
         prompts.append(style_prompt)
-    prompts.append(new_prompt)  # the prompt itself when nothing is replaced
-    edited = len(prompts) - 1
     new_words = tokenize(new_prompt)["words"] if replaced else words
 
     def ref(i):  # word i of the prompt, as an index into the edited row's own word list
