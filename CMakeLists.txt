@@ -41,8 +41,11 @@ find_package(Threads REQUIRED)
 # each compiled with their own flags below, chosen at load from cpuid.
 set(MOTIONCLR_OPT_FLAGS "")
 set(MOTIONCLR_X86_64 OFF)
+set(MOTIONCLR_ARM64 OFF)
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64|x64)$")
   set(MOTIONCLR_X86_64 ON)
+elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "^(aarch64|arm64|ARM64)$")
+  set(MOTIONCLR_ARM64 ON)
 endif()
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   include(CheckCXXCompilerFlag)
@@ -91,6 +94,13 @@ if(MOTIONCLR_X86_64)
     list(APPEND MOTIONCLR_KERNEL_FAMILIES avx2 avx512)
   endif()
 endif()
+# ARM64: the neon family (ops/kernels_neon.cpp) needs no flags, since NEON is part of the default
+# ARMv8-A target of GCC, Clang, Apple clang and MSVC; the file itself compiles its family only for
+# an AArch64 target (__aarch64__ / _M_ARM64), so a universal macOS build gets it in the arm64 slice.
+set(MOTIONCLR_KERNEL_FAMILIES_SHOWN ${MOTIONCLR_KERNEL_FAMILIES})
+if(MOTIONCLR_ARM64)
+  list(APPEND MOTIONCLR_KERNEL_FAMILIES_SHOWN neon)
+endif()
 foreach(family ${MOTIONCLR_KERNEL_FAMILIES})
   string(TOUPPER ${family} _up)
   set_source_files_properties(${CMAKE_SOURCE_DIR}/native/src/ops/kernels_${family}.cpp PROPERTIES
@@ -102,7 +112,7 @@ if(MOTIONCLR_NATIVE_ARCH)
   set_source_files_properties(${CMAKE_SOURCE_DIR}/native/src/ops/dispatch.cpp PROPERTIES
     COMPILE_DEFINITIONS "MOTIONCLR_NATIVE_BUILD=1")
 endif()
-message(STATUS "motionclr kernel families: generic ${MOTIONCLR_KERNEL_FAMILIES} (baseline: ${MOTIONCLR_OPT_FLAGS})")
+message(STATUS "motionclr kernel families: generic ${MOTIONCLR_KERNEL_FAMILIES_SHOWN} (baseline: ${MOTIONCLR_OPT_FLAGS})")
 
 # Sanitizers apply to every target alike: instrumented and plain objects must not be mixed (ASan
 # container annotations differ), and UBSan stops at the first report so a test cannot pass over it.

@@ -15,6 +15,7 @@
 
 #include <Eigen/Core>
 
+#include "motionclr/error.h"
 #include "motionclr/safetensors.h"
 #include "ops/dispatch.h"
 #include "ops/kernels.h"
@@ -24,7 +25,8 @@ namespace {
 
 std::vector<const KernelTable*> runnable_tables() {
   std::vector<const KernelTable*> out;
-  for (const KernelTable* t : {generic_table(), avx2_table(), avx512_table(), avx512bf16_table()})
+  for (const KernelTable* t :
+       {generic_table(), neon_table(), avx2_table(), avx512_table(), avx512bf16_table()})
     if (t && runnable(t->isa)) out.push_back(t);
   return out;
 }
@@ -60,8 +62,8 @@ std::vector<float> random_vec(size_t n, unsigned seed, float scale = 1.0f) {
   return v;
 }
 
-// Families that multiply-add with one rounding: the x86 vector families always, the generic one
-// only where its target fuses a*b+c (FMA on x86, or ARM64).
+// Families that multiply-add with one rounding: the vector families (x86 and neon) always, the
+// generic one only where its target fuses a*b+c (FMA on x86, or ARM64).
 bool fuses(const KernelTable& t) {
 #if defined(__FMA__) || defined(__aarch64__) || defined(_M_ARM64)
   (void)t;
@@ -97,7 +99,8 @@ TEST(Dispatch, NeverRunsWhatTheCpuLacks) {
   if (!avx512) {
     EXPECT_FALSE(runnable(Isa::Avx512));
     EXPECT_FALSE(runnable(Isa::Avx512Bf16));
-    EXPECT_LT(static_cast<int>(active().isa), static_cast<int>(Isa::Avx512));
+    EXPECT_NE(active().isa, Isa::Avx512);
+    EXPECT_NE(active().isa, Isa::Avx512Bf16);
   }
   if (!f.avx512bf16) {
     EXPECT_FALSE(runnable(Isa::Avx512Bf16));
@@ -107,11 +110,61 @@ TEST(Dispatch, NeverRunsWhatTheCpuLacks) {
   }
   EXPECT_FALSE(runnable(Isa::Amx));  // detected, but no family yet
   if (!f.x86) {
-    EXPECT_EQ(runnable_isas().size(), 1u);
     EXPECT_EQ(avx2_table(), nullptr);
+    EXPECT_EQ(avx512_table(), nullptr);
+    EXPECT_EQ(avx512bf16_table(), nullptr);
   }
-  for (Isa isa : {Isa::Generic, Isa::Avx2, Isa::Avx512, Isa::Avx512Bf16, Isa::Amx})
+  if (!f.arm64) {
+    EXPECT_FALSE(runnable(Isa::Neon));
+    EXPECT_EQ(neon_table(), nullptr);
+  }
+  if (!f.x86 && !f.arm64) EXPECT_EQ(runnable_isas().size(), 1u);  // generic alone
+  for (Isa isa : {Isa::Generic, Isa::Neon, Isa::Avx2, Isa::Avx512, Isa::Avx512Bf16, Isa::Amx})
     EXPECT_FALSE(std::string(isa_name(isa)).empty());
+}
+
+// neon is ARM64's family: always runnable there (NEON is part of ARMv8-A) and the default, never
+// offered elsewhere; a forced name is checked as MOTIONCLR_KERNEL's would be.
+TEST(Dispatch, NeonIsTheArm64FamilyAndRefusedElsewhere) {
+  EXPECT_STREQ(isa_name(Isa::Neon), "neon");
+  const CpuFeatures& f = cpu_features();
+  const std::vector<std::string> names = cpu_feature_names();
+  const bool lists_neon = std::find(names.begin(), names.end(), "neon") != names.end();
+  EXPECT_EQ(lists_neon, f.arm64);
+  EXPECT_EQ(&forced_table("generic"), generic_table());  // always allowed, ARM64 included
+  try {
+    (void)forced_table("sse9");
+    ADD_FAILURE() << "an unknown name was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("choose generic, neon, avx2"), std::string::npos)
+        << e.what();
+  }
+  if (f.arm64) {
+    ASSERT_NE(neon_table(), nullptr);
+    EXPECT_TRUE(runnable(Isa::Neon));
+    EXPECT_EQ(neon_table()->isa, Isa::Neon);
+    EXPECT_EQ(neon_table()->nr, generic_table()->nr);  // 16 columns, as generic and avx2
+    EXPECT_EQ(neon_table()->mr, 6);
+    EXPECT_EQ(&forced_table("neon"), neon_table());
+    EXPECT_EQ(runnable_isas().back(), Isa::Neon);
+    const std::vector<Isa> want = {Isa::Generic, Isa::Neon};
+    EXPECT_EQ(runnable_isas(), want);
+    const char* env = std::getenv("MOTIONCLR_KERNEL");
+    if (!(env && *env)) EXPECT_EQ(active().isa, Isa::Neon);
+  } else {
+    EXPECT_EQ(neon_table(), nullptr);
+    try {
+      (void)forced_table("neon");
+      ADD_FAILURE() << "neon was accepted off ARM64";
+    } catch (const Error& e) {
+      const std::string msg = e.what();
+      std::printf("  refused: %s\n", msg.c_str());
+      EXPECT_NE(msg.find("MOTIONCLR_KERNEL=neon cannot be used: this build does not include it "
+                         "(not an ARM64 build); kernels available here: generic"),
+                std::string::npos)
+          << msg;
+    }
+  }
 }
 
 // C = A W^T + bias over one k block, through a family's own packing and tiles.

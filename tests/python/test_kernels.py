@@ -22,7 +22,7 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 BUILD_PY = REPO / "build" / "python"
 MODEL = REPO / "models" / "motionclr-default.safetensors"
 TESTS_BIN = REPO / "build" / "bin" / "motionclr_tests"
-ALL_FAMILIES = ("generic", "avx2", "avx512", "avx512bf16", "amx")
+ALL_FAMILIES = ("generic", "neon", "avx2", "avx512", "avx512bf16", "amx")
 
 # One generation, its normalised features saved to argv[2]; argv[1] is the model.
 GENERATE = """

@@ -37,7 +37,7 @@ bool parse_uint64(std::string_view text, uint64_t& out);
 // load from cpuid, or forced lower with MOTIONCLR_KERNEL. Throws motionclr::Error when that
 // variable names a family the CPU or the build lacks. (ops/platform_info.cpp)
 struct CpuKernelInfo {
-  std::string kernel;                  // "generic", "avx2", "avx512" or "avx512bf16"
+  std::string kernel;                  // "generic", "neon", "avx2", "avx512" or "avx512bf16"
   std::string chosen_by;               // "cpuid" or "MOTIONCLR_KERNEL"
   std::vector<std::string> available;  // the families this CPU can run, lowest first
   std::vector<std::string> features;   // the CPU's vector extensions, as cpuid reports them

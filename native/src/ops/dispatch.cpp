@@ -2,8 +2,8 @@
 
 #include <atomic>
 #include <cstdlib>
-#include <utility>
 #include <mutex>
+#include <utility>
 
 #include "motionclr/error.h"
 
@@ -13,6 +13,14 @@
 #include <intrin.h>
 #else
 #include <cpuid.h>
+#endif
+#endif
+
+#if defined(__aarch64__) || defined(_M_ARM64)
+#define MOTIONCLR_ARM64 1
+#if defined(__linux__)
+#include <sys/auxv.h>  // getauxval (glibc, musl and Android's bionic)
+#define MOTIONCLR_ARM64_HWCAP 1
 #endif
 #endif
 
@@ -64,6 +72,16 @@ uint64_t xcr0() {
 bool bit(uint32_t v, int i) { return ((v >> i) & 1u) != 0; }
 #endif
 
+#if defined(MOTIONCLR_ARM64_HWCAP)
+// Bits of the Linux aarch64 auxiliary vector (arch/arm64/include/uapi/asm/hwcap.h), spelled out
+// so that older C libraries without the HWCAP_* names build too.
+constexpr unsigned long kHwcapAsimd = 1ul << 1;
+constexpr unsigned long kHwcapFphp = 1ul << 9;
+constexpr unsigned long kHwcapAsimdhp = 1ul << 10;
+constexpr unsigned long kHwcapAsimddp = 1ul << 20;
+constexpr unsigned long kHwcap2Bf16 = 1ul << 14;
+#endif
+
 CpuFeatures detect() {
   CpuFeatures f;
 #if defined(MOTIONCLR_X86_64)
@@ -91,6 +109,23 @@ CpuFeatures detect() {
   f.amx_tile = bit(l7.d, 24);
   if (l7.a >= 1) f.avx512bf16 = bit(cpuid(7, 1).a, 5);
 #endif
+#if defined(MOTIONCLR_ARM64)
+  f.arm64 = true;
+  f.neon = true;  // mandatory in ARMv8-A (and what the compiler's default target assumes)
+#if defined(MOTIONCLR_ARM64_HWCAP)
+  const unsigned long hw = getauxval(AT_HWCAP);
+#if defined(AT_HWCAP2)
+  const unsigned long hw2 = getauxval(AT_HWCAP2);
+#else
+  const unsigned long hw2 = 0;
+#endif
+  // Reported for information: the library's baseline code already assumes NEON.
+  f.asimd = (hw & kHwcapAsimd) != 0;
+  f.fp16 = (hw & kHwcapFphp) != 0 && (hw & kHwcapAsimdhp) != 0;
+  f.dotprod = (hw & kHwcapAsimddp) != 0;
+  f.bf16 = (hw2 & kHwcap2Bf16) != 0;
+#endif
+#endif
   return f;
 }
 
@@ -108,6 +143,8 @@ bool cpu_runs(Isa isa, const CpuFeatures& f) {
       return avx512 && f.avx512bf16;
     case Isa::Amx:
       return false;  // no AMX kernel family yet (ops/kernels.h)
+    case Isa::Neon:
+      return f.arm64 && f.neon;
   }
   return false;
 }
@@ -124,11 +161,15 @@ const KernelTable* table_of(Isa isa) {
       return avx512bf16_table();
     case Isa::Amx:
       return nullptr;
+    case Isa::Neon:
+      return neon_table();
   }
   return nullptr;
 }
 
-constexpr Isa kAll[] = {Isa::Generic, Isa::Avx2, Isa::Avx512, Isa::Avx512Bf16, Isa::Amx};
+// Lowest first: a build holds either the x86 families or neon, so the last runnable one is the
+// best (neon on ARM64).
+constexpr Isa kAll[] = {Isa::Generic, Isa::Neon, Isa::Avx2, Isa::Avx512, Isa::Avx512Bf16, Isa::Amx};
 
 std::string runnable_list() {
   std::string s;
@@ -140,13 +181,15 @@ std::string runnable_list() {
 std::string why_not(Isa isa) {
   if (isa == Isa::Amx)
     return "this build has no AMX kernel family (a CPU with AMX runs avx512bf16)";
-  if (!table_of(isa))
+  if (!table_of(isa)) {
+    if (isa == Isa::Neon) return "this build does not include it (not an ARM64 build)";
     return "this build does not include it (not an x86-64 build, or the compiler "
            "could not target it)";
+  }
   return std::string("this CPU lacks it (cpu: ") + [] {
     std::string s;
     for (const std::string& n : cpu_feature_names()) s += (s.empty() ? "" : " ") + n;
-    return s.empty() ? std::string("no x86 vector extensions") : s;
+    return s.empty() ? std::string("no vector extensions") : s;
   }() + ")";
 }
 
@@ -159,20 +202,9 @@ Choice choose() {
   Choice c;
   const char* env = std::getenv("MOTIONCLR_KERNEL");
   if (env && *env) {
-    const std::string want(env);
-    for (Isa isa : kAll) {
-      if (want != isa_name(isa)) continue;
-      if (!runnable(isa))
-        throw Error("MOTIONCLR_KERNEL=" + want + " cannot be used: " + why_not(isa) +
-                    "; kernels available here: " + runnable_list());
-      c.table = table_of(isa);
-      c.reason = "MOTIONCLR_KERNEL";
-      return c;
-    }
-    throw Error("MOTIONCLR_KERNEL=" + want +
-                " is not a kernel family: choose generic, avx2, avx512, avx512bf16 or amx "
-                "(available here: " +
-                runnable_list() + ")");
+    c.table = &forced_table(env);
+    c.reason = "MOTIONCLR_KERNEL";
+    return c;
   }
   const std::vector<Isa> ok = runnable_isas();
   c.table = table_of(ok.back());
@@ -197,6 +229,8 @@ const char* isa_name(Isa isa) {
       return "avx512bf16";
     case Isa::Amx:
       return "amx";
+    case Isa::Neon:
+      return "neon";
   }
   return "unknown";
 }
@@ -222,11 +256,30 @@ std::vector<std::string> cpu_feature_names() {
       {f.avx512bf16, "avx512bf16"},
       {f.amx_tile, "amx-tile"},
       {f.amx_bf16, "amx-bf16"},
+      {f.neon, "neon"},
+      {f.asimd, "asimd"},
+      {f.fp16, "fp16"},
+      {f.dotprod, "dotprod"},
+      {f.bf16, "bf16"},
   };
   std::vector<std::string> out;
   for (const auto& [has, name] : named)
     if (has) out.emplace_back(name);
   return out;
+}
+
+const KernelTable& forced_table(const std::string& want) {
+  for (Isa isa : kAll) {
+    if (want != isa_name(isa)) continue;
+    if (!runnable(isa))
+      throw Error("MOTIONCLR_KERNEL=" + want + " cannot be used: " + why_not(isa) +
+                  "; kernels available here: " + runnable_list());
+    return *table_of(isa);
+  }
+  throw Error("MOTIONCLR_KERNEL=" + want +
+              " is not a kernel family: choose generic, neon, avx2, avx512, avx512bf16 or amx "
+              "(available here: " +
+              runnable_list() + ")");
 }
 
 bool runnable(Isa isa) { return table_of(isa) != nullptr && cpu_runs(isa, cpu_features()); }

@@ -11,7 +11,9 @@
 //   avx512bf16  AVX-512 F/BW/DQ/VL + AVX512_BF16: the AVX-512 kernels, and vdpbf16ps for bf16 runs
 //   avx512      AVX-512 F/BW/DQ/VL (+ AVX2, FMA, F16C): 14 x 32 register tiles of zmm
 //   avx2        AVX2 + FMA + F16C: 6 x 16 register tiles of ymm
-//   generic     plain C++ for the baseline target (any CPU; the only family off x86-64, e.g. ARM64)
+//   neon        AArch64 Advanced SIMD (every ARMv8-A CPU): 6 x 16 register tiles of q registers;
+//               the only vector family on ARM64, and always runnable there
+//   generic     plain C++ for the baseline target (any CPU)
 //
 // The environment variable MOTIONCLR_KERNEL (one of the names above, or "amx") forces a family:
 // one the CPU cannot run, or that this build lacks, is refused with motionclr::Error naming what
@@ -36,8 +38,9 @@
 
 namespace motionclr::kernels {
 
-// Kernel families, in increasing order of what they need from the CPU.
-enum class Isa { Generic = 0, Avx2 = 1, Avx512 = 2, Avx512Bf16 = 3, Amx = 4 };
+// Kernel families. The x86 ones are in increasing order of what they need from the CPU; neon is
+// ARM64's (numbered last so that the x86 values stay as they were).
+enum class Isa { Generic = 0, Avx2 = 1, Avx512 = 2, Avx512Bf16 = 3, Amx = 4, Neon = 5 };
 const char* isa_name(Isa isa);
 
 // Initialisation of the accumulators of a register tile for the first k block.
@@ -96,8 +99,10 @@ struct KernelTable {
                              int64_t k, float* t);
 };
 
-// The families compiled into this build (null where a family is not, e.g. the x86 ones on ARM64).
+// The families compiled into this build (null where a family is not: the x86 ones on ARM64, neon
+// off ARM64).
 const KernelTable* generic_table();
+const KernelTable* neon_table();
 const KernelTable* avx2_table();
 const KernelTable* avx512_table();
 const KernelTable* avx512bf16_table();

@@ -1,5 +1,5 @@
 // The code of one kernel family (ops/kernels.h), included once by each ops/kernels_*.cpp after it
-// defines MOTIONCLR_KERNEL_FAMILY (0 generic, 1 avx2, 2 avx512, 3 avx512bf16) and
+// defines MOTIONCLR_KERNEL_FAMILY (0 generic, 1 avx2, 2 avx512, 3 avx512bf16, 4 neon) and
 // MOTIONCLR_KERNEL_NS (the namespace the family's table lives in).
 //
 // Everything here has internal linkage (an unnamed namespace): a function compiled with AVX-512
@@ -19,7 +19,16 @@
 
 #include "ops/kernels.h"
 
-#if MOTIONCLR_KERNEL_FAMILY >= 2
+#if MOTIONCLR_KERNEL_FAMILY == 4
+// AArch64 Advanced SIMD (NEON): part of every ARMv8-A CPU, so the compiler's default target has
+// it and the file needs no flags. The A64-only intrinsics used below (vfmaq_laneq_f32, vtrn1q_f32,
+// vdivq_f32, ...) rule out 32-bit ARM.
+#if !(defined(__ARM_NEON) || defined(_M_ARM64)) || !(defined(__aarch64__) || defined(_M_ARM64))
+#error "the neon kernel family must be compiled for AArch64 with NEON (CMakeLists.txt)"
+#endif
+#include <arm_neon.h>
+#define MOTIONCLR_K_NEON 1
+#elif MOTIONCLR_KERNEL_FAMILY >= 2
 #if !defined(__AVX512F__) || !defined(__AVX512BW__) || !defined(__AVX512DQ__) || \
     !defined(__AVX512VL__)
 #error "the AVX-512 kernel family must be compiled with AVX-512 F/BW/DQ/VL enabled (CMakeLists.txt)"
@@ -50,8 +59,13 @@ namespace motionclr::kernels::MOTIONCLR_KERNEL_NS {
 namespace {
 
 // Register tile: MR rows of A (broadcast) times NV vectors of W^T columns. The sizes fill the
-// register file: AVX-512 keeps 14x2 accumulators of 32 zmm, AVX2 6x2 of 16 ymm.
-#if defined(MOTIONCLR_K_AVX512)
+// register file: AVX-512 keeps 14x2 accumulators of 32 zmm, AVX2 6x2 of 16 ymm, NEON 6x4 of 32
+// q registers (with 4 for the B vectors and 2 for the A values of one k step).
+#if defined(MOTIONCLR_K_NEON)
+constexpr int kLanes = 4;
+constexpr int kMR = 6;
+constexpr int kNV = 4;
+#elif defined(MOTIONCLR_K_AVX512)
 constexpr int kLanes = 16;
 constexpr int kMR = 14;
 constexpr int kNV = 2;
@@ -84,7 +98,31 @@ inline float kabs(float x) {
 }
 
 // ---- vector abstraction of the register tile ----
-#if defined(MOTIONCLR_K_AVX512)
+#if defined(MOTIONCLR_K_NEON)
+using VReg = float32x4_t;
+inline VReg vzero() { return vdupq_n_f32(0.0f); }
+inline VReg vload(const float* p) { return vld1q_f32(p); }
+inline VReg vbroadcast(const float* p) { return vld1q_dup_f32(p); }
+inline VReg vfma(VReg a, VReg b, VReg c) { return vfmaq_f32(c, a, b); }  // c + a * b, one rounding
+inline VReg vadd(VReg a, VReg b) { return vaddq_f32(a, b); }
+inline void vstore(float* p, VReg v) { vst1q_f32(p, v); }
+// Partial vectors through a small buffer (NEON has no masked moves); lanes past n read as zero.
+inline VReg vload_n(const float* p, int n) {
+  if (n >= 4) return vload(p);
+  float tmp[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+  for (int i = 0; i < n; ++i) tmp[i] = p[i];
+  return vld1q_f32(tmp);
+}
+inline void vstore_n(float* p, VReg v, int n) {
+  if (n >= 4) {
+    vstore(p, v);
+    return;
+  }
+  float tmp[4];
+  vst1q_f32(tmp, v);
+  for (int i = 0; i < n; ++i) p[i] = tmp[i];
+}
+#elif defined(MOTIONCLR_K_AVX512)
 using VReg = __m512;
 inline VReg vzero() { return _mm512_setzero_ps(); }
 inline VReg vload(const float* p) { return _mm512_loadu_ps(p); }
@@ -231,6 +269,55 @@ inline void micro_kernel(int64_t kc, const float* a, const float* b, float* c, i
 #undef MOTIONCLR_K_STEP
 #undef MOTIONCLR_K_DECL
 #undef MOTIONCLR_K_ROWS
+#elif defined(MOTIONCLR_K_NEON)
+  // 24 named accumulators, as for AVX2 (an array stays in memory with GCC). Per k step: four B
+  // vectors, the six A values in one q and one d register, and 24 FMAs by lane (c + b * a[lane],
+  // one rounding: the products and order of the array form below, hence the same bits).
+  static_assert(kMR == 6 && kNV == 4, "the NEON register tile is 6 x 16");
+  VReg c00 = acc[0][0], c01 = acc[0][1], c02 = acc[0][2], c03 = acc[0][3];
+  VReg c10 = acc[1][0], c11 = acc[1][1], c12 = acc[1][2], c13 = acc[1][3];
+  VReg c20 = acc[2][0], c21 = acc[2][1], c22 = acc[2][2], c23 = acc[2][3];
+  VReg c30 = acc[3][0], c31 = acc[3][1], c32 = acc[3][2], c33 = acc[3][3];
+  VReg c40 = acc[4][0], c41 = acc[4][1], c42 = acc[4][2], c43 = acc[4][3];
+  VReg c50 = acc[5][0], c51 = acc[5][1], c52 = acc[5][2], c53 = acc[5][3];
+#define MOTIONCLR_K_NEON_ROW(i, fma_lane, av, lane) \
+  do {                                              \
+    c##i##0 = fma_lane(c##i##0, b0, av, lane);      \
+    c##i##1 = fma_lane(c##i##1, b1, av, lane);      \
+    c##i##2 = fma_lane(c##i##2, b2, av, lane);      \
+    c##i##3 = fma_lane(c##i##3, b3, av, lane);      \
+  } while (false)
+  for (int64_t k = 0; k < kc; ++k) {
+    const VReg b0 = vld1q_f32(b);
+    const VReg b1 = vld1q_f32(b + 4);
+    const VReg b2 = vld1q_f32(b + 8);
+    const VReg b3 = vld1q_f32(b + 12);
+    const float32x4_t a03 = vld1q_f32(a);
+    const float32x2_t a45 = vld1_f32(a + 4);
+    MOTIONCLR_K_NEON_ROW(0, vfmaq_laneq_f32, a03, 0);
+    MOTIONCLR_K_NEON_ROW(1, vfmaq_laneq_f32, a03, 1);
+    MOTIONCLR_K_NEON_ROW(2, vfmaq_laneq_f32, a03, 2);
+    MOTIONCLR_K_NEON_ROW(3, vfmaq_laneq_f32, a03, 3);
+    MOTIONCLR_K_NEON_ROW(4, vfmaq_lane_f32, a45, 0);
+    MOTIONCLR_K_NEON_ROW(5, vfmaq_lane_f32, a45, 1);
+    a += kMR;
+    b += kNR;
+  }
+#undef MOTIONCLR_K_NEON_ROW
+#define MOTIONCLR_K_NEON_BACK(i) \
+  do {                           \
+    acc[i][0] = c##i##0;         \
+    acc[i][1] = c##i##1;         \
+    acc[i][2] = c##i##2;         \
+    acc[i][3] = c##i##3;         \
+  } while (false)
+  MOTIONCLR_K_NEON_BACK(0);
+  MOTIONCLR_K_NEON_BACK(1);
+  MOTIONCLR_K_NEON_BACK(2);
+  MOTIONCLR_K_NEON_BACK(3);
+  MOTIONCLR_K_NEON_BACK(4);
+  MOTIONCLR_K_NEON_BACK(5);
+#undef MOTIONCLR_K_NEON_BACK
 #else
   for (int64_t k = 0; k < kc; ++k) {
     VReg bv[kNV];
@@ -302,6 +389,29 @@ void transpose_rows(const float* const* rows, int64_t len, float* dst) {
                             _mm512_maskz_shuffle_f32x4(all, u1, u3, 0xDD));
     }
   }
+#elif defined(MOTIONCLR_K_NEON)
+  static_assert(kMR == 6, "the NEON transpose is 6 rows: a 4 x 4 block and a 2 x 4 zip");
+  // Per 4 k values: rows 0-3 by a 4 x 4 transpose (trn1/trn2, then 64-bit halves), rows 4-5
+  // interleaved by zip1/zip2; each k then gets one q store (rows 0-3) and one d store (rows 4-5).
+  for (; k + 4 <= len; k += 4) {
+    const float32x4_t r0 = vld1q_f32(rows[0] + k), r1 = vld1q_f32(rows[1] + k);
+    const float32x4_t r2 = vld1q_f32(rows[2] + k), r3 = vld1q_f32(rows[3] + k);
+    const float32x4_t r4 = vld1q_f32(rows[4] + k), r5 = vld1q_f32(rows[5] + k);
+    // t0 = (r0[0] r1[0] r0[2] r1[2]), t1 = (r0[1] r1[1] r0[3] r1[3]);
+    // z0 = (r4[0] r5[0] r4[1] r5[1]), z1 = (r4[2] r5[2] r4[3] r5[3]).
+    const float32x4_t t0 = vtrn1q_f32(r0, r1), t1 = vtrn2q_f32(r0, r1);
+    const float32x4_t t2 = vtrn1q_f32(r2, r3), t3 = vtrn2q_f32(r2, r3);
+    const float32x4_t z0 = vzip1q_f32(r4, r5), z1 = vzip2q_f32(r4, r5);
+    float* d = dst + k * kMR;
+    vst1q_f32(d, vcombine_f32(vget_low_f32(t0), vget_low_f32(t2)));
+    vst1_f32(d + 4, vget_low_f32(z0));
+    vst1q_f32(d + kMR, vcombine_f32(vget_low_f32(t1), vget_low_f32(t3)));
+    vst1_f32(d + kMR + 4, vget_high_f32(z0));
+    vst1q_f32(d + 2 * kMR, vcombine_f32(vget_high_f32(t0), vget_high_f32(t2)));
+    vst1_f32(d + 2 * kMR + 4, vget_low_f32(z1));
+    vst1q_f32(d + 3 * kMR, vcombine_f32(vget_high_f32(t1), vget_high_f32(t3)));
+    vst1_f32(d + 3 * kMR + 4, vget_high_f32(z1));
+  }
 #endif
   for (; k < len; ++k)
     for (int i = 0; i < kMR; ++i) dst[k * kMR + i] = rows[i][k];
@@ -358,6 +468,10 @@ void widen_f16(const uint16_t* src, int64_t count, float* dst) {
   for (; i + 8 <= count; i += 8)
     _mm256_storeu_ps(dst + i,
                      _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(src + i))));
+#elif defined(MOTIONCLR_K_NEON)
+  // fcvtl: exact for every half, subnormals included (the default FPCR flushes nothing).
+  for (; i + 4 <= count; i += 4)
+    vst1q_f32(dst + i, vcvt_f32_f16(vreinterpret_f16_u16(vld1_u16(src + i))));
 #endif
   for (; i < count; ++i) dst[i] = half_to_float(src[i]);
 }
@@ -376,6 +490,9 @@ void widen_bf16(const uint16_t* src, int64_t count, float* dst) {
         _mm256_cvtepu16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(src + i)));
     _mm256_storeu_ps(dst + i, _mm256_castsi256_ps(_mm256_slli_epi32(wide, 16)));
   }
+#elif defined(MOTIONCLR_K_NEON)
+  for (; i + 4 <= count; i += 4)
+    vst1q_f32(dst + i, vreinterpretq_f32_u32(vshll_n_u16(vld1_u16(src + i), 16)));
 #endif
   for (; i < count; ++i) {
     const uint32_t u = static_cast<uint32_t>(src[i]) << 16;
@@ -1070,7 +1187,9 @@ void dot_rows_sse_order(const float* x, int64_t rows, int64_t ldx, const float* 
 
 // The family's entry points (ops/kernels.h).
 const KernelTable kTable = {
-#if MOTIONCLR_KERNEL_FAMILY == 3
+#if MOTIONCLR_KERNEL_FAMILY == 4
+    Isa::Neon,
+#elif MOTIONCLR_KERNEL_FAMILY == 3
     Isa::Avx512Bf16,
 #elif MOTIONCLR_KERNEL_FAMILY == 2
     Isa::Avx512,
