@@ -679,12 +679,66 @@ inline __m256 gelu8(__m256 x) {
   phi = _mm256_andnot_ps(tiny, phi);
   return _mm256_mul_ps(x, phi);
 }
+#elif defined(MOTIONCLR_K_NEON)
+// The same maths on 4 lanes (GCC leaves the scalar loops unvectorised on AArch64 too). As for
+// AVX2: each step is the scalar one with the contractions GCC makes there (a*b+c and c-a*b are
+// one fused operation, a*b-c is the negated c-a*b, which rounds alike), and kmin / kmax are
+// compare-and-select in the scalar operand order (vminq/vmaxq would propagate NaN differently).
+inline float32x4_t kmin4(float32x4_t a, float32x4_t b) { return vbslq_f32(vcltq_f32(b, a), b, a); }
+inline float32x4_t kmax4(float32x4_t a, float32x4_t b) { return vbslq_f32(vcltq_f32(a, b), b, a); }
+
+inline float32x4_t exp4(float32x4_t x) {
+  x = kmin4(vdupq_n_f32(88.0f), kmax4(vdupq_n_f32(-87.3365447504f), x));
+  const float32x4_t magic = vdupq_n_f32(12582912.0f);
+  const float32x4_t n = vsubq_f32(vfmaq_f32(magic, x, vdupq_n_f32(1.44269504088896341f)), magic);
+  float32x4_t r = vfmsq_f32(x, n, vdupq_n_f32(0.693145751953125f));
+  r = vfmsq_f32(r, n, vdupq_n_f32(1.42860682030941723212e-6f));
+  float32x4_t p = vdupq_n_f32(1.0f / 5040.0f);
+  p = vfmaq_f32(vdupq_n_f32(1.0f / 720.0f), p, r);
+  p = vfmaq_f32(vdupq_n_f32(1.0f / 120.0f), p, r);
+  p = vfmaq_f32(vdupq_n_f32(1.0f / 24.0f), p, r);
+  p = vfmaq_f32(vdupq_n_f32(1.0f / 6.0f), p, r);
+  p = vfmaq_f32(vdupq_n_f32(0.5f), p, r);
+  p = vfmaq_f32(vdupq_n_f32(1.0f), p, r);
+  p = vfmaq_f32(vdupq_n_f32(1.0f), p, r);
+  // static_cast<int32_t> truncates, as fcvtzs does; n is in [-126, 127].
+  const int32x4_t e = vaddq_s32(vcvtq_s32_f32(n), vdupq_n_s32(127));
+  return vmulq_f32(p, vreinterpretq_f32_s32(vshlq_n_s32(e, 23)));
+}
+
+inline float32x4_t mish4(float32x4_t x) {
+  const float32x4_t two = vdupq_n_f32(2.0f);
+  const float32x4_t e = exp4(kmin4(x, vdupq_n_f32(20.0f)));
+  const float32x4_t n = vmulq_f32(e, vaddq_f32(e, two));
+  return vmulq_f32(x, vdivq_f32(n, vaddq_f32(n, two)));
+}
+
+inline float32x4_t gelu4(float32x4_t x) {
+  const float32x4_t one = vdupq_n_f32(1.0f);
+  const float32x4_t half = vdupq_n_f32(0.5f);
+  const float32x4_t z = vmulq_f32(vabsq_f32(x), vdupq_n_f32(0.70710678118654752f));
+  const float32x4_t t = vdivq_f32(one, vfmaq_f32(one, vdupq_n_f32(0.3275911f), z));
+  float32x4_t q = vdupq_n_f32(1.061405429f);
+  q = vnegq_f32(vfmsq_f32(vdupq_n_f32(1.453152027f), q, t));  // q * t - c
+  q = vfmaq_f32(vdupq_n_f32(1.421413741f), q, t);
+  q = vnegq_f32(vfmsq_f32(vdupq_n_f32(0.284496736f), q, t));
+  q = vfmaq_f32(vdupq_n_f32(0.254829592f), q, t);
+  q = vmulq_f32(q, t);
+  const float32x4_t erfc_z = vmulq_f32(q, exp4(vmulq_f32(vnegq_f32(z), z)));
+  const uint32x4_t pos = vcgeq_f32(x, vdupq_n_f32(0.0f));  // false for NaN, as x >= 0.0f
+  float32x4_t phi = vbslq_f32(pos, vfmsq_f32(one, half, erfc_z), vmulq_f32(half, erfc_z));
+  const uint32x4_t tiny = vcltq_f32(phi, vdupq_n_f32(1.17549435e-38f));
+  phi = vbslq_f32(tiny, vdupq_n_f32(0.0f), phi);
+  return vmulq_f32(x, phi);
+}
 #endif
 
 void mish(float* x, int64_t n) {
   int64_t i = 0;
 #if defined(MOTIONCLR_K_AVX2)
   for (; i + 8 <= n; i += 8) _mm256_storeu_ps(x + i, mish8(_mm256_loadu_ps(x + i)));
+#elif defined(MOTIONCLR_K_NEON)
+  for (; i + 4 <= n; i += 4) vst1q_f32(x + i, mish4(vld1q_f32(x + i)));
 #endif
   for (; i < n; ++i) x[i] = mish1(x[i]);
 }
@@ -693,6 +747,8 @@ void gelu(float* x, int64_t n) {
   int64_t i = 0;
 #if defined(MOTIONCLR_K_AVX2)
   for (; i + 8 <= n; i += 8) _mm256_storeu_ps(x + i, gelu8(_mm256_loadu_ps(x + i)));
+#elif defined(MOTIONCLR_K_NEON)
+  for (; i + 4 <= n; i += 4) vst1q_f32(x + i, gelu4(vld1q_f32(x + i)));
 #endif
   for (; i < n; ++i) x[i] = gelu1(x[i]);
 }
@@ -1003,6 +1059,52 @@ void head_apply_narrow(const float* probs, const float* v, int64_t ldv, int tq, 
     head_apply_rows<2, true>(probs, v, ldv, tq, tk, d, out, ldo, accumulate);
   else
     head_apply_rows<2, false>(probs, v, ldv, tq, tk, d, out, ldo, accumulate);
+}
+#elif defined(MOTIONCLR_K_NEON)
+// The generic softmax below on q registers: four vectors are its 16 lane maxima and sums, and the
+// lanes are combined in its order, so the sums are the same.
+void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
+  const float32x4_t vscale = vdupq_n_f32(scale);
+  for (int64_t r = 0; r < rows; ++r) {
+    float* xr = x + r * ld;
+    float32x4_t m[4];
+    for (int q = 0; q < 4; ++q) m[q] = vdupq_n_f32(-INFINITY);
+    int64_t i = 0;
+    for (; i + 16 <= cols; i += 16)
+      for (int q = 0; q < 4; ++q) {
+        const float32x4_t v = vld1q_f32(xr + i + 4 * q);
+        m[q] = vbslq_f32(vcgtq_f32(v, m[q]), v, m[q]);  // x > lane ? x : lane
+      }
+    float mx = -INFINITY;
+    for (; i < cols; ++i) mx = kmax(mx, xr[i]);
+    float lane[16];
+    for (int q = 0; q < 4; ++q) vst1q_f32(lane + 4 * q, m[q]);
+    for (int l = 0; l < 16; ++l) mx = kmax(mx, lane[l]);
+    const float32x4_t vmx = vdupq_n_f32(mx);
+    float32x4_t acc[4];
+    for (int q = 0; q < 4; ++q) acc[q] = vdupq_n_f32(0.0f);
+    i = 0;
+    for (; i + 16 <= cols; i += 16)
+      for (int q = 0; q < 4; ++q) {
+        float* p = xr + i + 4 * q;
+        const float32x4_t e = exp4(vmulq_f32(vsubq_f32(vld1q_f32(p), vmx), vscale));
+        vst1q_f32(p, e);
+        acc[q] = vaddq_f32(acc[q], e);
+      }
+    float sum = 0.0f;
+    for (; i < cols; ++i) {
+      const float e = fast_exp((xr[i] - mx) * scale);
+      xr[i] = e;
+      sum += e;
+    }
+    for (int q = 0; q < 4; ++q) vst1q_f32(lane + 4 * q, acc[q]);
+    for (int l = 0; l < 16; ++l) sum += lane[l];
+    const float inv = 1.0f / sum;
+    const float32x4_t vinv = vdupq_n_f32(inv);
+    int64_t j = 0;
+    for (; j + 4 <= cols; j += 4) vst1q_f32(xr + j, vmulq_f32(vld1q_f32(xr + j), vinv));
+    for (; j < cols; ++j) xr[j] *= inv;
+  }
 }
 #else
 void softmax_scaled(float* x, int64_t rows, int64_t cols, int64_t ld, float scale) {
