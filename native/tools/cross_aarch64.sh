@@ -2,7 +2,8 @@
 # Cross-builds the library, CLI and native tests for Linux aarch64 (Debian's g++-aarch64-linux-gnu)
 # into build/aarch64 and runs the native test suite under qemu-user against the same PyTorch
 # fixtures (build/fixtures) and tolerances as the x86-64 run. On aarch64 the engine runs its
-# `generic` kernel family (docs/cpu-dispatch.md). Speed cannot be measured under emulation.
+# `neon` kernel family by default (MOTIONCLR_KERNEL=generic forces the portable one; qemu passes
+# the variable through; docs/cpu-dispatch.md). Speed cannot be measured under emulation.
 #
 # Installs the toolchain and qemu with apt when they are missing and apt is usable (root or sudo);
 # otherwise prints why and exits 0 (a skip, for tests/run_all.sh). MOTIONCLR_AARCH64_FILTER narrows
