@@ -40,11 +40,31 @@ find_package(Threads REQUIRED)
 # compiler's default elsewhere, e.g. ARMv8-A with NEON), and the kernel families of ops/kernels.h
 # each compiled with their own flags below, chosen at load from cpuid.
 set(MOTIONCLR_OPT_FLAGS "")
+# The processor the code is compiled for, which is not always CMAKE_SYSTEM_PROCESSOR (the host's
+# on macOS and for MSVC): Apple clang builds for CMAKE_OSX_ARCHITECTURES, MSVC for the toolset's
+# architecture (-A x64 / -A ARM64 or the Native Tools prompt).
+set(MOTIONCLR_TARGET_ARCH "${CMAKE_SYSTEM_PROCESSOR}")
+if(APPLE AND CMAKE_OSX_ARCHITECTURES)
+  list(LENGTH CMAKE_OSX_ARCHITECTURES _n_archs)
+  if(_n_archs GREATER 1)
+    # The baseline and kernel flags are x86-only options that the arm64 slice would reject.
+    message(FATAL_ERROR "CMAKE_OSX_ARCHITECTURES=${CMAKE_OSX_ARCHITECTURES}: build one architecture per "
+      "build tree (arm64 or x86_64) and join the two modules with lipo if a universal one is wanted")
+  endif()
+  set(MOTIONCLR_TARGET_ARCH "${CMAKE_OSX_ARCHITECTURES}")
+elseif(MSVC AND CMAKE_CXX_COMPILER_ARCHITECTURE_ID)
+  set(MOTIONCLR_TARGET_ARCH "${CMAKE_CXX_COMPILER_ARCHITECTURE_ID}")
+endif()
 set(MOTIONCLR_X86_64 OFF)
-if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64|x64)$")
+if(MOTIONCLR_TARGET_ARCH MATCHES "^(x86_64|AMD64|amd64|x64)$")
   set(MOTIONCLR_X86_64 ON)
 endif()
-if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+# GCC-style command lines (GCC, clang, Apple clang); clang-cl takes MSVC's, like cl.exe.
+set(MOTIONCLR_GNU_FLAGS OFF)
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang" AND NOT CMAKE_CXX_COMPILER_FRONTEND_VARIANT STREQUAL "MSVC")
+  set(MOTIONCLR_GNU_FLAGS ON)
+endif()
+if(MOTIONCLR_GNU_FLAGS)
   include(CheckCXXCompilerFlag)
   if(MOTIONCLR_NATIVE_ARCH)
     check_cxx_compiler_flag(-march=native MOTIONCLR_HAS_MARCH_NATIVE)
@@ -66,13 +86,14 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   endif()
 elseif(MSVC)
   # No /arch: the x64 default (SSE2) is the baseline; the kernel files get /arch:AVX2 or AVX512.
-  list(APPEND MOTIONCLR_OPT_FLAGS /W3 /bigobj)
+  # /utf-8: the sources are UTF-8 (comments, the tests' string literals), not the code page.
+  list(APPEND MOTIONCLR_OPT_FLAGS /W3 /bigobj /utf-8)
 endif()
 # The kernel families beyond the baseline (x86-64 only): per-file flags and a define that
 # compiles the family in (ops/kernels_<family>.cpp compile to a null table without it).
 set(MOTIONCLR_KERNEL_FAMILIES "")
 if(MOTIONCLR_X86_64)
-  if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  if(MOTIONCLR_GNU_FLAGS)
     set(_k_avx2 -mavx2 -mfma -mf16c)
     set(_k_avx512 ${_k_avx2} -mavx512f -mavx512bw -mavx512dq -mavx512vl)
     set(MOTIONCLR_KERNEL_FLAGS_avx2 ${_k_avx2})
@@ -107,7 +128,7 @@ message(STATUS "motionclr kernel families: generic ${MOTIONCLR_KERNEL_FAMILIES} 
 # Sanitizers apply to every target alike: instrumented and plain objects must not be mixed (ASan
 # container annotations differ), and UBSan stops at the first report so a test cannot pass over it.
 if(MOTIONCLR_SANITIZE)
-  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  if(NOT MOTIONCLR_GNU_FLAGS)
     message(FATAL_ERROR "MOTIONCLR_SANITIZE needs GCC or clang")
   endif()
   set(MOTIONCLR_SAN_FLAGS -fsanitize=address,undefined -fno-sanitize-recover=undefined
@@ -144,6 +165,9 @@ add_library(motionclr_core STATIC $<TARGET_OBJECTS:motionclr_obj>)
 target_link_libraries(motionclr_core PUBLIC motionclr_usage)
 add_library(motionclr SHARED $<TARGET_OBJECTS:motionclr_obj>)
 target_link_libraries(motionclr PUBLIC motionclr_usage)
+# The sources carry no __declspec(dllexport): on Windows the DLL exports every symbol instead
+# (and so gets an import library embedders can link).
+set_target_properties(motionclr PROPERTIES WINDOWS_EXPORT_ALL_SYMBOLS ON)
 
 if(EXISTS ${CMAKE_SOURCE_DIR}/native/cli/main.cpp)
   file(GLOB MOTIONCLR_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/cli/*.cpp)
@@ -154,17 +178,31 @@ if(EXISTS ${CMAKE_SOURCE_DIR}/native/cli/main.cpp)
   # reaches nothing under native/src.
   target_include_directories(motionclr_cli PRIVATE ${CMAKE_SOURCE_DIR}/native)
   target_compile_options(motionclr_cli PRIVATE ${MOTIONCLR_OPT_FLAGS})
+  if(WIN32)
+    target_link_libraries(motionclr_cli PRIVATE psapi)  # GetProcessMemoryInfo (cli/bench.cpp)
+  endif()
 endif()
 
 if(MOTIONCLR_BUILD_PYTHON AND EXISTS ${CMAKE_SOURCE_DIR}/native/python/module.cpp)
-  find_package(Python3 COMPONENTS Interpreter Development.Module REQUIRED)
+  if(CMAKE_CROSSCOMPILING)
+    # The host's interpreter knows nothing of the target's Python: its headers come from
+    # Python3_INCLUDE_DIR and the module's file name from PYTHON_MODULE_EXTENSION (what
+    # native/tools/package_addon.py --build-for passes), and pybind11 runs no interpreter (that
+    # needs a pybind11 with cross-compiling support: pip's 3.x, not Debian 12's 2.10).
+    set(PYBIND11_USE_CROSSCOMPILING ON)
+    find_package(Python3 COMPONENTS Development.Module REQUIRED)
+  else()
+    find_package(Python3 COMPONENTS Interpreter Development.Module REQUIRED)
+  endif()
   find_package(pybind11 CONFIG REQUIRED)
   file(GLOB MOTIONCLR_PY_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/python/*.cpp)
   pybind11_add_module(_motionclr ${MOTIONCLR_PY_SOURCES})
   # Public headers only (through motionclr_usage), like the CLI.
   target_link_libraries(_motionclr PRIVATE motionclr_core)
   target_compile_options(_motionclr PRIVATE ${MOTIONCLR_OPT_FLAGS})
-  set_target_properties(_motionclr PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/python/motionclr)
+  # A generator expression keeps multi-config generators (Visual Studio, Xcode) from adding a
+  # Release/ folder: the module must sit beside the package's Python files.
+  set_target_properties(_motionclr PROPERTIES LIBRARY_OUTPUT_DIRECTORY $<1:${CMAKE_BINARY_DIR}/python/motionclr>)
   # The pure-Python part of the package is copied next to the extension.
   file(GLOB MOTIONCLR_PY_FILES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/native/python/motionclr/*.py)
   foreach(f ${MOTIONCLR_PY_FILES})
@@ -179,7 +217,7 @@ if(MOTIONCLR_BUILD_PYTHON AND EXISTS ${CMAKE_SOURCE_DIR}/native/python/module.cp
     target_link_libraries(_motionclr_testing PRIVATE motionclr_core)
     target_include_directories(_motionclr_testing PRIVATE ${CMAKE_SOURCE_DIR}/native/src)
     target_compile_options(_motionclr_testing PRIVATE ${MOTIONCLR_OPT_FLAGS})
-    set_target_properties(_motionclr_testing PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/python)
+    set_target_properties(_motionclr_testing PROPERTIES LIBRARY_OUTPUT_DIRECTORY $<1:${CMAKE_BINARY_DIR}/python>)
   endif()
 endif()
 

@@ -14,6 +14,9 @@
 #include "motionclr/platform.h"  // resolve_threads, bf16_dot_instruction, check_precision
 
 #if defined(_WIN32)
+#ifndef NOMINMAX
+#define NOMINMAX  // windows.h's min/max macros would break std::min below
+#endif
 #include <windows.h>
 #include <psapi.h>
 #else

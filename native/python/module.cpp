@@ -414,17 +414,19 @@ PYBIND11_MODULE(_motionclr, m) {
 
   static py::exception<Error> error(m, "Error", PyExc_ValueError);
   static py::exception<Cancelled> cancelled(m, "Cancelled", error.ptr());
+  // PyErr_SetString rather than calling the py::exception: pybind11 3 deprecates that call, and
+  // py::set_error, its replacement, is missing from older releases (Debian 12's 2.10).
   py::register_exception_translator([](std::exception_ptr p) {
     try {
       if (p) std::rethrow_exception(p);
     } catch (const Cancelled& e) {
-      cancelled(e.what());
+      PyErr_SetString(cancelled.ptr(), e.what());
     } catch (const Error& e) {
-      error(e.what());
+      PyErr_SetString(error.ptr(), e.what());
     } catch (const py::cast_error& e) {
       // A value inside an argument (a dict key, a list item) of the wrong type: still a bad
       // request, so it is the same exception as every other one.
-      error((std::string("wrong type: ") + e.what()).c_str());
+      PyErr_SetString(error.ptr(), (std::string("wrong type: ") + e.what()).c_str());
     }
   });
 

@@ -16,13 +16,16 @@
 
 namespace {
 
+// M_PI is POSIX, not C++: MSVC has it only with _USE_MATH_DEFINES.
+constexpr double kPi = 3.14159265358979323846;
+
 using Eigen::Matrix3d;
 using Eigen::Matrix4d;
 using Eigen::Vector3d;
 namespace rt = motionclr::retarget;
 
 double angle_deg(const Vector3d& a, const Vector3d& b) {
-  return std::atan2(a.cross(b).norm(), a.dot(b)) * 180.0 / M_PI;
+  return std::atan2(a.cross(b).norm(), a.dot(b)) * 180.0 / kPi;
 }
 
 Matrix3d random_rotation(std::mt19937& rng, double max_angle) {
@@ -55,7 +58,7 @@ TEST(RetargetMath, FrameRotationRecoversSwingAndTwist) {
   std::mt19937 rng(2);
   std::normal_distribution<double> n(0.0, 1.0);
   for (int i = 0; i < 100; ++i) {
-    const Matrix3d truth = random_rotation(rng, M_PI);
+    const Matrix3d truth = random_rotation(rng, kPi);
     const Vector3d a1(n(rng), n(rng), n(rng)), a2(n(rng), n(rng), n(rng));
     // Any secondary with the same perpendicular component gives the same answer.
     const Vector3d b2 = truth * a2 + 0.7 * (truth * a1);
@@ -68,7 +71,7 @@ TEST(RetargetMath, ProcrustesFindsRotationAndFixesReflections) {
   std::mt19937 rng(3);
   std::normal_distribution<double> n(0.0, 1.0);
   for (int i = 0; i < 50; ++i) {
-    const Matrix3d truth = random_rotation(rng, M_PI);
+    const Matrix3d truth = random_rotation(rng, kPi);
     std::vector<Vector3d> a, b;
     for (int k = 0; k < 4; ++k) {
       a.emplace_back(n(rng), n(rng), n(rng));
@@ -189,7 +192,7 @@ rt::Rig build_rig(const std::vector<BoneSpec>& specs,
 std::vector<BoneSpec> humanoid(double arm_drop, double leg_k, double arm_k, double roll_seed,
                                bool collars = true, int spine_bones = 3) {
   std::mt19937 rng(static_cast<uint32_t>(roll_seed * 1000));
-  std::uniform_real_distribution<double> roll(-M_PI, M_PI);
+  std::uniform_real_distribution<double> roll(-kPi, kPi);
   std::vector<BoneSpec> b;
   const Vector3d pelvis(0, 0.01, 0.93 * leg_k);
   const Vector3d neck = pelvis + Vector3d(0, 0.02, 0.55);
@@ -403,14 +406,14 @@ TEST(Retarget, ScaledAndRotatedObjects) {
   for (double scale : {0.01, 100.0}) {
     // FBX style: centimetre bones, 90 degrees about X (armature Y up), object scaled.
     std::vector<BoneSpec> specs = humanoid(0.6, 1.0, 1.0, 0.9);
-    const Matrix3d to_y_up = Eigen::AngleAxisd(-M_PI / 2, Vector3d::UnitX()).toRotationMatrix();
+    const Matrix3d to_y_up = Eigen::AngleAxisd(-kPi / 2, Vector3d::UnitX()).toRotationMatrix();
     for (BoneSpec& b : specs) {
       b.head = to_y_up * b.head / scale;
       b.tail = to_y_up * b.tail / scale;
     }
     Matrix4d obj = Matrix4d::Identity();
     obj.block<3, 3>(0, 0) =
-        Eigen::AngleAxisd(M_PI / 2, Vector3d::UnitX()).toRotationMatrix() * scale;
+        Eigen::AngleAxisd(kPi / 2, Vector3d::UnitX()).toRotationMatrix() * scale;
     obj.block<3, 1>(0, 3) = Vector3d(1.5, -2.0, 0.25);
     const rt::Rig rig = build_rig(specs, obj);
     const auto src = random_motion(20, 16, 1.0);
@@ -435,12 +438,12 @@ TEST(Retarget, ScaledAndRotatedObjects) {
 TEST(Retarget, MotionTurnsToTheRigsFacing) {
   // The rig stands turned 90 degrees about world Z (facing +X): the motion is turned with it.
   Matrix4d obj = Matrix4d::Identity();
-  obj.block<3, 3>(0, 0) = Eigen::AngleAxisd(M_PI / 2, Vector3d::UnitZ()).toRotationMatrix();
+  obj.block<3, 3>(0, 0) = Eigen::AngleAxisd(kPi / 2, Vector3d::UnitZ()).toRotationMatrix();
   const rt::Rig rig = build_rig(humanoid(0.4, 1.0, 1.0, 0.8), obj);
   const auto src = random_motion(15, 18, 1.0);
   const auto map = map_by_name(rig, humanoid_names(true, 3));
   const rt::Result r = rt::retarget(src, rig, map, no_lock());
-  EXPECT_NEAR(r.facing_yaw, M_PI / 2, 1e-9);
+  EXPECT_NEAR(r.facing_yaw, kPi / 2, 1e-9);
   EXPECT_LT(max_direction_error(rig, r, src), 1e-4);
   rt::Options keep = no_lock();
   keep.align_facing = false;

@@ -13,6 +13,9 @@ using Eigen::Vector3d;
 
 namespace {
 
+// M_PI is POSIX, not C++: MSVC has it only with _USE_MATH_DEFINES.
+constexpr double kPi = 3.14159265358979323846;
+
 // Any unit vector perpendicular to v (v non-zero).
 Vector3d perpendicular(const Vector3d& v) {
   const Vector3d other = std::fabs(v.x()) < 0.9 * v.norm() ? Vector3d::UnitX() : Vector3d::UnitY();
@@ -29,7 +32,7 @@ Matrix3d swing(const Vector3d& a, const Vector3d& b) {
   if (c < -1.0 + 1e-12) {
     // Opposite directions: any half turn about an axis perpendicular to a does it.
     const Vector3d axis = perpendicular(u);
-    return Eigen::AngleAxisd(M_PI, axis).toRotationMatrix();
+    return Eigen::AngleAxisd(kPi, axis).toRotationMatrix();
   }
   // Quaternion (1 + c, u x v) normalised: numerically stable for small angles.
   Eigen::Quaterniond q(1.0 + c, 0, 0, 0);

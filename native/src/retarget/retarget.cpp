@@ -15,6 +15,9 @@ using Eigen::Vector3d;
 
 namespace {
 
+// M_PI is POSIX, not C++: MSVC has it only with _USE_MATH_DEFINES.
+constexpr double kPi = 3.14159265358979323846;
+
 // HumanML3D (x, y, z), Y up, facing +Z -> Blender (x, -z, y), Z up, facing -Y.
 Vector3d to_blender(const Vector3d& v) { return {v.x(), -v.z(), v.y()}; }
 
@@ -159,7 +162,7 @@ Result retarget(const Mat& joints, const Rig& rig_in, const BoneMap& map, const 
   if (!opt.align_facing || opt.start == Start::World) {
     r.facing_yaw = 0.0;
   } else if (opt.start == Start::Rig) {
-    r.facing_yaw = std::remainder(rig_yaw - r.source_start_yaw, 2.0 * M_PI);
+    r.facing_yaw = std::remainder(rig_yaw - r.source_start_yaw, 2.0 * kPi);
   } else {
     r.facing_yaw = rig_yaw;
   }
