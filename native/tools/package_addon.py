@@ -19,6 +19,21 @@ for one of them is missing.
 The script packs a module that is already built; it refuses one built with -march=native
 (MOTIONCLR_NATIVE_ARCH=ON), since the zip must run on any x86-64 CPU: the portable build picks its
 kernels at load (docs/cpu-dispatch.md).
+
+Given a CMake toolchain file, it first builds the module for that target, then packs it
+(docs/building.md):
+
+    python3 native/tools/package_addon.py --build-for native/tools/toolchain-aarch64-linux-gnu.cmake \
+        --target-python 3.11 [--python-include /usr/include/python3.11] \
+        [--python-ext-suffix .cpython-311-aarch64-linux-gnu.so] [--build-dir build/cross/...]
+
+The target's Python is never run: its headers (--python-include; default /usr/include/pythonX.Y,
+where Debian's libpythonX.Y-dev:<arch> puts them) and its extension-module suffix
+(--python-ext-suffix; default: CPython's for the toolchain's CMAKE_SYSTEM_NAME and
+CMAKE_SYSTEM_PROCESSOR) go to CMake as Python3_INCLUDE_DIR and PYTHON_MODULE_EXTENSION. Only the
+_motionclr target is built, portable (MOTIONCLR_NATIVE_ARCH=OFF, tests off), in a build folder of
+its own, and both zips carry that one module: their platform tag is read from the module's own
+binary header (ELF, Mach-O or PE), not from this machine.
 """
 
 import argparse
@@ -47,6 +62,38 @@ def _platform():
     machine = os.uname().machine if hasattr(os, "uname") else "x86_64"
     arch = {"x86_64": "x64", "AMD64": "x64", "aarch64": "arm64", "arm64": "arm64"}.get(machine, machine)
     osname = {"linux": "linux", "darwin": "macos", "win32": "windows"}[sys.platform]
+    return f"{osname}-{arch}"
+
+
+# Binary header -> (os, arch) of the platform tag. ELF e_machine, Mach-O cputype, PE machine.
+_ELF_ARCH = {62: "x64", 183: "arm64", 3: "x86", 40: "arm"}
+_MACHO_ARCH = {0x01000007: "x64", 0x0100000C: "arm64"}
+_PE_ARCH = {0x8664: "x64", 0xAA64: "arm64", 0x14C: "x86"}
+# CMAKE_SYSTEM_PROCESSOR of a toolchain file -> the arch of the platform tag.
+_PROCESSOR_ARCH = {"x86_64": "x64", "amd64": "x64", "x64": "x64", "aarch64": "arm64", "arm64": "arm64"}
+
+
+def binary_platform(path):
+    """The platform tag ("linux-arm64", "macos-x64", "windows-x64", ...) a compiled module was
+    built for, read from its own header, so that a cross build is named for its target."""
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    if head[:4] == b"\x7fELF":
+        order = "little" if head[5] == 1 else "big"
+        machine = int.from_bytes(head[18:20], order)
+        osname, arch = "linux", _ELF_ARCH.get(machine)
+    elif head[:4] in (b"\xcf\xfa\xed\xfe", b"\xce\xfa\xed\xfe"):  # Mach-O, little-endian
+        osname, arch = "macos", _MACHO_ARCH.get(int.from_bytes(head[4:8], "little"))
+    elif head[:4] == b"\xca\xfe\xba\xbe":  # a fat (universal) Mach-O
+        osname, arch = "macos", "universal2"
+    elif head[:2] == b"MZ" and len(head) >= 64:
+        pe = int.from_bytes(head[60:64], "little")
+        ok = head[pe : pe + 4] == b"PE\0\0"
+        osname, arch = "windows", _PE_ARCH.get(int.from_bytes(head[pe + 4 : pe + 6], "little")) if ok else None
+    else:
+        raise PackageError(f"{path} is not a compiled module (no ELF, Mach-O or PE header)")
+    if arch is None:
+        raise PackageError(f"{path}: a {osname} binary for a processor this script has no tag for")
     return f"{osname}-{arch}"
 
 
@@ -179,7 +226,133 @@ def _write_zip(path, prefix, files, extra=()):
     return path
 
 
-def build(native_dir, out_dir, legacy_python, extension_python):
+def toolchain_system(toolchain):
+    """(CMAKE_SYSTEM_NAME, CMAKE_SYSTEM_PROCESSOR) a toolchain file sets, None for one it leaves out."""
+    with open(toolchain) as f:
+        text = f.read()
+
+    def value(name):
+        m = re.search(rf"^\s*set\(\s*{name}\s+\"?([^\s\")]+)", text, re.M | re.I)
+        return m.group(1) if m else None
+
+    return value("CMAKE_SYSTEM_NAME"), value("CMAKE_SYSTEM_PROCESSOR")
+
+
+def default_ext_suffix(py, system, processor):
+    """CPython's EXT_SUFFIX for Python `py` on the toolchain's system and processor, or None when
+    this script does not know it (then --python-ext-suffix must say)."""
+    tag = f"{py[0]}{py[1]}"
+    proc = (processor or "").lower()
+    if system == "Linux" and proc in ("aarch64", "arm64", "x86_64", "amd64"):
+        triplet = {"arm64": "aarch64", "amd64": "x86_64"}.get(proc, proc)
+        return f".cpython-{tag}-{triplet}-linux-gnu.so"
+    if system == "Darwin":
+        return f".cpython-{tag}-darwin.so"
+    if system == "Windows" and proc in ("amd64", "x86_64", "x64", "arm64", "aarch64"):
+        return f".cp{tag}-win_{'arm64' if proc in ('arm64', 'aarch64') else 'amd64'}.pyd"
+    return None
+
+
+def python_include_version(include_dir):
+    """(major, minor) that the Python headers in include_dir declare (patchlevel.h)."""
+    path = os.path.join(include_dir, "patchlevel.h")
+    if not os.path.isfile(os.path.join(include_dir, "Python.h")) or not os.path.isfile(path):
+        raise PackageError(f"{include_dir} holds no Python headers (Python.h, patchlevel.h)")
+    with open(path) as f:
+        text = f.read()
+    major = re.search(r"#define\s+PY_MAJOR_VERSION\s+(\d+)", text)
+    minor = re.search(r"#define\s+PY_MINOR_VERSION\s+(\d+)", text)
+    if not major or not minor:
+        raise PackageError(f"{path} declares no PY_MAJOR_VERSION / PY_MINOR_VERSION")
+    return int(major.group(1)), int(minor.group(1))
+
+
+def cross_configure_command(toolchain, build_dir, include_dir, ext_suffix, generator=None, extra=()):
+    """The cmake command line that configures the module's cross build: the toolchain, the
+    target Python's headers and module suffix (pybind11 then runs no interpreter), portable
+    kernels, no tests."""
+    cmd = ["cmake", "-S", REPO, "-B", build_dir]
+    if generator:
+        cmd += ["-G", generator]
+    cmd += [
+        f"-DCMAKE_TOOLCHAIN_FILE={toolchain}",
+        "-DCMAKE_BUILD_TYPE=Release",
+        "-DMOTIONCLR_NATIVE_ARCH=OFF",
+        "-DMOTIONCLR_BUILD_TESTS=OFF",
+        "-DMOTIONCLR_BUILD_PYTHON=ON",
+        f"-DPython3_INCLUDE_DIR={include_dir}",
+        f"-DPYTHON_MODULE_EXTENSION={ext_suffix}",
+        "-DPYTHON_MODULE_DEBUG_POSTFIX=",
+        "-DPYTHON_IS_DEBUG=OFF",
+    ]
+    # pybind11 is header-only: the host's copy serves any target. The running Python's (pip's)
+    # rather than whatever CMake finds first: a cross build needs one with cross-compiling
+    # support, which Debian 12's 2.10 lacks (it insists on an interpreter).
+    try:
+        import pybind11
+
+        cmd.append(f"-Dpybind11_DIR={pybind11.get_cmake_dir()}")
+    except ImportError:
+        pass
+    return cmd + list(extra)
+
+
+def native_flags_in_cache(build_dir):
+    """The CMAKE_*_FLAGS* entries of a configured build that tune for the build machine."""
+    path = os.path.join(build_dir, "CMakeCache.txt")
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        lines = f.read().splitlines()
+    return [ln for ln in lines if re.match(r"CMAKE_(C|CXX)_FLAGS", ln) and re.search(r"-m(arch|cpu)=native", ln)]
+
+
+def cross_build(toolchain, py, include_dir=None, ext_suffix=None, build_dir=None, jobs=None, extra=(), run=None):
+    """Configures and builds _motionclr for the toolchain's target and Python `py`; returns the
+    folder of the built package (<build_dir>/python/motionclr)."""
+    run = run or subprocess.run
+    toolchain = os.path.abspath(toolchain)
+    if not os.path.isfile(toolchain):
+        raise PackageError(f"toolchain file not found: {toolchain}")
+    system, processor = toolchain_system(toolchain)
+    include_dir = os.path.abspath(include_dir or f"/usr/include/python{py[0]}.{py[1]}")
+    found = python_include_version(include_dir)
+    if found != py:
+        raise PackageError(f"{include_dir} holds the headers of Python {found[0]}.{found[1]}, not {py[0]}.{py[1]}")
+    ext_suffix = ext_suffix or default_ext_suffix(py, system, processor)
+    if not ext_suffix:
+        raise PackageError(
+            f"no known module suffix for {system} {processor}: pass --python-ext-suffix "
+            "(the target Python's sysconfig.get_config_var('EXT_SUFFIX'))"
+        )
+    name = os.path.splitext(os.path.basename(toolchain))[0]
+    build_dir = os.path.abspath(build_dir or os.path.join(REPO, "build", "cross", f"{name}-cp{py[0]}{py[1]}"))
+    # A configured folder keeps its generator; a new one gets Ninja when there is one.
+    fresh = not os.path.isfile(os.path.join(build_dir, "CMakeCache.txt"))
+    generator = "Ninja" if fresh and shutil.which("ninja") else None
+    cmd = cross_configure_command(toolchain, build_dir, include_dir, ext_suffix, generator, extra)
+    print("configure:", " ".join(cmd), flush=True)
+    if run(cmd).returncode != 0:
+        raise PackageError(f"cmake could not configure {build_dir} for {toolchain}")
+    tuned = native_flags_in_cache(build_dir)
+    if tuned:
+        raise PackageError(f"{build_dir} tunes for the build machine ({tuned[0]}): the zip must run on any CPU")
+    cmd = ["cmake", "--build", build_dir, "--target", "_motionclr", "-j", str(jobs or os.cpu_count() or 1)]
+    print("build:", " ".join(cmd), flush=True)
+    if run(cmd).returncode != 0:
+        raise PackageError(f"the _motionclr build in {build_dir} failed")
+    native_dir = os.path.join(build_dir, "python", "motionclr")
+    so = native_abis(native_dir).get(py)
+    if not so or not os.path.basename(so).endswith(ext_suffix):
+        raise PackageError(f"{native_dir} has no _motionclr{ext_suffix} after the build")
+    want = _PROCESSOR_ARCH.get((processor or "").lower())
+    plat = binary_platform(so)
+    if want and not plat.endswith("-" + want):
+        raise PackageError(f"{so} is a {plat} binary, but {toolchain} targets {processor}")
+    return native_dir
+
+
+def build(native_dir, out_dir, legacy_python, extension_python, platform=None):
     abis = native_abis(native_dir)
     if not os.path.isfile(os.path.join(native_dir, "__init__.py")) or not abis:
         raise PackageError(f"no built native module in {native_dir} (build the _motionclr target first)")
@@ -197,7 +370,7 @@ def build(native_dir, out_dir, legacy_python, extension_python):
     if fields.get("version") != version:
         raise PackageError(f"blender_manifest.toml version {fields.get('version')} != bl_info version {version}")
     os.makedirs(out_dir, exist_ok=True)
-    plat = _platform()
+    plat = platform or _platform()
     lp, ep = legacy_python, extension_python
     legacy = _write_zip(
         os.path.join(out_dir, f"{MODULE_NAME}-{version}-legacy-cp{lp[0]}{lp[1]}-{plat}.zip"),
@@ -224,7 +397,22 @@ def main(argv=None):
     p.add_argument("--blender", default=shutil.which("blender") or "blender", help="Blender the legacy zip targets")
     p.add_argument("--legacy-python", help="X.Y instead of asking --blender")
     p.add_argument("--extension-python", help="X.Y; default: the Python of the oldest series the manifest allows")
+    cross = p.add_argument_group("building for another platform first (docs/building.md)")
+    cross.add_argument("--build-for", metavar="TOOLCHAIN.cmake", help="CMake toolchain file of the target")
+    cross.add_argument("--target-python", metavar="X.Y", help="the target Blender's Python (both zips)")
+    cross.add_argument("--python-include", metavar="DIR", help="its headers (default /usr/include/pythonX.Y)")
+    cross.add_argument(
+        "--python-ext-suffix", metavar="SUFFIX", help="its EXT_SUFFIX, e.g. .cpython-311-aarch64-linux-gnu.so"
+    )
+    cross.add_argument("--build-dir", help="default build/cross/<toolchain>-cp<XY>")
+    cross.add_argument("--jobs", type=int, help="parallel compile jobs (default: every core)")
+    cross.add_argument("--cmake-arg", action="append", default=[], help="one more argument for the configure step")
     args = p.parse_args(argv)
+    if args.build_for:
+        return main_cross(p, args)
+    for flag in ("target_python", "python_include", "python_ext_suffix", "build_dir", "jobs"):
+        if getattr(args, flag) is not None:
+            p.error(f"--{flag.replace('_', '-')} goes with --build-for")
     try:
         if args.legacy_python:
             legacy_py = tuple(int(x) for x in args.legacy_python.split("."))
@@ -242,6 +430,31 @@ def main(argv=None):
             lo = tuple(int(x) for x in fields["blender_version_min"].split(".")[:2])
             ext_py = BLENDER_PYTHON[lo]
         legacy, extension = build(args.native_dir, args.out, legacy_py, ext_py)
+    except PackageError as exc:
+        print(f"package_addon: error: {exc}", file=sys.stderr)
+        return 1
+    for path in (legacy, extension):
+        print(f"wrote {path} ({os.path.getsize(path) / 1e6:.1f} MB)")
+    return 0
+
+
+def main_cross(p, args):
+    """--build-for: build the module for the toolchain's target, then pack it (one Python)."""
+    if not args.target_python or not re.fullmatch(r"\d+\.\d+", args.target_python):
+        p.error("--build-for needs --target-python X.Y (the Python of the Blender the zips are for)")
+    py = tuple(int(x) for x in args.target_python.split("."))
+    for flag in ("legacy_python", "extension_python"):
+        given = getattr(args, flag)
+        if given and tuple(int(x) for x in given.split(".")) != py:
+            p.error(f"--{flag.replace('_', '-')} {given}: a cross build makes one module, for --target-python")
+    if args.native_dir != p.get_default("native_dir"):
+        p.error("--native-dir and --build-for exclude each other (the build makes its own)")
+    try:
+        native_dir = cross_build(args.build_for, py, args.python_include, args.python_ext_suffix, args.build_dir,
+                                 args.jobs, args.cmake_arg)  # fmt: skip
+        plat = binary_platform(native_abis(native_dir)[py])
+        print(f"target: {plat}, Python {py[0]}.{py[1]} ({native_dir})")
+        legacy, extension = build(native_dir, args.out, py, py, platform=plat)
     except PackageError as exc:
         print(f"package_addon: error: {exc}", file=sys.stderr)
         return 1
