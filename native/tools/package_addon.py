@@ -433,7 +433,11 @@ def main(argv=None):
     except PackageError as exc:
         print(f"package_addon: error: {exc}", file=sys.stderr)
         return 1
-    for path in (legacy, extension):
+    return _report_written(legacy, extension)
+
+
+def _report_written(*paths):
+    for path in paths:
         print(f"wrote {path} ({os.path.getsize(path) / 1e6:.1f} MB)")
     return 0
 
@@ -458,9 +462,7 @@ def main_cross(p, args):
     except PackageError as exc:
         print(f"package_addon: error: {exc}", file=sys.stderr)
         return 1
-    for path in (legacy, extension):
-        print(f"wrote {path} ({os.path.getsize(path) / 1e6:.1f} MB)")
-    return 0
+    return _report_written(legacy, extension)
 
 
 if __name__ == "__main__":
