@@ -81,7 +81,7 @@ step "aarch64: cross build (g++-aarch64-linux-gnu) + native tests under qemu-use
 # about 90 times slower than the host: MOTIONCLR_AARCH64=1 runs the suite without its five slowest
 # native tests (the release-size model and the exhaustive edit-length sweeps: 13 of the suite's 21
 # seconds natively; they passed under qemu when the neon family was added), MOTIONCLR_AARCH64=full
-# runs every test. Opt-in until a run of it fits CI: the quick set ran over 25 minutes here.
+# runs every test. Opt-in until a run of it fits CI: the quick set ran over 32 minutes here.
 case "${MOTIONCLR_AARCH64:-0}" in
   0) echo "SKIP: the aarch64 lane runs with MOTIONCLR_AARCH64=1 (quick set) or =full (every test)" ;;
   full) JOBS=2 bash native/tools/cross_aarch64.sh ;;
