@@ -113,6 +113,19 @@ def hand_lift(joints, frames):
     return float((joints[a:b, 21, 1] - joints[a:b, 17, 1]).mean())
 
 
+def generate_with_word(case, seed, text):
+    """Generates the scene's prompt with `seed` and lists its words: (the new take, the word
+    control of `text`, the clip frames [a, b) where that word acts, from the take's activity)."""
+    s = case.settings
+    s.seed = seed
+    case.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+    take = s.takes[len(s.takes) - 1]
+    activity = json.loads(take["word_activity"])
+    bpy.ops.motionclr.words_from_take()
+    word = next(w for w in s.words if w.text == text)
+    return take, word, activity[word.index][:2]
+
+
 class EmphasisKeepsTheOtherActionTest(AddonTestCase):
     """Item 11: +0.4 on "waves" in "walks forward, then waves the right hand" makes the wave
     stronger where it happens and keeps the walk before it (the whole-take emphasis took the walk
@@ -124,13 +137,7 @@ class EmphasisKeepsTheOtherActionTest(AddonTestCase):
         s.prompt, s.seconds, s.steps = "a person walks forward, then waves the right hand.", 6.0, 10
         takes = submodule("takes")
         for seed in (1, 2, 3):
-            s.seed = seed
-            self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
-            source = s.takes[len(s.takes) - 1]
-            activity = json.loads(source["word_activity"])
-            bpy.ops.motionclr.words_from_take()
-            waves = next(w for w in s.words if w.text == "waves")
-            window = activity[waves.index][:2]
+            source, waves, window = generate_with_word(self, seed, "waves")
             self.assertLess(window[1] - window[0], 0.8 * source.frames, "waves acts on part of the take")
             waves.emphasis = 0.4
             self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
@@ -168,12 +175,7 @@ class StyleFromTakeKeepsTheActionsTest(AddonTestCase):
         short = s.takes[len(s.takes) - 1].name
         s.prompt, s.seconds = "a person walks forward, then waves the right hand.", 6.0
         for seed in (1, 2, 3):
-            s.seed = seed
-            self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
-            source = s.takes[len(s.takes) - 1]
-            waves = json.loads(source["word_activity"])
-            bpy.ops.motionclr.words_from_take()
-            window = waves[next(w.index for w in s.words if w.text == "waves")][:2]
+            source, _, window = generate_with_word(self, seed, "waves")
             s.style_take = bow
             self.assertEqual(bpy.ops.motionclr.apply_edits(), {"FINISHED"})
             s.style_take = ""

@@ -11,9 +11,10 @@ With only per-word edits (emphasis, erase, grounding) or a style, no reference i
 E = 0. The style row comes after the edited one because the engine draws x_T row by row from the
 seed: row 0 of an edit then starts from the take's own noise, and a style keeps the take's actions
 (with the style row first, the edited row started from other noise and a walk-then-wave came back
-without its wave: issue 15, item 11). The edits
-follow docs/editing.md: words are addressed by their index in the row's word list, frame windows
-are clip frames [begin, end).
+without its wave: issue 15, item 11).
+
+The edits follow docs/editing.md: words are addressed by their index in the row's word list,
+frame windows are clip frames [begin, end).
 """
 
 import json
