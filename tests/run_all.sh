@@ -78,12 +78,12 @@ step "fuzz: BVH reader of the mocap import (Python mutation fuzzer, 20 s)"
 step "aarch64: cross build (g++-aarch64-linux-gnu) + native tests under qemu-user (build/aarch64)"
 # Installs the toolchain and qemu when missing; prints SKIP and goes on where it cannot. On aarch64
 # the engine runs its neon kernel family (docs/cpu-dispatch.md). qemu-user runs the vector code
-# about 90 times slower than the host: MOTIONCLR_AARCH64=1 runs the suite without its five slowest
-# native tests (the release-size model and the exhaustive edit-length sweeps: 13 of the suite's 21
-# seconds natively; they passed under qemu when the neon family was added), MOTIONCLR_AARCH64=full
-# runs every test. Opt-in until a run of it fits CI: the quick set ran over 32 minutes here.
-case "${MOTIONCLR_AARCH64:-0}" in
-  0) echo "SKIP: the aarch64 lane runs with MOTIONCLR_AARCH64=1 (quick set) or =full (every test)" ;;
+# far slower than the host, so by default the lane runs the suite without its five slowest native
+# tests (the release-size model and the exhaustive edit-length sweeps: 22 of the suite's 30
+# seconds natively), split into two gtest shards; MOTIONCLR_AARCH64=full runs every test (207
+# passed under qemu in 26 minutes on one core), MOTIONCLR_AARCH64=0 skips the lane.
+case "${MOTIONCLR_AARCH64:-quick}" in
+  0) echo "SKIP: MOTIONCLR_AARCH64=0" ;;
   full) JOBS=2 bash native/tools/cross_aarch64.sh ;;
   *) JOBS=2 MOTIONCLR_AARCH64_FILTER="-ModelRelease.*:EditModel.EveryEditRunsAtEveryLength:EditLengths.*:PrecisionBf16.GemmMatchesScalarReferenceOfRoundedInputs:OpsThreadPool.ManyShortJobsOfVaryingWidth" \
        bash native/tools/cross_aarch64.sh ;;

@@ -42,6 +42,11 @@ def make_parser() -> argparse.ArgumentParser:
         default=None,
         help="start from exported weights (e.g. models/motionclr-default.safetensors) when the run has no checkpoint",
     )
+    parser.add_argument(
+        "--restart-schedule",
+        action="store_true",
+        help="with --init-from: run this config's schedule from step 0 (a fine-tune) instead of resuming at the file's train_steps",
+    )
     return parser
 
 
@@ -52,7 +57,7 @@ def options(args: argparse.Namespace):
     return RunOptions(
         run_dir=args.run_dir, max_steps=args.max_steps, until_step=args.until_step, max_minutes=args.max_minutes,
         max_cpu_minutes=args.max_cpu_minutes, threads=args.threads, export=args.export, init_from=args.init_from,
-        model_name=args.config.stem,
+        restart_schedule=args.restart_schedule, model_name=args.config.stem,
     )  # fmt: skip
 
 

@@ -36,13 +36,38 @@ if [ ! -d build/fixtures ]; then
   exit 1
 fi
 
+# Statically linked: Debian 12's qemu-user 7.2 on newer host kernels (seen on 6.18) loops forever
+# in the dynamically linked arm64 glibc's pthread_create (a walk of its stack-cache list), so any
+# test that starts a thread hangs; the same code linked statically runs. Only this test build is
+# static; the library and module are built as usual.
 cmake -S . -B build/aarch64 -G Ninja -DCMAKE_BUILD_TYPE=Release \
   -DCMAKE_TOOLCHAIN_FILE="$here/native/tools/toolchain-aarch64-linux-gnu.cmake" \
+  -DCMAKE_EXE_LINKER_FLAGS=-static \
   -DMOTIONCLR_BUILD_PYTHON=OFF -DMOTIONCLR_GTEST_SOURCE=/usr/src/googletest \
   -DMOTIONCLR_FIXTURE_DIR="$here/build/fixtures" >/dev/null
 cmake --build build/aarch64 -j "$jobs" --target motionclr_tests motionclr_cli
 
 file build/aarch64/bin/motionclr_tests | grep -q 'ARM aarch64' || {
   echo "build/aarch64/bin/motionclr_tests is not an aarch64 binary" >&2; exit 1; }
-qemu-aarch64 -L /usr/aarch64-linux-gnu build/aarch64/bin/motionclr_tests --gtest_brief=1 \
-  --gtest_filter="${MOTIONCLR_AARCH64_FILTER:-*}"
+# Emulation runs one guest thread per host core at best, so the suite is split into $jobs gtest
+# shards run side by side (each shard's log is printed when it fails).
+logs="$(mktemp -d)"
+trap 'rm -rf "$logs"' EXIT
+start=$(date +%s)
+pids=()
+for ((i = 0; i < jobs; i++)); do
+  GTEST_TOTAL_SHARDS="$jobs" GTEST_SHARD_INDEX="$i" \
+    qemu-aarch64 -L /usr/aarch64-linux-gnu build/aarch64/bin/motionclr_tests --gtest_brief=1 \
+    --gtest_filter="${MOTIONCLR_AARCH64_FILTER:-*}" >"$logs/shard$i.log" 2>&1 &
+  pids+=($!)
+done
+failed=0
+for ((i = 0; i < jobs; i++)); do
+  if wait "${pids[$i]}"; then
+    grep -E '^\[==========\]|^\[  PASSED  \]' "$logs/shard$i.log" | sed "s/^/shard $i: /"
+  else
+    echo "shard $i of $jobs FAILED:"; cat "$logs/shard$i.log"; failed=1
+  fi
+done
+echo "aarch64 tests under qemu: $(( $(date +%s) - start )) s wall, $jobs shards"
+exit "$failed"

@@ -4,10 +4,17 @@
 
 #include "motionclr/error.h"
 
+// The spin-wait hint. On ARM64 a spin of sched_yield system calls (std::this_thread::yield)
+// would cost microseconds per turn instead of a few cycles; `isb` is the usual short stall there.
 #if defined(__x86_64__) || defined(_M_X64) || defined(__i386__) || defined(_M_IX86)
 #include <immintrin.h>
 #define MOTIONCLR_CPU_RELAX() _mm_pause()
 #define MOTIONCLR_HAS_MXCSR 1
+#elif defined(__aarch64__) && (defined(__GNUC__) || defined(__clang__))
+#define MOTIONCLR_CPU_RELAX() __asm__ __volatile__("isb" ::: "memory")
+#elif defined(_M_ARM64)
+#include <intrin.h>
+#define MOTIONCLR_CPU_RELAX() __isb(_ARM64_BARRIER_SY)
 #else
 #define MOTIONCLR_CPU_RELAX() std::this_thread::yield()
 #endif
