@@ -9,8 +9,10 @@ and waved hands, which are in dataset 2 and calibrated by `python -m training.ev
 import json
 import pathlib
 
+import numpy as np
 import pytest
 
+from training.data import skeleton
 from training.eval import probe
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -50,3 +52,19 @@ def test_sentences_cover_every_content_and_are_not_training_captions(dataset1):
     assert set(probe.CALIBRATION) == contents
     for _content, name, side, _ in probe.SENTENCES:
         assert name in probe.PREDICATES and side in (None, "left", "right", "both")
+
+
+def test_every_dance_window_dances(dataset1):
+    # The dance take opens with about 9 s of the performer waiting: windows of that stretch,
+    # captioned as dancing, taught the model to stand still for "dances" on some seeds. The build
+    # leaves out rare-take windows that are mostly quiet; every dance window left must dance, in
+    # both splits, and the take's other windows must still be there.
+    items = json.loads((dataset1 / "index.json").read_text())["items"]
+    features = np.load(dataset1 / "features.npy", mmap_mode="r")
+    dances = [it for it in items if it["group"] == "dance-short"]
+    assert {it["split"] for it in dances} == {"train", "val"}
+    assert len(dances) >= 40
+    for it in dances:
+        j = skeleton.features_to_joints(np.asarray(features[it["start"] + 1 : it["start"] + it["length"]]))
+        m = probe.measures(j)
+        assert probe.dance(m), f"{it['id']}: limb speed {m['limb_speed']:.2f} m/s, forward {m['forward_speed']:.2f}"

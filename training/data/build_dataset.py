@@ -32,7 +32,10 @@ from training.data import captions as cap
 from training.data import pack, skeleton
 from training.data.bvh import parse_bvh, world_positions
 
-VERSION = "bn-v3"  # v3: captions longer than the text encoder's 30 word pieces are not written  # bump when the processing changes, so caches rebuild
+# Bump when the processing changes, so caches rebuild. v3: captions longer than the text
+# encoder's 30 word pieces are not written. v4: windows of a rare take that are mostly standing
+# still (a dancer waiting for the music) are not written as that take's action.
+VERSION = "bn-v4"
 SOURCE_FPS, TARGET_FPS = 30.0, 20
 MIN_FRAMES, MAX_FRAMES = 40, 196
 VAL_FRACTION = 0.1
@@ -153,6 +156,7 @@ def blend_concat(parts: list, transition: int = TRANSITION) -> tuple[np.ndarray,
 RARE_TAKES = 3  # contents with fewer takes are cut into windows, split by time into train/val
 WINDOW, WINDOW_STRIDE = 100, 20  # frames (5 s, 1 s) of the windows cut from rare long takes
 RARE_VAL_SHARE = 0.25  # the last quarter of a rare take's frames is its validation part
+IDLE_WINDOW_SHARE = 0.5  # a rare take's window with more quiet frames than this is idle, not its action
 QUIET_SPEED = 0.35  # m/s: every joint slower than this counts as standing still
 QUIET_MIN = 16  # frames of stillness needed to make a "stand" clip
 STAND_FRAMES = (60, 140)  # stand clips are extended to this many frames by playing back and forth
@@ -257,16 +261,25 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
             common = {"take": clip["take"], "style": clip["style"], "mirrored": mirrored}
             if rare:
                 # One long take of kicks or punches: windows, each with its own facts (which foot
-                # kicks), the last quarter kept for validation.
+                # kicks), the last quarter kept for validation. A window that is mostly the
+                # performer standing before or after the action is left out: captioned as the
+                # action it taught "dances" as standing still on some seeds (the dance takes open
+                # with 9 s of waiting). Its quiet frames become stand clips below, as elsewhere.
+                # It still draws its captions (pass 2), so every other clip keeps the captions of
+                # the previous build: the probe's sentences stay unseen.
                 cut = int(len(j) * (1 - RARE_VAL_SHARE))
+                quiet = np.zeros(len(j), bool)
+                for qa, qb in quiet_runs(j):
+                    quiet[qa:qb] = True
                 for part, (lo, hi) in (("train", (0, cut)), ("val", (cut, len(j)))):
                     for a, b in windows(hi - lo, WINDOW, WINDOW_STRIDE):
                         if b - a < MIN_FRAMES + 1:
                             continue
+                        idle = bool(quiet[lo + a : lo + b].mean() > IDLE_WINDOW_SHARE)
                         feats = skeleton.joints_to_features(j[lo + a : lo + b])
                         facts = describe.describe(skeleton.features_to_joints(feats), content)
                         pending.append((feats, dict(common, id=f"{base_id}_w{lo + a:04d}", split=part,
-                                                    content=content, group=content), facts))  # fmt: skip
+                                                    content=content, group=content, idle=idle), facts))  # fmt: skip
             else:
                 feats = skeleton.joints_to_features(j)
                 facts = describe.describe(skeleton.features_to_joints(feats), content)
@@ -293,6 +306,8 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
             facts["pace"] = "slow" if ratio < 0.75 else "fast" if ratio > 1.3 else None
         count = 12 if fields["group"] != "stand" else 8
         texts = cap.clip_captions(fields["content"], fields["style"], rng, count=count, facts=facts)
+        if fields.pop("idle", False):
+            continue
         add(feats, **fields, captions=texts, facts=facts,
             segments=[{"start": 0, "end": len(feats), "content": fields["content"]}])  # fmt: skip
         singles.append((len(items) - 1, feats))
