@@ -19,9 +19,12 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parents[2]
 ARCHIVE = REPO.parent / "shared" / "data" / "bandai-namco" / "bandai-namco-train.tar.xz"
 # Float32 sums in another order (two processes' gradients averaged by gloo): measured 7e-8 on
-# weights of magnitude 1 after 3 steps and 1.2e-7 after the 6 steps with two moves; the losses
-# agree to the 5 decimals of the log.
-WEIGHT_TOLERANCE = 1e-6
+# weights of magnitude 1 after 3 steps and 1.2e-7 after the 6 steps with two moves on the bn-v3
+# subset; 1.1e-6 after 3 steps on the bn-v4 subset (other windows), where the largest
+# differences sit on weights of magnitude 1e-4 whose gradients are nearly zero: AdamW divides
+# them by a nearly zero second moment, so the order of the sums moves the step itself (at most
+# lr per step). The losses agree to the 5 decimals of the log.
+WEIGHT_TOLERANCE = 3e-6
 
 
 def test_trainer_options_cannot_be_taken_by_torchrun():
