@@ -35,6 +35,7 @@ import tempfile
 import numpy as np
 
 from training.coverage_score import Vocabulary, sentence_embeddings, split_clauses
+from training.data.captions import is_bare_subject
 
 TENSOR = "known_actions.embeddings"
 METADATA = "known_actions"
@@ -111,6 +112,8 @@ def training_clauses(index: dict) -> dict[str, set[str]]:
             continue
         contents = item["content"].split("+")
         for caption in item["captions"]:
+            if is_bare_subject(caption):  # "A person." names no action the prompt could be near
+                continue
             clauses = split_clauses(caption)
             if len(clauses) == len(contents):
                 pairs = zip(contents, clauses)

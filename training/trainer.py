@@ -70,7 +70,11 @@ def make_dataset(data_cfg: DataConfig, split: str, max_frames: int):
 
 
 class CaptionFeatures:
-    """Frozen-encoder features of every caption, computed once and cached on disk (float16)."""
+    """Frozen-encoder features of every caption, computed once and cached on disk (float16).
+
+    A cache file holds the captions with their features, so a caption set that changes a little
+    (a new dataset version) encodes only its new captions and takes the rest from the caches
+    already there: encoding all of them costs tens of minutes of CPU."""
 
     def __init__(self, captions: list, encoder_name: str, max_tokens: int, cache_dir: pathlib.Path):
         import hashlib
@@ -79,12 +83,47 @@ class CaptionFeatures:
         path = cache_dir / f"text-{encoder_name}-{key}.pt"
         self.index = {c: i for i, c in enumerate(captions)}
         if path.exists():
-            self.features = torch.load(path)
+            payload = torch.load(path)
+            self.features = payload["features"] if isinstance(payload, dict) else payload
             return
-        from training.model.text_encoders import MiniLMEncoder
-
         if encoder_name != "minilm":
             raise ValueError(f"caption feature cache supports the minilm encoder, not {encoder_name!r}")
+        known = self._known_features(cache_dir, encoder_name, max_tokens, set(captions))
+        missing = [c for c in captions if c not in known]
+        encoded = self._encode(missing, max_tokens) if missing else None
+        if known:
+            print(f"caption features: {len(captions) - len(missing)} from earlier caches, {len(missing)} encoded",
+                  flush=True)  # fmt: skip
+        new = {c: i for i, c in enumerate(missing)}
+        self.features = torch.stack([encoded[new[c]] if c in new else known[c] for c in captions])
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        payload = {"encoder": encoder_name, "max_tokens": max_tokens, "captions": list(captions),
+                   "features": self.features}  # fmt: skip
+        torch.save(payload, tmp)
+        os.replace(tmp, path)  # another process reading the cache never sees half a file
+
+    @staticmethod
+    def _known_features(cache_dir: pathlib.Path, encoder_name: str, max_tokens: int, wanted: set) -> dict:
+        """caption -> features from the other cache files of this encoder and length (files of the
+        older format, a bare tensor without its captions, cannot be matched and are skipped)."""
+        known = {}
+        for other in sorted(cache_dir.glob(f"text-{encoder_name}-*.pt")):
+            try:
+                payload = torch.load(other)
+            except Exception:  # a damaged cache is only a lost shortcut
+                continue
+            if not isinstance(payload, dict) or payload.get("max_tokens") != max_tokens:
+                continue
+            for c, f in zip(payload["captions"], payload["features"]):
+                if c in wanted and c not in known:
+                    known[c] = f
+        return known
+
+    @staticmethod
+    def _encode(captions: list, max_tokens: int) -> torch.Tensor:
+        from training.model.text_encoders import MiniLMEncoder
+
         enc = MiniLMEncoder(max_tokens=max_tokens)
         # Encoding tens of thousands of captions is a one-off: use every core for it, then give
         # the trainer back its thread setting.
@@ -95,12 +134,8 @@ class CaptionFeatures:
             for i in range(0, len(captions), 256):
                 feats, _ = enc.encode(captions[i : i + 256])
                 chunks.append(feats.half())
-        self.features = torch.cat(chunks)
         torch.set_num_threads(threads)
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        torch.save(self.features, tmp)
-        os.replace(tmp, path)  # another process reading the cache never sees half a file
+        return torch.cat(chunks)
 
     def lookup(self, captions: list) -> torch.Tensor:
         return self.features[[self.index[c] for c in captions]].float()

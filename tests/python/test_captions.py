@@ -103,3 +103,18 @@ def test_captions_fit_the_text_encoder():
     # Without a tokenizer the bound is in words and punctuation (22 for 30 pieces).
     assert cap.fits("a person walks forward")
     assert not cap.fits(" ".join(["walks"] * 23))
+
+
+def test_standing_clips_teach_that_a_bare_subject_means_standing():
+    # The edits leave about "a person" where they hide a phrase; bn-v5 captions standing clips
+    # with a bare subject so that reads as standing still (captions.bare_subject_captions).
+    a = cap.bare_subject_captions("take_s3")
+    assert a == cap.bare_subject_captions("take_s3") and len(set(a)) == len(a) == 4
+    assert all(cap.is_bare_subject(c) for c in a)
+    assert not cap.is_bare_subject("a person stands still") and not cap.is_bare_subject("somebody kicks")
+    # Drawn from their own generator: the clip captions that follow are not changed by them.
+    rng = random.Random(7)
+    before = cap.clip_captions("walk", "normal", rng, count=6)
+    cap.bare_subject_captions("another_clip")
+    assert cap.clip_captions("walk", "normal", rng, count=6) != before  # the stream moved on ...
+    assert cap.clip_captions("walk", "normal", random.Random(7), count=6) == before  # ... by itself only

@@ -87,6 +87,8 @@ TINY_INDEX = {
          "captions": ["A man runs and then stops.", "Someone jogs forward before stopping."]},
         {"split": "train", "group": "composition", "content": "walk+kick",
          "captions": ["A person walks forward, then kicks.", "A person walks and kicks."]},
+        {"split": "train", "group": "stand", "content": "stand",
+         "captions": ["A person stands still.", "A person.", "someone"]},
         {"split": "val", "group": "bow", "content": "bow", "captions": ["A person bows."]},
     ],
 }  # fmt: skip
@@ -100,6 +102,8 @@ def test_training_clauses_follow_the_segments():
     assert clauses["run"] == {"A man runs"} and "stops" in clauses["stand"]
     assert clauses["run+stand"] == {"Someone jogs forward before stopping"}  # one clause: a sequence
     assert "A person walks and kicks" not in set().union(*clauses.values())  # cannot be cut: skipped
+    # A bare subject ("A person.", a standing clip's caption since bn-v5) names no action.
+    assert "A person stands still" in clauses["stand"] and not {"A person", "someone"} & clauses["stand"]
 
 
 def test_farthest_points_and_threshold():

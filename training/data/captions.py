@@ -239,6 +239,29 @@ def clip_captions(content: str, style: str, rng: random.Random, count: int = 6, 
     return out
 
 
+def bare_subject_captions(key: str, count: int = 4) -> list:
+    """Captions that name only the figure ("A person.", "someone"), for standing clips.
+
+    They define the empty action as standing still. The attention edits rely on it: erasing or
+    grounding a phrase hides it from the prompt, which leaves about "a person"; a model that never
+    saw a subject alone reads that as any pose (on the bn-v4 fine-tune the arms stayed 0.1-0.24 m
+    from a standing pose), and an erased raise kept up to 1.9x the raise. Drawn from a generator
+    seeded by the clip's id, so the other clips' captions are those of bn-v4 unchanged."""
+    rng = random.Random(f"bare-subject:{key}")
+    out = []
+    while len(out) < count:
+        subject = rng.choice(SUBJECTS)
+        text = _capitalise(subject) + "." if rng.random() < 0.5 else subject
+        if text not in out:
+            out.append(text)
+    return out
+
+
+def is_bare_subject(text: str) -> bool:
+    """True for a caption that is only a subject (bare_subject_captions): it names no action."""
+    return text.strip().rstrip(".").lower() in SUBJECTS
+
+
 def composition_captions(contents: list, style: str, rng: random.Random, count: int = 4, facts=None) -> list:
     """Captions such as "A person walks forward, then waves the right hand."."""
     adverbs, _ = STYLE_PHRASES.get(style, ([""], []))
