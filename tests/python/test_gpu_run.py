@@ -98,12 +98,19 @@ def test_run_one_process_then_two_with_gloo(packed, tmp_path):
     assert meta["train_steps"] == "3" and model.cfg.base_dim == 32
     two = _run(packed, tmp_path / "two", 2)
     assert pathlib.Path(two["model"]).is_file()
-    # The same global batch and data order on 2 processes: the same weights, within the
-    # tolerance tests/python/test_ddp.py states for float32 sums in another order.
+    # The same global batch and data order on 2 processes: the same weights up to float32 sums
+    # in another order. Almost every weight agrees to 1e-6. The exceptions are weights whose
+    # gradient is nearly zero (zero-initialised convolutions): AdamW's first steps move them by
+    # about lr * sign(gradient), so a sum in another order can flip a step (measured: 2.1e-5 on
+    # weights of magnitude 1.2e-4 after 3 steps at lr 1e-4, on an AMD EPYC), never more than
+    # 2 lr per step (test_ddp.py states the same for the trainer).
     import torch
 
     a, b = (torch.load(tmp_path / n / "run" / "ckpt.pt", weights_only=False)["model"] for n in ("one", "two"))
-    assert max(float((a[k] - b[k]).abs().max()) for k in a) < 1e-6
+    diff = torch.cat([(a[k] - b[k]).abs().flatten() for k in a])
+    lr, steps = json.loads((REPO / "training" / "configs" / "tiny.json").read_text())["train"]["lr"], 3
+    assert float((diff > 1e-6).float().mean()) < 1e-3, f"{int((diff > 1e-6).sum())} of {diff.numel()} weights differ"
+    assert float(diff.max()) <= 2 * lr * steps
 
 
 def test_worker_options_cannot_be_taken_by_torchrun():
