@@ -3,7 +3,7 @@ weight-space interpolation: a fine-tune and the model it started from lie in one
 between them often keep what each does well).
 
     python -m training.interpolate --base models/motionclr-default.safetensors \
-        --tuned models/candidates/motionclr-lang-bn4-step848.safetensors --alpha 0.5 --out M \
+        --tuned models/candidates/motionclr-lang-bn5-step1200.safetensors --alpha 0.5 --out M \
         [--vocabulary .cache/dataset]
 
 Every weight becomes (1 - alpha) * base + alpha * tuned, computed in float32 and written in the
