@@ -66,6 +66,7 @@ class Detection:
     missing: list = field(default_factory=list)  # required joints without a bone
     prefix: str = ""
     inferred: list = field(default_factory=list)  # joints whose bone came from the topology
+    moved: list = field(default_factory=list)  # joints moved off a zero-length segment (separate_coincident)
 
 
 def rigs_dirs():
@@ -221,6 +222,49 @@ def fill_from_topology(bone_map, topology):
     return out, filled
 
 
+# The joints whose bone must not start where the bone of the joint before it starts: the retarget
+# aims that joint's bone from one start to the other, and a zero-length segment has no direction.
+SPINE_CHAIN = ("pelvis", "spine1", "spine2", "spine3", "neck", "head")
+
+
+def separate_coincident(bone_map, topology):
+    """(bone_map, joints moved): a spine or neck joint whose bone starts where the previous mapped
+    joint's bone starts moves down its own bone chain to the first bone that starts elsewhere.
+
+    Mocap skeletons carry zero-offset joints: cgspeed's CMU conversion has "Neck" at the very
+    point of "Spine1" (with "Neck1" 0.13 m above), so spine2 -> neck would have no direction."""
+    out, moved = dict(bone_map), []
+    used = set(out.values())
+    heads = [h for _parent, h, _tail in topology.values()]
+    tol = 1e-6 * max([1.0] + [_dist(h, heads[0]) for h in heads])  # relative to the rig's size
+    chain = [j for j in SPINE_CHAIN if out.get(j) in topology]
+    for i in range(1, len(chain)):
+        prev, joint = chain[i - 1], chain[i]
+        start = topology[out[prev]][1]
+        later = [out[j] for j in chain[i + 1 :]]
+        bone = out[joint]
+        while bone is not None and _dist(topology[bone][1], start) <= tol:
+            children = [n for n, (parent, _h, _t) in topology.items() if parent == bone and n not in used]
+            # Follow the child that leads on to the next mapped joint of the chain, else the only one.
+            leading = [c for c in children if any(_is_ancestor(c, t, topology) for t in later)] or children
+            bone = leading[0] if len(leading) == 1 else None
+        if bone is not None and bone != out[joint]:
+            used.discard(out[joint])
+            out[joint] = bone
+            used.add(bone)
+            moved.append(joint)
+    return out, moved
+
+
+def _is_ancestor(bone, other, topology):
+    """True when `bone` is `other` or one of its parents."""
+    while other is not None:
+        if other == bone:
+            return True
+        other = topology[other][0] if other in topology else None
+    return False
+
+
 def detect(bone_names, presets=None, topology=None):
     """Best preset for these bone names -> Detection (confidence 0..1, missing required joints).
 
@@ -247,6 +291,7 @@ def detect(bone_names, presets=None, topology=None):
                 best = Detection(name, score, mapping, missing_joints(mapping), prefix)
     if topology and best.preset:
         best.bone_map, best.inferred = fill_from_topology(best.bone_map, topology)
+        best.bone_map, best.moved = separate_coincident(best.bone_map, topology)
         best.missing = missing_joints(best.bone_map)
     return best
 

@@ -6,7 +6,8 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 
 apt_packages=(cmake ninja-build g++ clang clang-format clang-tidy libclang-rt-14-dev
   libeigen3-dev nlohmann-json3-dev pybind11-dev libgtest-dev googletest blender
-  python3-numpy xvfb xauth)  # numpy: Debian Blender runs the system Python; xvfb: UI screenshots
+  python3-numpy xvfb xauth assimp-testmodels)  # numpy: Debian Blender runs the system Python;
+# xvfb: UI screenshots; assimp-testmodels: third-party BVH skeletons for the retarget tests
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

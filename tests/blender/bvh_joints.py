@@ -62,4 +62,5 @@ def main():
     print(f"bvh_joints: {len(names)} bones, {len(frames)} frames -> {args.out}")
 
 
-main()
+if __name__ == "__main__":  # run with --python; the tests import shim_open_mode
+    main()

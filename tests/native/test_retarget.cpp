@@ -364,6 +364,32 @@ TEST(Retarget, ThreeSpineBonesNoCollarsFilledByArcLength) {
   EXPECT_LT(max_direction_error(rig, r, src), 1e-4);
 }
 
+TEST(Retarget, ZeroOffsetMocapJointsAreNotSegments) {
+  // cgspeed's CMU skeleton in Blender: "Neck" and both collars start where "Spine1" starts (zero
+  // BVH offsets). The spine filler must not take that zero-offset bone for spine3, and the
+  // collars, which start on spine2, only drop out of its twist.
+  std::vector<BoneSpec> specs = humanoid(0.2, 1.0, 1.0, 0.5, true, 2);
+  std::vector<BoneSpec> out;
+  Vector3d chest;
+  for (BoneSpec b : specs) {
+    if (b.name == "neck") b.parent = "neck0";
+    if (b.name == "collar.L" || b.name == "collar.R") b.head = chest;
+    out.push_back(b);
+    if (b.name == "spine2") {
+      chest = b.head;
+      out.push_back({"neck0", "spine2", chest, chest + Vector3d(0, 0, 0.05), 0.3});
+    }
+  }
+  const rt::Rig rig = build_rig(out);
+  auto names = humanoid_names(true, 0);
+  names[3] = "spine1";
+  names[6] = "spine2";
+  const auto src = random_motion(20, 15, 1.0);
+  const rt::Result r = rt::retarget(src, rig, map_by_name(rig, names), no_lock());
+  EXPECT_EQ(r.bone_map[9], -1);  // spine3: "neck0" starts on spine2, so no bone is left for it
+  EXPECT_LT(max_direction_error(rig, r, src), 1e-4);
+}
+
 TEST(Retarget, OneOrTwoSpineBonesTakeTheNearestJoints) {
   for (int n : {1, 2, 5}) {
     const rt::Rig rig = build_rig(humanoid(0.2, 1.0, 1.0, 0.4, true, n));

@@ -147,8 +147,16 @@ void fill_spine(const Rig& rig, BoneMap& map, std::vector<char>& used) {
     if (k - top > 1) {
       const int tb = map[chain[top]], bb = map[chain[k]];
       std::vector<int> bones;
+      // A bone that starts where a neighbour starts (a mocap skeleton's zero-offset joint, such
+      // as cgspeed's CMU "Neck" on "Spine1") cannot stand for a joint: its segment has no length.
+      const double eps = 1e-6 * (head(rig, bb) - head(rig, tb)).norm();
+      Vector3d previous = head(rig, tb);
       for (int b : path_between(rig, tb, bb)) {
-        if (!used[b]) bones.push_back(b);
+        const Vector3d h = head(rig, b);
+        if (!used[b] && (h - previous).norm() > eps && (h - head(rig, bb)).norm() > eps) {
+          bones.push_back(b);
+          previous = h;
+        }
       }
       std::vector<int> joints;
       for (int q = top + 1; q < k; ++q) joints.push_back(q);
@@ -285,12 +293,18 @@ Prepared prepare(const Rig& rig, const BoneMap& in) {
       if (p.primary[j] < 0 || axial) p.primary[j] = c;
       if (axial) break;
     }
+    // A side child that starts where this joint starts (cgspeed's CMU collars on "Spine1") has
+    // no segment to set the twist with: it is left out of the twist; the main chain's must exist.
+    std::vector<int> kept;
     for (int c : p.children[j]) {
-      if ((p.rest[c] - p.rest[j]).norm() < 1e-9) {
+      if ((p.rest[c] - p.rest[j]).norm() >= 1e-9) {
+        kept.push_back(c);
+      } else if (c == p.primary[j]) {
         throw Error(std::string("the bones mapped to ") + kJointLabels[j] + " and " +
                     kJointLabels[c] + " start at the same point, so that segment has no direction");
       }
     }
+    p.children[j] = kept;
   }
   p.placed.assign(nb, 0);
   p.animated.assign(nb, 0);
