@@ -152,6 +152,7 @@ def main(argv):
     takes = importlib.import_module(addon.__name__ + ".takes")
     native = importlib.import_module(addon.__name__ + ".native")
     retarget_apply = importlib.import_module(addon.__name__ + ".retarget_apply")
+    scene_time = importlib.import_module(addon.__name__ + ".scene_time")
     context = bpy.context
     settings = context.scene.motionclr
 
@@ -209,8 +210,13 @@ def main(argv):
     except OSError as exc:
         _fail(f"cannot write {exc.filename or 'the take'}: {exc.strerror or exc}", code=1)
     t = pending.timings
+    # Scene time, as the artist sees it in the file: seconds and the keyed scene frames.
+    scene = bpy.context.scene
+    fps = scene_time.scene_fps(scene)
+    keyed = takes.take_scene_frames(take, scene)
     print(
-        f"motionclr cli: take '{take.name}' on '{arm.name}' (preset {take.preset}, {take.frames} frames): "
+        f"motionclr cli: take '{take.name}' on '{arm.name}' (preset {take.preset}, "
+        f"{take.frames / native.load().FPS:.1f} s: frames {take.frame_start}-{take.frame_start + keyed - 1} at {fps:g} fps): "
         f"engine {t['engine']:.2f} s, retarget {t['retarget']:.2f} s, keyframes {t['keyframe']:.2f} s",
         flush=True,
     )
