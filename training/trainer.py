@@ -94,8 +94,11 @@ class CaptionFeatures:
         if known:
             print(f"caption features: {len(captions) - len(missing)} from earlier caches, {len(missing)} encoded",
                   flush=True)  # fmt: skip
-        new = {c: i for i, c in enumerate(missing)}
-        self.features = torch.stack([encoded[new[c]] if c in new else known[c] for c in captions])
+        if known:
+            new = {c: i for i, c in enumerate(missing)}
+            self.features = torch.stack([encoded[new[c]] if c in new else known[c] for c in captions])
+        else:
+            self.features = encoded  # nothing to merge: no second copy of tens of thousands of rows
         cache_dir.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".tmp{os.getpid()}")
         payload = {"encoder": encoder_name, "max_tokens": max_tokens, "captions": list(captions),
@@ -118,6 +121,8 @@ class CaptionFeatures:
             for c, f in zip(payload["captions"], payload["features"]):
                 if c in wanted and c not in known:
                     known[c] = f
+            if len(known) == len(wanted):  # each cache is a large file: read no more than needed
+                break
         return known
 
     @staticmethod

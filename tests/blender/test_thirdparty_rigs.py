@@ -34,20 +34,20 @@ class ThirdPartyBvhRigs(RetargetCase):
         # Within 0.5 degrees per bone, as for the project's own rigs (test_retarget.py).
         obj = import_bvh(os.path.join(MODELS, name))
         for motion in ("walk", "wave"):
-            _, report, worst = self.check_rig(obj, motion, 0.5)
+            _, report, _ = self.check_rig(obj, motion, 0.5)
             self.assertEqual(report["preset"], preset)
-        return obj, report, worst
+        return report
 
     def test_cmu_cgspeed_trial(self):
         # Mixamo-like names; zero-offset joints: "LHipJoint" on "Hips", "Neck" and both
         # "LeftShoulder"/"RightShoulder" (the collars) on "Spine1".
-        _, report, _ = self.check_file("01_01.bvh", "mixamo")
+        report = self.check_file("01_01.bvh", "mixamo")
         self.assertEqual((report["bone_map"]["left_hip"], report["bone_map"]["right_hip"]), ("LeftUpLeg", "RightUpLeg"))
         # The neck moves off "Neck" (where Spine1 starts) to "Neck1", so spine2 has a direction.
         self.assertEqual((report["bone_map"]["spine2"], report["bone_map"]["neck"]), ("Spine1", "Neck1"))
         self.assertEqual(report["bone_map"]["left_collar"], "LeftShoulder")
 
     def test_motionbuilder_style_boxing_take(self):
-        _, report, _ = self.check_file("Boxing_Toes.bvh", "biovision")
+        report = self.check_file("Boxing_Toes.bvh", "biovision")
         self.assertEqual(report["bone_map"]["left_wrist"], "LeftWrist")
         self.assertEqual(report["bone_map"]["left_knee"], "LeftKnee")
