@@ -3,7 +3,7 @@
 The take is regenerated (same prompts, seed, sampler and edit plan, so the same motion) with
 attention capture at the last denoising step. Maps of the finest layers (full canvas resolution)
 are averaged: cross-attention gives a frames x words image (each word = the sum of its token
-columns), self-attention a frames x frames image. Reading the maps (when each word acts, the
+columns, its name written above its column: label_band), self-attention a frames x frames image. Reading the maps (when each word acts, the
 action count per verb) is motionclr.counting's; this module replays the take and writes images.
 """
 
@@ -12,9 +12,10 @@ import json
 import bpy
 import numpy as np
 
-from . import native
+from . import native, pixel_text
 
 CELL = 12  # image pixels per word column of the cross-attention image
+LABEL_CHARS = 12  # longest word label written above its column (longer words are cut, ending in '.')
 
 
 def _heat(values):
@@ -36,6 +37,24 @@ def _image(name, rgba_rows_top_first):
     img.pack()
     img.use_fake_user = True
     return img
+
+
+def label_band(words, cell=CELL):
+    """RGBA rows [height, len(words) * cell, 4] that name each column of the cross-attention image:
+    each word written upwards in its own column, light on dark, ending just above the map, so the
+    image says which column is which word wherever it is opened or saved."""
+    labels = [w if len(w) <= LABEL_CHARS else w[: LABEL_CHARS - 1] + "." for w in words]
+    longest = max((len(w) for w in labels), default=0)
+    height = max(1, pixel_text.ADVANCE * longest) + 2  # a pixel of margin above and below
+    band = np.zeros((height, len(words) * cell, 4), dtype=np.float32)
+    band[..., :3], band[..., 3] = 0.08, 1.0
+    left = (cell - pixel_text.GLYPH_H) // 2
+    for i, word in enumerate(labels):
+        ink = pixel_text.render_vertical(word)
+        top = height - 1 - ink.shape[0]
+        cols = slice(i * cell + left, i * cell + left + ink.shape[1])
+        band[top : top + ink.shape[0], cols, :3][ink] = 0.95
+    return band
 
 
 def request_for(engine, take, threads=0):
@@ -78,6 +97,7 @@ def show_analysis(a, take):
     wm = a["word_matrix"]
     wm = wm / max(1e-8, wm.max())
     cross_rgba = np.repeat(_heat(wm), CELL, axis=1)  # [frames, words * CELL, 4]
+    cross_rgba = np.concatenate([label_band(a["words"]), cross_rgba])  # the words above their columns
     sm = a["self"] / max(1e-8, a["self"].max())
     cross_name, self_name = image_names(take)
     cross_img = _image(cross_name, cross_rgba)

@@ -8,7 +8,9 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"
 PY="${PYTHON:-python3}"
-step() { printf '\n=== %s ===\n' "$*"; }
+# Each step prints the seconds since the start, so a slow or stuck lane shows in the CI log.
+started=$SECONDS
+step() { printf '\n=== %s (at %d s) ===\n' "$*" "$((SECONDS - started))"; }
 
 step "dependencies"
 bash native/tools/install_deps.sh
@@ -23,7 +25,7 @@ step "native tests"
 ctest --test-dir build --output-on-failure -j 2
 
 step "python tests"
-PYTHONPATH="build/python:$here" "$PY" -m pytest -q tests/python
+PYTHONPATH="build/python:$here" "$PY" -m pytest -q --durations=10 tests/python
 
 step "blender tests: Debian Blender 3.4 (tests/blender, unittest inside Blender)"
 blender -b --factory-startup --python-exit-code 1 -noaudio --python tests/blender/run.py
@@ -78,15 +80,22 @@ step "fuzz: BVH reader of the mocap import (Python mutation fuzzer, 20 s)"
 step "aarch64: cross build (g++-aarch64-linux-gnu) + native tests under qemu-user (build/aarch64)"
 # Installs the toolchain and qemu when missing; prints SKIP and goes on where it cannot. On aarch64
 # the engine runs its neon kernel family (docs/cpu-dispatch.md). qemu-user runs the vector code
-# far slower than the host, so by default the lane runs the suite without its five slowest native
-# tests (the release-size model and the exhaustive edit-length sweeps: 22 of the suite's 30
-# seconds natively), split into two gtest shards; MOTIONCLR_AARCH64=full runs every test (207
-# passed under qemu in 26 minutes on one core), MOTIONCLR_AARCH64=0 skips the lane.
+# 100-1,000 times slower than the host, so by default the lane leaves out the tests that take more
+# than about 20 s under qemu (whole-model runs repeated for bit-identity, the release-size model,
+# the edit-length sweeps, 512-token BERT passes: each also runs natively above, and the ops they
+# use run under qemu in the faster tests) and splits the rest into two gtest shards, with a time
+# limit so a stuck emulator fails the lane by name instead of stalling CI. MOTIONCLR_AARCH64=full
+# runs every test (207 passed under qemu in 26 minutes on one core), MOTIONCLR_AARCH64=0 skips it.
+slow_under_qemu="ModelRelease.*:EditLengths.*:EditModel.EveryEditRunsAtEveryLength:EditModel.StyleAndReplacementTouchOnlyTheEditedRow"
+slow_under_qemu+=":EditModel.ShiftByZeroIsIdentity:EditModel.WeightZeroIsTheBaselineBitForBit:EditModel.IdentityHooksAreBitIdentical"
+slow_under_qemu+=":EditModel.ReplacementWithZeroStepsIsTwoIndependentRuns:ModelSmall.ConcurrentRunsShareOneModel"
+slow_under_qemu+=":EngineRun.StepwiseEqualsGenerateBitForBit:Bert.EncodesTheLongestInput:Bert.HiddenStatesMatchReference"
+slow_under_qemu+=":TextEncoder.EndToEndMatchesReference:PrecisionBf16.GemmMatchesScalarReferenceOfRoundedInputs"
+slow_under_qemu+=":OpsThreadPool.ManyShortJobsOfVaryingWidth"
 case "${MOTIONCLR_AARCH64:-quick}" in
   0) echo "SKIP: MOTIONCLR_AARCH64=0" ;;
   full) JOBS=2 bash native/tools/cross_aarch64.sh ;;
-  *) JOBS=2 MOTIONCLR_AARCH64_FILTER="-ModelRelease.*:EditModel.EveryEditRunsAtEveryLength:EditLengths.*:PrecisionBf16.GemmMatchesScalarReferenceOfRoundedInputs:OpsThreadPool.ManyShortJobsOfVaryingWidth" \
-       bash native/tools/cross_aarch64.sh ;;
+  *) JOBS=2 MOTIONCLR_AARCH64_TIMEOUT=900 MOTIONCLR_AARCH64_FILTER="-$slow_under_qemu" bash native/tools/cross_aarch64.sh ;;
 esac
 
 step "all tests passed"

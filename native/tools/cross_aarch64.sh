@@ -7,7 +7,8 @@
 #
 # Installs the toolchain and qemu with apt when they are missing and apt is usable (root or sudo);
 # otherwise prints why and exits 0 (a skip, for tests/run_all.sh). MOTIONCLR_AARCH64_FILTER narrows
-# the gtest filter (default: every test).
+# the gtest filter (default: every test); MOTIONCLR_AARCH64_TIMEOUT (seconds, default none) stops
+# a shard that runs longer and fails, naming the test it was in.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$here"
@@ -55,18 +56,30 @@ logs="$(mktemp -d)"
 trap 'rm -rf "$logs"' EXIT
 start=$(date +%s)
 pids=()
+limit=()
+[ -n "${MOTIONCLR_AARCH64_TIMEOUT:-}" ] && limit=(timeout "$MOTIONCLR_AARCH64_TIMEOUT")
 for ((i = 0; i < jobs; i++)); do
+  # Not --gtest_brief: each test's start line is what names the test a timed-out shard was in.
   GTEST_TOTAL_SHARDS="$jobs" GTEST_SHARD_INDEX="$i" \
-    qemu-aarch64 -L /usr/aarch64-linux-gnu build/aarch64/bin/motionclr_tests --gtest_brief=1 \
+    "${limit[@]}" qemu-aarch64 -L /usr/aarch64-linux-gnu build/aarch64/bin/motionclr_tests \
     --gtest_filter="${MOTIONCLR_AARCH64_FILTER:-*}" >"$logs/shard$i.log" 2>&1 &
   pids+=($!)
 done
 failed=0
 for ((i = 0; i < jobs; i++)); do
   if wait "${pids[$i]}"; then
-    grep -E '^\[==========\]|^\[  PASSED  \]' "$logs/shard$i.log" | sed "s/^/shard $i: /"
+    grep -E '^\[==========\] .* ran\.|^\[  PASSED  \]' "$logs/shard$i.log" | sed "s/^/shard $i: /"
+    # The three slowest tests of the shard, so a lane that grows shows where.
+    sed -n -E 's/^\[ +OK \] ([^ ]+) \(([0-9]+) ms\)$/\2 \1/p' "$logs/shard$i.log" | sort -rn | head -n 3 |
+      awk -v s="$i" '{printf "shard %s: slowest %s (%.1f s)\n", s, $2, $1 / 1000}'
   else
-    echo "shard $i of $jobs FAILED:"; cat "$logs/shard$i.log"; failed=1
+    rc=$?
+    if [ "$rc" -eq 124 ]; then
+      echo "shard $i of $jobs stopped after ${MOTIONCLR_AARCH64_TIMEOUT} s in: $(grep '^\[ RUN' "$logs/shard$i.log" | tail -n 1)"
+    else
+      echo "shard $i of $jobs FAILED:"
+    fi
+    grep -v -E '^\[ +(RUN|OK) +\]' "$logs/shard$i.log" | tail -n 200; failed=1
   fi
 done
 echo "aarch64 tests under qemu: $(( $(date +%s) - start )) s wall, $jobs shards"

@@ -126,7 +126,20 @@ class EditsTest(AddonTestCase):
         n_words = len(self.settings.words)
         cross_name, self_name = submodule("attention_view").image_names(take)
         cross, self_img = bpy.data.images[cross_name], bpy.data.images[self_name]
-        self.assertEqual(tuple(cross.size), (n_words * submodule("attention_view").CELL, 60))
+        view, font = submodule("attention_view"), submodule("pixel_text")
+        words = [w for w in take["attention_words"].split(" | ")]
+        self.assertEqual(len(words), n_words)
+        band = view.label_band(words)
+        self.assertEqual(tuple(cross.size), (n_words * view.CELL, 60 + band.shape[0]))
+        # Each column carries its word's name above the map: the ink read back from the image is
+        # the font's rendering of that word, and nothing else is inked in the band.
+        rgba = np.empty(cross.size[0] * cross.size[1] * 4, dtype=np.float32)
+        cross.pixels.foreach_get(rgba)
+        top_first = rgba.reshape(cross.size[1], cross.size[0], 4)[::-1]
+        ink = top_first[: band.shape[0], :, 0] > 0.5
+        for i, word in enumerate(words):
+            col = ink[:, i * view.CELL : (i + 1) * view.CELL]
+            self.assertTrue(np.array_equal(_inked_box(col), _inked_box(font.render_vertical(word))), word)
         self.assertEqual(tuple(self_img.size), (60, 60))
         px = np.empty(60 * 60 * 4, dtype=np.float32)
         self_img.pixels.foreach_get(px)
@@ -135,6 +148,12 @@ class EditsTest(AddonTestCase):
         self.assertIn("5:waves", counts["per_word"])
         self.assertIn("2:walks", counts["per_word"])
         self.assertGreaterEqual(counts["whole"], 1)
+
+
+def _inked_box(mask):
+    """The part of a boolean image between its first and last inked rows and columns."""
+    rows, cols = np.nonzero(mask)
+    return mask[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
 
 
 class StyleFromActionTest(AddonTestCase):

@@ -14,6 +14,7 @@ import bpy
 import numpy as np
 import rig_builders
 import test_retarget as tr
+from addon_case import AddonTestCase, submodule
 
 LEGS = (
     ("left_hip", "left_knee"),
@@ -118,6 +119,28 @@ class TestFootLockLeastChange(tr.RetargetCase):
         self.assertAlmostEqual(off["hip_scale"], 1.0, places=6)
         self.assertGreater(abs(on["hip_scale"] - 1.0), 0.02)
         self.assertLess(on["leg_change_mean_deg"], 3.0)
+        # The scale is the rig's leg length (hip -> knee -> ankle, rest pose, world units) over
+        # the generated legs' (median over frames), both measured here from the bones and joints.
+        bm, src = on["bone_map"], np.asarray(joints, dtype=np.float64)
+
+        def head(joint):
+            return np.array(obj.matrix_world @ obj.data.bones[bm[joint]].head_local)
+
+        def idx(joint):
+            return tr.JOINTS.index(joint)
+
+        rig_leg = src_leg = 0.0
+        for side in ("left", "right"):
+            hip, knee, ankle = f"{side}_hip", f"{side}_knee", f"{side}_ankle"
+            rig_leg += np.linalg.norm(head(knee) - head(hip)) + np.linalg.norm(head(ankle) - head(knee))
+            src_leg = (
+                src_leg
+                + np.linalg.norm(src[:, idx(knee)] - src[:, idx(hip)], axis=1)
+                + np.linalg.norm(src[:, idx(ankle)] - src[:, idx(knee)], axis=1)
+            )
+        want = (rig_leg / 2.0) / float(np.median(src_leg / 2.0))
+        print(f"  root path scale {on['hip_scale']:.4f}, rig legs / generated legs {want:.4f}")
+        self.assertAlmostEqual(on["hip_scale"], want, delta=0.002 * want)
 
 
 class TestStartPose(tr.RetargetCase):
@@ -164,6 +187,32 @@ class TestStartPose(tr.RetargetCase):
             np.testing.assert_allclose(got[:2], s * src[t, 0, :2], atol=1e-4)
         with self.assertRaises(ValueError):
             self.apply(obj, joints, start="nowhere")
+
+
+class TestStartPoseFromThePanel(AddonTestCase):
+    def test_generate_starts_where_the_rig_stands_by_default(self):
+        # The panel's default, through the Generate operator: a rig turned 90 deg and moved off
+        # the origin gets a take that starts on its own place and facing, not the world's.
+        self.assertEqual(self.settings.start, "rig")
+        obj = rig_builders.mixamo_apose()
+        obj.rotation_euler[2] = math.radians(90.0)
+        obj.location = (0.7, -1.2, 0.0)
+        for other in bpy.context.selected_objects:
+            other.select_set(False)
+        obj.select_set(True)
+        bpy.context.view_layer.update()
+        hips = obj.data.bones[rig_builders._name(rig_builders.MIXAMO_NAMES, "pelvis", "mixamorig:")]
+        rest_hips = np.array(obj.matrix_world @ hips.head_local)
+        s = self.settings
+        s.prompt, s.seconds, s.seed, s.steps = "a person walks forward.", 2.0, 3, 3
+        self.assertEqual(bpy.ops.motionclr.generate(), {"FINISHED"})
+        take = s.takes[0]
+        self.assertEqual(take.armature, obj)
+        first = tr.EvaluatedPose(obj, take.frame_start).head(hips.name)
+        np.testing.assert_allclose(first[:2], rest_hips[:2], atol=1e-4)
+        bone_map, _ = submodule("takes").bone_map_for(s, obj)
+        facing = body_facing_deg(obj, {"bone_map": bone_map}, take.frame_start)
+        self.assertLess(abs(wrap_deg(facing - 90.0)), 1.0)
 
 
 if __name__ == "__main__":

@@ -2,8 +2,9 @@
 
 A take is resampled to the scene's rate and keyed on whole scene frames; the scene's end follows
 it; word ranges are scene frames turned into clip frames at one boundary (scene_time.py); range
-errors speak in scene frames and seconds. Checked at 24, 30 and 60 fps and 23.976 (24 / 1.001 via
-fps_base), on the evaluated pose.
+errors speak in scene frames and seconds. Checked at 24, 25, 30, 50, 60 and 120 fps, the NTSC rates
+23.976, 29.97 and 59.94 (fps_base 1.001) and two custom fps_base (48 / 2, 100 / 4), on the
+evaluated pose and through the operators.
 """
 
 import math
@@ -93,17 +94,20 @@ class GenerateAtSceneRates(AddonTestCase):
 
     def test_take_scene_end_and_word_ranges_in_scene_frames(self):
         scene_time = submodule("scene_time")
-        for fps, base in RATES:
+        for i, (fps, base) in enumerate(ALL_RATES):
             bpy.ops.wm.read_homefile(use_factory_startup=True)
             scene = bpy.context.scene
             rate = set_rate(scene, fps, base)
-            scene.frame_start, scene.frame_end = 1, 100
+            # An end before the take's last frame (3 s is at least 72 frames at these rates) is
+            # extended to it; a later end (every fourth rate) is the artist's and stays.
+            end = 50 if i % 4 else 1000
+            scene.frame_start, scene.frame_end = 1, end
             take = self._generate()
             n = scene_time.scene_frame_count(60, rate)
             arm = take.armature
             for fc in submodule("compat").fcurves_of(take.action, arm):
                 self.assertTrue(all(k.co[0] == int(k.co[0]) for k in fc.keyframe_points), fc.data_path)
-            self.assertEqual(scene.frame_end, max(100, n))  # extended for the retimed take
+            self.assertEqual(scene.frame_end, max(end, n), f"{rate:g} fps")
             self.assertAlmostEqual(take["scene_fps"], rate)
             self.assertEqual(bpy.ops.motionclr.words_from_take(), {"FINISHED"})
             waves = next(w for w in self.settings.words if w.text == "waves")

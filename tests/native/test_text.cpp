@@ -409,7 +409,13 @@ TEST(Bert, RejectsBadInput) {
   EXPECT_THROW(bert.encode(std::vector<int32_t>(513, 1000)), Error);
   EXPECT_THROW(bert.encode({101, 102}, {1}), Error);
   EXPECT_THROW(bert.encode({101, 102}, {0, 0}), Error);
-  EXPECT_NO_THROW(bert.encode(std::vector<int32_t>(512, 1000)));
+}
+
+// Separate from the checks above because it is the one slow part (a full 512-token pass: about
+// 0.1 s natively, minutes under qemu, where the aarch64 lane leaves it out).
+TEST(Bert, EncodesTheLongestInput) {
+  REQUIRE_TEXT_FIXTURES(f);
+  EXPECT_NO_THROW(f.encoder->bert().encode(std::vector<int32_t>(512, 1000)));
 }
 
 TEST(Bert, ConfigValidation) {

@@ -118,3 +118,17 @@ def test_standing_clips_teach_that_a_bare_subject_means_standing():
     cap.bare_subject_captions("another_clip")
     assert cap.clip_captions("walk", "normal", rng, count=6) != before  # the stream moved on ...
     assert cap.clip_captions("walk", "normal", random.Random(7), count=6) == before  # ... by itself only
+
+
+def test_every_action_clip_has_its_plainest_sentence():
+    # bn-v6: the sentence most people type first ("a person raises both hands") was rare among the
+    # styled paraphrases; each clip now carries it (captions.plain_captions), from its own generator.
+    a = cap.plain_captions("raise-up-both-hands", "take_w0001")
+    assert a[0] == "A person raises both hands."
+    assert a == cap.plain_captions("raise-up-both-hands", "take_w0001") and len(set(a)) == len(a) == 3
+    assert all(c.lower().startswith("a person ") for c in a)
+    # The measured side fills side phrases; without one they are left out, never printed as "{side}".
+    kicks = {c for k in range(40) for c in cap.plain_captions("kick", f"k{k}", {"side": "left"})}
+    assert any("left" in c for c in kicks) and not any("{side}" in c or "right" in c for c in kicks)
+    assert not any("{side}" in c for k in range(40) for c in cap.plain_captions("kick", f"k{k}"))
+    assert cap.plain_captions("bow", "b1")[0] == "A person bows."

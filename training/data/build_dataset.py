@@ -35,8 +35,9 @@ from training.data.bvh import parse_bvh, world_positions
 # Bump when the processing changes, so caches rebuild. v3: captions longer than the text
 # encoder's 30 word pieces are not written. v4: windows of a rare take that are mostly standing
 # still (a dancer waiting for the music) are not written as that take's action. v5: standing
-# clips are also captioned with a bare subject ("A person."), the empty action of the edits.
-VERSION = "bn-v5"
+# clips are also captioned with a bare subject ("A person."), the empty action of the edits. v6:
+# every other clip also gets plain "a person <phrase>" sentences (captions.plain_captions).
+VERSION = "bn-v6"
 SOURCE_FPS, TARGET_FPS = 30.0, 20
 MIN_FRAMES, MAX_FRAMES = 40, 196
 VAL_FRACTION = 0.1
@@ -307,6 +308,8 @@ def build(source: pathlib.Path, out_root: pathlib.Path, n_compositions: int = 30
             facts["pace"] = "slow" if ratio < 0.75 else "fast" if ratio > 1.3 else None
         count = 12 if fields["group"] != "stand" else 8
         texts = cap.clip_captions(fields["content"], fields["style"], rng, count=count, facts=facts)
+        if fields["group"] != "stand":  # "A person raises both hands." (captions.plain_captions)
+            texts += [t for t in cap.plain_captions(fields["content"], fields["id"], facts) if t not in texts]
         if fields["group"] == "stand":  # "A person." means standing still (captions.py)
             texts += cap.bare_subject_captions(fields["id"])
         if fields.pop("idle", False):

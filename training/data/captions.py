@@ -257,6 +257,29 @@ def bare_subject_captions(key: str, count: int = 4) -> list:
     return out
 
 
+def plain_captions(content: str, key: str, facts: dict | None = None, count: int = 3) -> list:
+    """The plainest sentences for a clip: "A person raises both hands.", "a person walks forward".
+
+    The paraphrase generator gives a style adverb to 60 % of captions and spreads the rest over
+    eighteen subjects, possessives and four sentence forms, so the sentence most people type first
+    was rare (bn-v5: "a person walks forward" 3 times in 3,792 walk captions, "a person bows" never)
+    and a fine-tune followed it less well than the paraphrases. Every clip therefore also gets the
+    content's first phrase in the plainest form and a few other phrases with "a person", with or
+    without capital and full stop. Drawn from a generator seeded by the clip's id, so the clip's
+    other captions are unchanged (caption set bn-v6)."""
+    rng = random.Random(f"plain:{key}")
+    phrases = content_phrases(content, facts)
+    out = [_sentence("a person", phrases[0])]
+    for _ in range(count * 6):
+        if len(out) == count:
+            break
+        text = "a person " + rng.choice(phrases)
+        text = _capitalise(text) + "." if rng.random() < 0.5 else text
+        if text not in out and fits(text):
+            out.append(text)
+    return out
+
+
 def is_bare_subject(text: str) -> bool:
     """True for a caption that is only a subject (bare_subject_captions): it names no action."""
     return text.strip().rstrip(".").lower() in SUBJECTS

@@ -234,7 +234,7 @@ SENTENCES = [
     ("punch", "punch", "right", "A person performs a punch with their right hand."),
     ("punch", "punch", None, "someone punching forward"),
     ("kick", "kick", "left", "Somebody kicks something with his left foot."),
-    ("kick", "kick", "right", "A person kicks with the right leg."),
+    ("kick", "kick", "right", "A person kicks hard with the right leg."),
     ("kick", "kick", None, "a man kicking forward"),
     ("slash", "slash", None, "A person swings a sword at an enemy."),
     ("slash", "slash", None, "someone slashing with a blade"),
