@@ -153,6 +153,7 @@ def main(argv):
     native = importlib.import_module(addon.__name__ + ".native")
     retarget_apply = importlib.import_module(addon.__name__ + ".retarget_apply")
     scene_time = importlib.import_module(addon.__name__ + ".scene_time")
+    rigify_controls = importlib.import_module(addon.__name__ + ".rigify_controls")
     context = bpy.context
     settings = context.scene.motionclr
 
@@ -220,6 +221,8 @@ def main(argv):
         f"engine {t['engine']:.2f} s, retarget {t['retarget']:.2f} s, keyframes {t['keyframe']:.2f} s",
         flush=True,
     )
+    if isinstance(report, dict) and report.get("rigify"):
+        print(f"motionclr cli: {rigify_controls.describe(report['rigify'])}", flush=True)
     print(f"motionclr cli: wrote {os.path.abspath(args.out)} and {npy}" + (f" and {args.bvh}" if args.bvh else ""))
 
 

@@ -21,6 +21,7 @@ from . import (
     progress_ui,
     retarget_apply,
     rig_presets,
+    rigify_controls,
     scene_time,
     take_labels,
     takes,
@@ -66,6 +67,9 @@ class _GenerationOperator:
             f"MotionCLR: {names} (engine {t['engine']:.2f} s, retarget {t['retarget']:.2f} s, "
             f"keys {t['keyframe']:.2f} s)",
         )
+        rigify = next((r["rigify"] for _, r in made if isinstance(r, dict) and r.get("rigify")), None)
+        if rigify is not None:  # say what moved: keys on a Rigify rig go to its controls, not its bones
+            self.report({"INFO"}, f"MotionCLR: {rigify_controls.describe(rigify)}")
         for message in pending.coverage_warnings():  # last, so the status bar shows it
             self.report({"WARNING"}, f"MotionCLR: prompt {message}")
         return {"FINISHED"}

@@ -302,6 +302,16 @@ def fcurves(arm_obj, plan, rig, res, rotation_values, escape):
     return out
 
 
+def describe(summary):
+    """One line for the artist: what the take keyed on a Rigify rig (keyed_summary's dict)."""
+    switched = sorted({name.split("[")[0] for name, v in summary["switches"].items() if "IK_FK" in name and v == 1.0})
+    limbs = ", ".join(switched) if switched else "none"
+    return (
+        f"Rigify rig: keyed its {len(summary['controls'])} FK and torso controls; arms and legs switched "
+        f"to FK (IK_FK = 1 on {limbs}), IK controls left as they were"
+    )
+
+
 def keyed_summary(plan):
     """What the take keys on this rig, for the report and the user."""
     return {

@@ -8,6 +8,7 @@ joints (the retarget's own forward kinematics, which test_retarget checks agains
 
 import json
 import os
+import subprocess
 import tempfile
 
 import bpy
@@ -96,6 +97,26 @@ class RigifyTest(AddonTestCase):
         self.assertGreater(moved, 0.5)  # the walk carries the deforming hand well away from its rest
         print(f"  rigify: {len(keyed['controls'])} controls keyed, {len(worst)} DEF/ORG heads within "
               f"{max(worst.values()):.2e} m of the joints over {n} frames at {scene.render.fps} fps")  # fmt: skip
+
+    def test_the_artist_is_told_what_was_keyed(self):
+        # In the report of Generate (tested here on its text) and on the CLI's output of a
+        # headless run: the controls, and which limbs were switched from IK to FK.
+        rigify_controls = submodule("rigify_controls")
+        _, report = submodule("retarget_apply").build_action(self.rig, motions()["wave"])
+        line = rigify_controls.describe(report["rigify"])
+        self.assertIn(f"keyed its {len(report['rigify']['controls'])} FK and torso controls", line)
+        for limb in ("upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L", "thigh_parent.R"):
+            self.assertIn(limb, line)
+        from test_cli import cli_command
+
+        out = os.path.join(self._dir.name, "take.blend")
+        cmd = cli_command(self.blend, "--prompt", "a person waves the right hand.", "--seconds", "2", "--steps", "3",
+                          "--armature", "RigifyRig", "--out", out)  # fmt: skip
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        self.assertEqual(r.returncode, 0, r.stdout[-2000:] + r.stderr[-2000:])
+        said = [ln for ln in r.stdout.splitlines() if "Rigify rig: keyed its" in ln]
+        self.assertEqual(len(said), 1, r.stdout[-2000:])
+        self.assertIn("switched to FK (IK_FK = 1 on thigh_parent.L", said[0])
 
     def test_generate_onto_the_rig_keeps_the_users_animation_and_switches(self):
         takes, compat = submodule("takes"), submodule("compat")
