@@ -96,10 +96,13 @@ class MOTIONCLR_UL_words(bpy.types.UIList):
     """The take's words: emphasis, what is set on each (erase, ground, replace) and when it acts."""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
-        row = layout.row(align=True)
-        # The word names its own emphasis slider ("waves 0.30"): a sidebar is too narrow for a
-        # separate label column.
-        row.prop(item, "emphasis", text=item.text, slider=True)
+        # The word gets most of the row, so "forward" reads in a default-width sidebar (as a
+        # slider's text it was cut to "for"); its emphasis shows as a number when set, and the
+        # full-width slider is in the selected word's details below the list.
+        split = layout.split(factor=0.5, align=True)
+        split.label(text=item.text)
+        row = split.row(align=True)
+        row.label(text=f"{item.emphasis:+.1f}" if item.emphasis else "")
         marks = row.row(align=True)
         marks.prop(item, "erase", text="", icon="TRASH", emboss=item.erase)
         marks.prop(item, "ground", text="", icon="PINNED" if item.ground else "UNPINNED", emboss=item.ground)
