@@ -31,6 +31,13 @@ class ModalTest(AddonTestCase):
         self.assertTrue(rep["running_after_invoke"])  # returned at once: the engine runs on a thread
         self.assertTrue(rep["worker_thread_seen"])
         self.assertEqual(rep["takes_after_first"], 1)
+        # Show Attention runs as a job too: back at once, the engine on the worker thread, and
+        # its images and counts written when it ends.
+        self.assertEqual(rep["attention_invoke"], ["RUNNING_MODAL"])
+        self.assertTrue(rep["attention_running_after_invoke"])
+        self.assertTrue(rep["attention_worker_thread_seen"])
+        self.assertEqual(rep["attention_images"], [True, True])
+        self.assertTrue(rep["attention_counts"])
         self.assertEqual(rep["second_invoke"], ["RUNNING_MODAL"])
         self.assertGreater(rep["esc_at"], 0)
         print(f"  Esc to stopped run: {rep['esc_to_stop_s']} s (Esc to the modal's cancel {rep['esc_to_cancel_s']} s, "

@@ -1,6 +1,6 @@
 """Run by test_ui_modal.py in a windowed Blender (Xvfb, --enable-event-simulate): the panel's
-Generate as the user gets it (INVOKE: worker thread + modal timer), then a second run cancelled
-with a simulated Esc. Prints one MODAL_REPORT json line and quits.
+Generate as the user gets it (INVOKE: worker thread + modal timer), Show Attention the same way
+on its take, then a second run cancelled with a simulated Esc. Prints one MODAL_REPORT json line and quits.
 
 The viewport's anti-aliasing is turned off first (MOTIONCLR_VIEWPORT_AA overrides): under Xvfb
 the 3D viewport is drawn in software, and with Blender's default 8 samples each change of the
@@ -76,6 +76,19 @@ def _step(phase):
         s = bpy.context.scene.motionclr
         report["takes_after_first"] = len(s.takes)
         report["actions_after_first"] = sorted(a.name for a in bpy.data.actions)
+        # Show Attention as the panel runs it: a job like Generate, not work on the main thread.
+        state["threads_seen"] = set()
+        window, area, region = _view3d()
+        with bpy.context.temp_override(window=window, area=area, region=region):
+            report["attention_invoke"] = sorted(bpy.ops.motionclr.attention("INVOKE_DEFAULT"))
+        report["attention_running_after_invoke"] = _running()
+        state["phase"] = "attention"
+    elif phase == "attention" and not _running():
+        take = bpy.context.scene.motionclr.takes[0]
+        names = addon_case.submodule("attention_view").image_names(take)
+        report["attention_images"] = [n in bpy.data.images for n in names]
+        report["attention_counts"] = "action_counts" in take
+        report["attention_worker_thread_seen"] = "MotionCLR generate" in state["threads_seen"]
         report["second_invoke"] = _invoke(200)
         state["phase"] = "second"
     elif phase == "second" and _running():
