@@ -27,6 +27,9 @@ STARTS = ("rig", "world")
 # ones on average, where a dead stop costs ~3.5 (docs/retargeting.md). The lift of low swinging
 # feet is off: it bent the legs more and did not lower the skate.
 LOCK_CREEP = 0.005
+# The most locking may turn a thigh or shin in one frame (degrees): without a limit, single frames
+# at contact entries and exits turned them by 22-26 degrees, a visible knee pop.
+LOCK_MAX_LEG_CHANGE = 10.0
 
 
 class RigError(Exception):
@@ -235,6 +238,7 @@ def build_action(
             start=start,
             lock_creep=LOCK_CREEP,
             lock_lift=False,
+            lock_max_leg_change=LOCK_MAX_LEG_CHANGE,
             # The contact blend lasts 4 engine frames (0.2 s) at every scene rate.
             blend_frames=max(1, int(round(4 * scene_fps / constants.FPS))),
         )
@@ -288,6 +292,7 @@ def build_action(
         # How far locking turned the thighs and shins from the generated legs (degrees).
         "leg_change_mean_deg": res["leg_change_mean_deg"],
         "leg_change_max_deg": res["leg_change_max_deg"],
+        "lock_frames_limited": res["lock_frames_limited"],
         "timings_s": {"retarget": t_retarget, "native": res["seconds"], "keyframe": t_keyframe},
         "frames": n,  # scene frames keyed, frame_start .. frame_start + frames - 1
         "clip_frames": clip.shape[0],

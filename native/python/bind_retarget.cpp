@@ -113,7 +113,8 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
              const std::string& root_mode, const std::string& root_target,
              bool scale_root_by_hip_height, bool align_facing, bool foot_lock,
              double contact_height, double contact_speed, int blend_frames,
-             const std::string& start, double lock_creep, bool lock_lift) {
+             const std::string& start, double lock_creep, bool lock_lift,
+             double lock_max_leg_change) {
   if (!(joints.ndim() == 3 && joints.shape(1) == 22 && joints.shape(2) == 3)) {
     throw Error("joints must have shape [T, 22, 3]");
   }
@@ -146,6 +147,8 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
   o.blend_frames = blend_frames;
   o.lock_creep = lock_creep;
   o.lock_lift = lock_lift;
+  if (!(lock_max_leg_change >= 0.0)) throw Error("lock_max_leg_change must be >= 0 degrees");
+  o.lock_max_leg_change = lock_max_leg_change;
   if (start == "rig") {
     o.start = retarget::Start::Rig;
   } else if (start == "world") {
@@ -182,6 +185,7 @@ py::dict run(const py::array_t<float, py::array::c_style | py::array::forcecast>
   out["source_start_yaw"] = r.source_start_yaw;
   out["leg_change_mean_deg"] = r.leg_change_mean_deg;
   out["leg_change_max_deg"] = r.leg_change_max_deg;
+  out["lock_frames_limited"] = r.lock_frames_limited;
   out["source_floor"] = r.source_floor;
   out["target_floor"] = r.target_floor;
   out["foot_skate_source"] = r.foot_skate_source;
@@ -205,6 +209,7 @@ void bind_retarget(py::module_& m) {
         py::arg("foot_lock") = true, py::arg("contact_height") = 0.05,
         py::arg("contact_speed") = 0.045, py::arg("blend_frames") = 4, py::arg("start") = "rig",
         py::arg("lock_creep") = 0.0, py::arg("lock_lift") = true,
+        py::arg("lock_max_leg_change") = 0.0,
         "Joint positions [T, 22, 3] (HumanML3D) -> per-bone local rotations and root motion for "
         "an armature given as {names, parents, rest [B,4,4] (Bone.matrix_local), tails [B,3], "
         "connected, inherit_rotation, object_matrix [4,4]} and a bone map {joint name: bone name}. "

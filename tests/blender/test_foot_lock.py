@@ -99,6 +99,11 @@ class TestFootLockLeastChange(tr.RetargetCase):
             # Without locking the legs are the source's; with it, within a few degrees on average.
             self.assertLess(dev0.max(), 0.1, builder.__name__)
             self.assertLess(dev1.mean(), 3.0, builder.__name__)
+            # And in no frame by more than the add-on's limit (without it single frames at
+            # contact entries and exits turned a thigh or shin by 22-26 degrees).
+            limit = submodule("retarget_apply").LOCK_MAX_LEG_CHANGE
+            self.assertLessEqual(dev1.max(), limit + 0.05, builder.__name__)
+            self.assertGreater(rep1["lock_frames_limited"], 0)  # the limit did act on this walk
             # The native report measures the same change.
             self.assertAlmostEqual(rep1["leg_change_mean_deg"], dev1.mean(), delta=0.5)
             # The feet skate less than the unlocked rig and no more than the source.

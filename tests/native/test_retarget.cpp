@@ -557,6 +557,51 @@ TEST(Retarget, FootLockPinsContactsAndKeepsBoneLengths) {
   EXPECT_LT(max_direction_error(rig, r, src, {1, 2, 4, 5}), 1e-4);
 }
 
+TEST(Retarget, FootLockTurnsNoLegFurtherThanItsLimit) {
+  // Bent-knee stance sliding 1 cm per frame: pinning each toe at its contact's mean would swing
+  // the legs far; with lock_max_leg_change no thigh or shin turns more than the limit in any
+  // frame, the cut-short frames are counted, and bone lengths stay exact.
+  const int T = 40;
+  motionclr::Mat src(T, 66);
+  std::array<Matrix3d, 22> local;
+  for (auto& r : local) r.setIdentity();
+  for (int k : {1, 2, 7, 8})
+    local[k] = Eigen::AngleAxisd(-0.4, Vector3d::UnitX()).toRotationMatrix();
+  for (int k : {4, 5}) local[k] = Eigen::AngleAxisd(0.8, Vector3d::UnitX()).toRotationMatrix();
+  SourcePose stand = pose_source(local, Vector3d::Zero());
+  double low = 1e9;
+  for (const auto& p : stand.j) low = std::min(low, p.y());
+  for (int t = 0; t < T; ++t) {
+    for (int k = 0; k < 22; ++k) {
+      const Vector3d p = stand.j[k] + Vector3d(0.0, -low, 0.01 * t);
+      for (int c = 0; c < 3; ++c) src(t, k * 3 + c) = static_cast<float>(p[c]);
+    }
+  }
+  const rt::Rig rig = build_rig(humanoid(0.5, 1.1, 1.0, 0.6));
+  rt::Options o;
+  o.contact_speed = 0.02;  // the 1 cm/frame slide still counts as a contact
+  const rt::BoneMap map = map_by_name(rig, humanoid_names(true, 3));
+  const rt::Result free = rt::retarget(src, rig, map, o);
+  ASSERT_TRUE(free.foot_lock_applied);
+  ASSERT_GT(free.leg_change_max_deg, 8.0);
+  EXPECT_EQ(free.lock_frames_limited, 0);
+  o.lock_max_leg_change = 4.0;
+  const rt::Result r = rt::retarget(src, rig, map, o);
+  EXPECT_LE(r.leg_change_max_deg, 4.0 + 1e-6);
+  EXPECT_GT(r.lock_frames_limited, 0);
+  EXPECT_LT(r.leg_change_mean_deg, free.leg_change_mean_deg);
+  for (int t = 0; t < T; ++t) {
+    const auto pose = blender_pose(rig, r, t);
+    for (auto [a, b] : {std::pair<int, int>{1, 4}, {4, 7}, {2, 5}, {5, 8}}) {
+      const int ba = r.bone_map[a], bb = r.bone_map[b];
+      const double rest =
+          (rig.bones[bb].rest.block<3, 1>(0, 3) - rig.bones[ba].rest.block<3, 1>(0, 3)).norm();
+      const double now = (pose[bb].block<3, 1>(0, 3) - pose[ba].block<3, 1>(0, 3)).norm();
+      EXPECT_NEAR(now, rest, 1e-9);
+    }
+  }
+}
+
 TEST(Retarget, MissingRequiredBonesAreNamed) {
   const rt::Rig rig = build_rig(humanoid(0.0, 1.0, 1.0, 0.1));
   auto names = humanoid_names(true, 3);

@@ -83,6 +83,10 @@ struct Options {
   double lock_creep = 0.0;       // a pinned foot may creep this far, source metres/frame at 20 fps
   // Lift a swinging foot that passes lower over the floor than the source's to its clearance.
   bool lock_lift = true;
+  // The most locking may turn a thigh or shin from the generated leg in one frame (degrees; 0:
+  // no limit). Where pinning the foot fully would turn it further (a nearly straight leg at a
+  // contact's entry or exit), the foot goes only as far toward its pin as the limit allows.
+  double lock_max_leg_change = 0.0;
   double skate_height = 0.05;  // GMD foot-skate metric, source metres
   double skate_speed = 0.025;  // source metres per frame at 20 fps
 };
@@ -111,6 +115,7 @@ struct Result {
   // How far locking turned the thigh and shin directions from the generated legs (degrees):
   // mean over all leg bones and frames, and the largest.
   double leg_change_mean_deg = 0, leg_change_max_deg = 0;
+  int lock_frames_limited = 0;       // leg-frames whose pin Options::lock_max_leg_change cut short
   std::vector<char> contacts;        // [frames, 2] left, right
   std::vector<double> joints_world;  // [frames, 22, 3] target FK of the mapped joints (world)
   std::vector<double> source_world;  // [frames, 22, 3] the source placed in world (scaled)

@@ -19,6 +19,10 @@ using Eigen::Vector3d;
 
 namespace {
 
+double angle_deg(const Vector3d& a, const Vector3d& b) {
+  return std::atan2(a.cross(b).norm(), a.dot(b)) * 180.0 / 3.14159265358979323846;
+}
+
 double smoothstep(double x) {
   x = std::clamp(x, 0.0, 1.0);
   return x * x * (3.0 - 2.0 * x);
@@ -172,18 +176,36 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
       const double lift =
           in.opt.lock_lift ? (1.0 - w) * std::max(0.0, clear - free_goal[t].z()) : 0.0;
       if (w <= 0.0 && lift <= 1e-9) continue;  // the leg is left exactly as generated
-      Vector3d toe_w = free_goal[t] + w * (pin - free_goal[t]);
-      toe_w.z() = free_goal[t].z() + lift;
-      const Vector3d toe_goal =
-          Minv.block<3, 3>(0, 0) * (toe_w - Eigen::Map<const Vector3d>(&in.object_offset[t * 3])) +
-          Minv.block<3, 1>(0, 3);
-      // The foot keeps its orientation, so the ankle goal is the toe goal less the foot.
-      const Vector3d goal = toe_goal - (jp.pos[leg.toe] - jp.pos[leg.ankle]);
       const Vector3d H = jp.pos[leg.hip], K = jp.pos[leg.knee], A = jp.pos[leg.ankle];
-      const Vector3d K1 = two_bone_ik(H, K, A, goal);
-      const Vector3d A1 = K1 + (A - K).norm() * (goal - K1).normalized();
       Matrix3d c_upper, c_lower;
-      hinge_update(K - H, A - K, K1 - H, A1 - K1, c_upper, c_lower);
+      // The leg with the toe moved the share f of the way to its pin: thigh and shin rotations
+      // and the larger of their turns (degrees).
+      auto solve = [&](double f) {
+        Vector3d toe_w = free_goal[t] + f * w * (pin - free_goal[t]);
+        toe_w.z() = free_goal[t].z() + lift;
+        const Vector3d toe_goal =
+            Minv.block<3, 3>(0, 0) *
+                (toe_w - Eigen::Map<const Vector3d>(&in.object_offset[t * 3])) +
+            Minv.block<3, 1>(0, 3);
+        // The foot keeps its orientation, so the ankle goal is the toe goal less the foot.
+        const Vector3d goal = toe_goal - (jp.pos[leg.toe] - A);
+        const Vector3d K1 = two_bone_ik(H, K, A, goal);
+        const Vector3d A1 = K1 + (A - K).norm() * (goal - K1).normalized();
+        hinge_update(K - H, A - K, K1 - H, A1 - K1, c_upper, c_lower);
+        return std::max(angle_deg(K - H, c_upper * (K - H)), angle_deg(A - K, c_lower * (A - K)));
+      };
+      const double cap = in.opt.lock_max_leg_change;
+      if (solve(1.0) > cap && cap > 0.0) {
+        // The turn grows with the share of the way to the pin: bisect for the largest share
+        // within the limit (12 halvings: 1/4096 of the way, far below a millimetre).
+        double lo = 0.0, hi = 1.0;
+        for (int it = 0; it < 12; ++it) {
+          const double mid = 0.5 * (lo + hi);
+          (solve(mid) > cap ? hi : lo) = mid;
+        }
+        solve(lo);
+        ++rep.frames_limited;
+      }
       jp.G[leg.hip] = c_upper * jp.G[leg.hip];
       jp.G[leg.knee] = c_lower * jp.G[leg.knee];
       // The ankle keeps its orientation; the toe moves rigidly with it.
@@ -195,8 +217,7 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
       // How far the lock turned the thigh and the shin from the generated leg (degrees).
       for (const auto& [a0, a1] : {std::pair<Vector3d, Vector3d>{K - H, jp.pos[leg.knee] - H},
                                    {A - K, jp.pos[leg.ankle] - jp.pos[leg.knee]}}) {
-        const double deg =
-            std::atan2(a0.cross(a1).norm(), a0.dot(a1)) * 180.0 / 3.14159265358979323846;
+        const double deg = angle_deg(a0, a1);
         dev_sum += deg;
         dev_max = std::max(dev_max, deg);
       }

@@ -31,6 +31,7 @@ struct FootLockReport {
   // Angle between the locked and the generated thigh / shin directions (degrees): the mean over
   // every leg bone and frame, and the largest.
   double leg_change_mean_deg = 0, leg_change_max_deg = 0;
+  int frames_limited = 0;  // leg-frames whose pin was cut short by Options::lock_max_leg_change
 };
 
 // Updates the hip and knee rotations (and the knee, ankle and toe positions) of `poses` in place.

@@ -307,6 +307,7 @@ Result retarget(const Mat& joints, const Rig& rig_in, const BoneMap& map, const 
   r.foot_lock_applied = rep.applied;
   r.leg_change_mean_deg = rep.leg_change_mean_deg;
   r.leg_change_max_deg = rep.leg_change_max_deg;
+  r.lock_frames_limited = rep.frames_limited;
   r.contacts = std::move(rep.contacts);
 
   // ---- bones: local rotations (Rrest^T Gparent^T G Rrest) and placed locations ----
