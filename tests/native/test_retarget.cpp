@@ -500,10 +500,21 @@ TEST(Retarget, RootModes) {
   }
 }
 
-TEST(Retarget, FootLockPinsContactsAndKeepsBoneLengths) {
-  // Standing with bent knees while the whole body slides 4 mm per frame and bobs: both feet are
-  // in contact and skate; locking must pin them (every pin stays within reach).
-  const int T = 40;
+// Thigh and shin lengths (head to child head) of a posed frame are the rest lengths.
+void expect_leg_lengths(const rt::Rig& rig, const rt::Result& r,
+                        const std::vector<Eigen::Matrix4d>& pose) {
+  for (auto [a, b] : {std::pair<int, int>{1, 4}, {4, 7}, {2, 5}, {5, 8}}) {
+    const int ba = r.bone_map[a], bb = r.bone_map[b];
+    const double rest =
+        (rig.bones[bb].rest.block<3, 1>(0, 3) - rig.bones[ba].rest.block<3, 1>(0, 3)).norm();
+    const double now = (pose[bb].block<3, 1>(0, 3) - pose[ba].block<3, 1>(0, 3)).norm();
+    EXPECT_NEAR(now, rest, 1e-9) << "bones " << ba << "-" << bb;
+  }
+}
+
+// A bent-knee stance on the floor whose whole body slides `slide` per frame along +Z and bobs
+// `bob` up and down: both feet stay in contact and skate.
+motionclr::Mat sliding_stance(int T, double slide, double bob) {
   motionclr::Mat src(T, 66);
   std::array<Matrix3d, 22> local;
   for (auto& r : local) r.setIdentity();
@@ -516,10 +527,18 @@ TEST(Retarget, FootLockPinsContactsAndKeepsBoneLengths) {
   for (const auto& p : stand.j) low = std::min(low, p.y());
   for (int t = 0; t < T; ++t) {
     for (int k = 0; k < 22; ++k) {
-      const Vector3d p = stand.j[k] + Vector3d(0.0, -low + 0.02 * std::sin(0.3 * t), 0.004 * t);
+      const Vector3d p = stand.j[k] + Vector3d(0.0, -low + bob * std::sin(0.3 * t), slide * t);
       for (int c = 0; c < 3; ++c) src(t, k * 3 + c) = static_cast<float>(p[c]);
     }
   }
+  return src;
+}
+
+TEST(Retarget, FootLockPinsContactsAndKeepsBoneLengths) {
+  // Standing with bent knees while the whole body slides 4 mm per frame and bobs: both feet are
+  // in contact and skate; locking must pin them (every pin stays within reach).
+  const int T = 40;
+  const motionclr::Mat src = sliding_stance(T, 0.004, 0.02);
   const rt::Rig rig = build_rig(humanoid(0.5, 1.1, 1.0, 0.6));
   rt::Options o;
   o.skate_speed = 0.003;  // make the 4 mm/frame slide count as skating
@@ -545,13 +564,7 @@ TEST(Retarget, FootLockPinsContactsAndKeepsBoneLengths) {
       const Vector3d pa = pose[r.bone_map[ankle]].block<3, 1>(0, 3);
       EXPECT_LT((pa - a).norm(), 1e-6);
     }
-    for (auto [a, b] : {std::pair<int, int>{1, 4}, {4, 7}, {2, 5}, {5, 8}}) {
-      const int ba = r.bone_map[a], bb = r.bone_map[b];
-      const double rest =
-          (rig.bones[bb].rest.block<3, 1>(0, 3) - rig.bones[ba].rest.block<3, 1>(0, 3)).norm();
-      const double now = (pose[bb].block<3, 1>(0, 3) - pose[ba].block<3, 1>(0, 3)).norm();
-      EXPECT_NEAR(now, rest, 1e-9);
-    }
+    expect_leg_lengths(rig, r, pose);
   }
   // The upper body still follows the source exactly.
   EXPECT_LT(max_direction_error(rig, r, src, {1, 2, 4, 5}), 1e-4);
@@ -562,21 +575,7 @@ TEST(Retarget, FootLockTurnsNoLegFurtherThanItsLimit) {
   // the legs far; with lock_max_leg_change no thigh or shin turns more than the limit in any
   // frame, the cut-short frames are counted, and bone lengths stay exact.
   const int T = 40;
-  motionclr::Mat src(T, 66);
-  std::array<Matrix3d, 22> local;
-  for (auto& r : local) r.setIdentity();
-  for (int k : {1, 2, 7, 8})
-    local[k] = Eigen::AngleAxisd(-0.4, Vector3d::UnitX()).toRotationMatrix();
-  for (int k : {4, 5}) local[k] = Eigen::AngleAxisd(0.8, Vector3d::UnitX()).toRotationMatrix();
-  SourcePose stand = pose_source(local, Vector3d::Zero());
-  double low = 1e9;
-  for (const auto& p : stand.j) low = std::min(low, p.y());
-  for (int t = 0; t < T; ++t) {
-    for (int k = 0; k < 22; ++k) {
-      const Vector3d p = stand.j[k] + Vector3d(0.0, -low, 0.01 * t);
-      for (int c = 0; c < 3; ++c) src(t, k * 3 + c) = static_cast<float>(p[c]);
-    }
-  }
+  const motionclr::Mat src = sliding_stance(T, 0.01, 0.0);
   const rt::Rig rig = build_rig(humanoid(0.5, 1.1, 1.0, 0.6));
   rt::Options o;
   o.contact_speed = 0.02;  // the 1 cm/frame slide still counts as a contact
@@ -592,13 +591,7 @@ TEST(Retarget, FootLockTurnsNoLegFurtherThanItsLimit) {
   EXPECT_LT(r.leg_change_mean_deg, free.leg_change_mean_deg);
   for (int t = 0; t < T; ++t) {
     const auto pose = blender_pose(rig, r, t);
-    for (auto [a, b] : {std::pair<int, int>{1, 4}, {4, 7}, {2, 5}, {5, 8}}) {
-      const int ba = r.bone_map[a], bb = r.bone_map[b];
-      const double rest =
-          (rig.bones[bb].rest.block<3, 1>(0, 3) - rig.bones[ba].rest.block<3, 1>(0, 3)).norm();
-      const double now = (pose[bb].block<3, 1>(0, 3) - pose[ba].block<3, 1>(0, 3)).norm();
-      EXPECT_NEAR(now, rest, 1e-9);
-    }
+    expect_leg_lengths(rig, r, pose);
   }
 }
 
