@@ -181,11 +181,15 @@ class RetargetCase(unittest.TestCase):
         bones = obj.data.bones
         for name, length in rest_lengths.items():
             self.assertAlmostEqual(bones[name].length, length, places=6, msg=f"rest length of {name}")
+        scale = obj.matrix_world.to_scale()[0]
         for t in frames:
             pose = EvaluatedPose(obj, report["frame_start"] + t)
             for name, length in rest_lengths.items():
-                got = np.linalg.norm(pose.tail(name) - pose.head(name)) / obj.matrix_world.to_scale()[0]
-                self.assertAlmostEqual(got, length, delta=1e-4 * length, msg=f"posed length of {name} at frame {t}")
+                got = np.linalg.norm(pose.tail(name) - pose.head(name)) / scale
+                # 0.01 % of the bone, or 1 micrometre in the world for the millimetre leaf bones
+                # an importer makes (float32 world positions cannot resolve 0.01 % of those).
+                tol = max(1e-4 * length, 1e-6 / scale)
+                self.assertAlmostEqual(got, length, delta=tol, msg=f"posed length of {name} at frame {t}")
 
     def check_rig(self, obj, motion, tolerance, *, foot_lock=False, skip=(), **kw):
         joints = motions()[motion] if isinstance(motion, str) else motion
