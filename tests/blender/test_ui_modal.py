@@ -43,7 +43,7 @@ class ModalTest(AddonTestCase):
         print(f"  Esc to stopped run: {rep['esc_to_stop_s']} s (Esc to the modal's cancel {rep['esc_to_cancel_s']} s, "
               f"engine stop {rep['cancel_to_engine_stop_s']} s, panel idle {rep['engine_stop_to_idle_s']} s later)")  # fmt: skip
         # The latency is printed, not asserted (no timing limits in tests; the figures are in
-        # docs/benchmarks.md). ui_modal_check.py turns the software-drawn viewport's
+        # docs/benchmarks.md, "Esc to a stopped run"). ui_modal_check.py turns the software-drawn viewport's
         # anti-aliasing off, without which Esc waited 1.7-3.7 s for Blender's own redraws.
         self.assertGreaterEqual(rep["cancel_to_engine_stop_s"], 0.0)  # the engine did stop
         self.assertEqual(rep["takes_after_cancel"], 1)
