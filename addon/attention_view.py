@@ -3,8 +3,9 @@
 The take is regenerated (same prompts, seed, sampler and edit plan, so the same motion) with
 attention capture at the last denoising step. Maps of the finest layers (full canvas resolution)
 are averaged: cross-attention gives a frames x words image (each word = the sum of its token
-columns, its name written above its column: label_band), self-attention a frames x frames image. Reading the maps (when each word acts, the
-action count per verb) is motionclr.counting's; this module replays the take and writes images.
+columns, its name written above its column: label_band), self-attention a frames x frames image.
+Reading the maps (when each word acts, the action count per verb) is motionclr.counting's; this
+module replays the take and writes images.
 """
 
 import json
