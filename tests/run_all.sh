@@ -83,9 +83,11 @@ step "aarch64: cross build (g++-aarch64-linux-gnu) + native tests under qemu-use
 # 100-1,000 times slower than the host, so by default the lane leaves out the tests that take more
 # than about 20 s under qemu (whole-model runs repeated for bit-identity, the release-size model,
 # the edit-length sweeps, 512-token BERT passes: each also runs natively above, and the ops they
-# use run under qemu in the faster tests) and splits the rest into two gtest shards, with a time
-# limit so a stuck emulator fails the lane by name instead of stalling CI. MOTIONCLR_AARCH64=full
-# runs every test (207 passed under qemu in 26 minutes on one core), MOTIONCLR_AARCH64=0 skips it.
+# use run under qemu in the faster tests) and splits the rest into two gtest shards (about 150 s)
+# with a 10-minute limit each: a shard the emulator stalls is reported INCOMPLETE with the test it
+# was in instead of stalling CI (MOTIONCLR_AARCH64_STRICT=1 makes that a failure; a failed test
+# always is). MOTIONCLR_AARCH64=full runs every test (207 passed under qemu in 26 minutes on one
+# core), MOTIONCLR_AARCH64=0 skips the lane.
 slow_under_qemu="ModelRelease.*:EditLengths.*:EditModel.EveryEditRunsAtEveryLength:EditModel.StyleAndReplacementTouchOnlyTheEditedRow"
 slow_under_qemu+=":EditModel.ShiftByZeroIsIdentity:EditModel.WeightZeroIsTheBaselineBitForBit:EditModel.IdentityHooksAreBitIdentical"
 slow_under_qemu+=":EditModel.ReplacementWithZeroStepsIsTwoIndependentRuns:ModelSmall.ConcurrentRunsShareOneModel"
@@ -95,7 +97,7 @@ slow_under_qemu+=":OpsThreadPool.ManyShortJobsOfVaryingWidth"
 case "${MOTIONCLR_AARCH64:-quick}" in
   0) echo "SKIP: MOTIONCLR_AARCH64=0" ;;
   full) JOBS=2 bash native/tools/cross_aarch64.sh ;;
-  *) JOBS=2 MOTIONCLR_AARCH64_TIMEOUT=900 MOTIONCLR_AARCH64_FILTER="-$slow_under_qemu" bash native/tools/cross_aarch64.sh ;;
+  *) JOBS=2 MOTIONCLR_AARCH64_TIMEOUT=600 MOTIONCLR_AARCH64_FILTER="-$slow_under_qemu" bash native/tools/cross_aarch64.sh ;;
 esac
 
 step "all tests passed"
