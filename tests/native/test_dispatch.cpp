@@ -118,7 +118,9 @@ TEST(Dispatch, NeverRunsWhatTheCpuLacks) {
     EXPECT_FALSE(runnable(Isa::Neon));
     EXPECT_EQ(neon_table(), nullptr);
   }
-  if (!f.x86 && !f.arm64) EXPECT_EQ(runnable_isas().size(), 1u);  // generic alone
+  if (!f.x86 && !f.arm64) {
+    EXPECT_EQ(runnable_isas().size(), 1u);  // generic alone
+  }
   for (Isa isa : {Isa::Generic, Isa::Neon, Isa::Avx2, Isa::Avx512, Isa::Avx512Bf16, Isa::Amx})
     EXPECT_FALSE(std::string(isa_name(isa)).empty());
 }
@@ -150,7 +152,9 @@ TEST(Dispatch, NeonIsTheArm64FamilyAndRefusedElsewhere) {
     const std::vector<Isa> want = {Isa::Generic, Isa::Neon};
     EXPECT_EQ(runnable_isas(), want);
     const char* env = std::getenv("MOTIONCLR_KERNEL");
-    if (!(env && *env)) EXPECT_EQ(active().isa, Isa::Neon);
+    if (!(env && *env)) {
+      EXPECT_EQ(active().isa, Isa::Neon);
+    }
   } else {
     EXPECT_EQ(neon_table(), nullptr);
     try {
