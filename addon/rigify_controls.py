@@ -304,8 +304,7 @@ def fcurves(arm_obj, plan, rig, res, rotation_values, escape):
 
 def describe(summary):
     """One line for the artist: what the take keyed on a Rigify rig (keyed_summary's dict)."""
-    switched = sorted({name.split("[")[0] for name, v in summary["switches"].items() if "IK_FK" in name and v == 1.0})
-    limbs = ", ".join(switched) if switched else "none"
+    limbs = ", ".join(summary["fk_limbs"]) or "none"
     return (
         f"Rigify rig: keyed its {len(summary['controls'])} FK and torso controls; arms and legs switched "
         f"to FK (IK_FK = 1 on {limbs}), IK controls left as they were"
@@ -317,5 +316,6 @@ def keyed_summary(plan):
     return {
         "controls": sorted(plan.controls),
         "switches": {f"{b}[{p!r}]": v for b, p, v in plan.switches},
+        "fk_limbs": sorted(b for b, p, v in plan.switches if p == "IK_FK" and v == 1.0),  # switched to FK
         "at_rest": sorted(plan.neutral),
     }

@@ -194,8 +194,10 @@ FootLockReport lock_feet(const FootLockInput& in, std::vector<JointPose>& poses)
         hinge_update(K - H, A - K, K1 - H, A1 - K1, c_upper, c_lower);
         return std::max(angle_deg(K - H, c_upper * (K - H)), angle_deg(A - K, c_lower * (A - K)));
       };
+      // The full pin first: its rotations are the ones applied unless the limit cuts it short.
+      const double full_turn = solve(1.0);
       const double cap = in.opt.lock_max_leg_change;
-      if (solve(1.0) > cap && cap > 0.0) {
+      if (cap > 0.0 && full_turn > cap) {
         // The turn grows with the share of the way to the pin: bisect for the largest share
         // within the limit (12 halvings: 1/4096 of the way, far below a millimetre).
         double lo = 0.0, hi = 1.0;
