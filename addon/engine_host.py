@@ -80,6 +80,7 @@ class GenerationJob:
         self.seconds = 0.0
         self.cancel_at = None  # perf_counter() of the first cancel(), and of the end of run()
         self.stopped_at = None
+        self.thread_name = None  # the thread run() ran in: the UI's job must not be the main thread
         self._on_progress = on_progress  # called after each step, in the thread that runs the job
         self._thread = None
         self._lock = threading.Lock()  # guards _run and _cancel between the job's thread and the UI's
@@ -89,6 +90,7 @@ class GenerationJob:
     def run(self):
         """Runs the generation in the calling thread; errors are kept in self.error."""
         mc = native.load()
+        self.thread_name = threading.current_thread().name
         start = time.perf_counter()
         try:
             extra = {"reference_motions": self.reference_motions} if self.reference_motions else {}

@@ -82,13 +82,18 @@ def _step(phase):
         with bpy.context.temp_override(window=window, area=area, region=region):
             report["attention_invoke"] = sorted(bpy.ops.motionclr.attention("INVOKE_DEFAULT"))
         report["attention_running_after_invoke"] = _running()
+        pending = addon_case.submodule("operators")._current
+        state["attention_job"] = pending.job if pending is not None else None
         state["phase"] = "attention"
     elif phase == "attention" and not _running():
         take = bpy.context.scene.motionclr.takes[0]
         names = addon_case.submodule("attention_view").image_names(take)
         report["attention_images"] = [n in bpy.data.images for n in names]
         report["attention_counts"] = "action_counts" in take
-        report["attention_worker_thread_seen"] = "MotionCLR generate" in state["threads_seen"]
+        # The job names the thread it ran in: with the small test model it can start and end
+        # between two 50 ms ticks, so sampling threading.enumerate() would miss it.
+        job = state["attention_job"]
+        report["attention_worker_thread_seen"] = job is not None and job.thread_name == "MotionCLR generate"
         report["second_invoke"] = _invoke(200)
         state["phase"] = "second"
     elif phase == "second" and _running():
@@ -115,7 +120,8 @@ def _step(phase):
         s = bpy.context.scene.motionclr
         report["takes_after_cancel"] = len(s.takes)
         report["actions_after_cancel"] = sorted(a.name for a in bpy.data.actions)
-        report["worker_thread_seen"] = "MotionCLR generate" in state["threads_seen"]
+        report["worker_thread_seen"] = state["job"].thread_name == "MotionCLR generate" if "job" in state else (
+            "MotionCLR generate" in state["threads_seen"])
         # Undo (Ctrl+Z) takes the first generation back: no take, no action left.
         window, area, region = _view3d()
         with bpy.context.temp_override(window=window, area=area, region=region):
