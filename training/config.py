@@ -145,6 +145,12 @@ class TrainConfig:
     micro_batches: int = 4
     foot_loss: float = 0.0  # weights of the geometric losses (training/losses.py)
     velocity_loss: float = 0.0
+    # Keeping what a model already does while it learns more (a fine-tune): samples of the
+    # `teacher_groups` also regress onto the teacher model's own x0 prediction for the same noisy
+    # input, timestep and caption, with weight `teacher_loss`. The teacher is an exported model file.
+    teacher: str | None = None
+    teacher_loss: float = 0.0
+    teacher_groups: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,11 +19,16 @@ from __future__ import annotations
 import torch
 
 
-def masked_mse(pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-    """Mean squared error over the real frames of each row (padding masked), averaged over rows."""
+def masked_mse_rows(pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """[B]: each row's mean squared error over its real frames (padding masked)."""
     mask = (torch.arange(pred.shape[1], device=pred.device)[None] < lengths.to(pred.device)[:, None]).float()
     per_frame = ((pred - target) ** 2).mean(-1)
-    return ((per_frame * mask).sum(1) / mask.sum(1)).mean()
+    return (per_frame * mask).sum(1) / mask.sum(1)
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the real frames of each row (padding masked), averaged over rows."""
+    return masked_mse_rows(pred, target, lengths).mean()
 
 
 # Feature layout (spec 4.1): yaw rate, root XZ velocity, root height, 21 root-relative joints,

@@ -28,7 +28,7 @@ import torch
 import torch.distributed as dist
 
 from training.config import DataConfig, TrainingConfig
-from training.losses import geometric_losses, masked_mse
+from training.losses import geometric_losses, masked_mse, masked_mse_rows
 from training.model import diffusion
 from training.model.motionclr import MotionCLR
 
@@ -162,8 +162,9 @@ def step_seed(seed: int, step: int, part: int) -> int:
     return (seed * 1_000_003 + step) * 1_009 + part
 
 
-def global_batch(data, pick, seed: int, step: int, batch: int, chunks: int) -> tuple[list, list]:
-    """The step's whole batch (every rank draws the same) and its length-sorted micro-batches.
+def global_batch(data, pick, seed: int, step: int, batch: int, chunks: int) -> tuple[list, list, list]:
+    """The step's whole batch (every rank draws the same), its length-sorted micro-batches and
+    the dataset index of each sample.
 
     Everything random about a step (which motions, their crops and captions, then per micro-batch
     the timesteps, the noise and the condition dropout) comes from generators seeded by the step,
@@ -173,11 +174,48 @@ def global_batch(data, pick, seed: int, step: int, batch: int, chunks: int) -> t
     checkpoint resume with another world size, and a 2-process run matches a 1-process one.
     """
     pick_rng = random.Random(step_seed(seed, step, 0))
-    samples = [data.sample(pick(pick_rng), random.Random(step_seed(seed, step, 1 + k))) for k in range(batch)]
+    indices = [pick(pick_rng) for _ in range(batch)]
+    samples = [data.sample(i, random.Random(step_seed(seed, step, 1 + k))) for k, i in enumerate(indices)]
     # Length-sorted micro-batches, each padded only to its own longest clip: attention cost
     # grows with T^2, so this is several times cheaper than padding everything to 196.
     order = sorted(range(batch), key=lambda k: samples[k][2])
-    return samples, [list(c) for c in np.array_split(np.array(order), chunks)]
+    return samples, [list(c) for c in np.array_split(np.array(order), chunks)], indices
+
+
+class Teacher:
+    """The x0 predictions of a frozen exported model, for the samples of the groups it keeps.
+
+    The teacher was trained with its own feature statistics, which differ from a newer dataset's
+    (up to 0.3 standard deviations), so it gets the same clip under the same noise in its own
+    normalisation, and its answer is mapped back to the student's."""
+
+    def __init__(self, path, groups, data_groups: list, mean: np.ndarray, std: np.ndarray, device):
+        from training.model.io import load_exported
+
+        model, t_mean, t_std, _ = load_exported(pathlib.Path(path))
+        self.model = model.to(device).eval().requires_grad_(False)
+        unknown = sorted(set(groups) - set(data_groups))
+        if unknown:
+            raise ValueError(f"train.teacher_groups {unknown} are not groups of the data ({sorted(set(data_groups))})")
+        self.keep = set(groups)
+        self.data_groups = data_groups
+        to = lambda a: torch.tensor(np.asarray(a, np.float32), device=device)  # noqa: E731
+        self.scale = to(std) / to(t_std)  # student-normalised x -> teacher-normalised: x * scale + shift
+        self.shift = (to(mean) - to(t_mean)) / to(t_std)
+        self.t_std, self.t_mean, self.mean, self.std = to(t_std), to(t_mean), to(mean), to(std)
+
+    def rows(self, indices: list) -> list:
+        """Positions (in `indices`) of the samples whose group the teacher keeps."""
+        return [k for k, i in enumerate(indices) if self.data_groups[i] in self.keep]
+
+    @torch.no_grad()
+    def predict(self, x0, noise, t, tokens, lengths, cond_indices, acp) -> torch.Tensor:
+        mask = (torch.arange(x0.shape[1], device=x0.device)[None] < lengths.to(x0.device)[:, None]).float()[..., None]
+        x0_t = (x0 * self.scale + self.shift) * mask
+        xt_t = diffusion.add_noise(x0_t, noise, t, acp)
+        cond = self.model.encode_text(tokens)
+        out = self.model.forward_unet(xt_t, t, cond, cond_indices)
+        return ((out * self.t_std + self.t_mean) - self.mean) / self.std
 
 
 def check_ranks_agree(model: torch.nn.Module, world: int, rank: int) -> None:
@@ -241,6 +279,15 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         return i
 
     model = MotionCLR(mcfg).to(device)
+    teacher = None
+    if tc.teacher_loss > 0:
+        if not tc.teacher:
+            raise ValueError("train.teacher_loss needs train.teacher, the exported model file to keep close to")
+        if not getattr(data, "groups", None):
+            raise ValueError("train.teacher_loss needs a dataset with sampling groups (the Bandai cache)")
+        teacher = Teacher(tc.teacher, tc.teacher_groups, data.groups, data.mean, data.std, device)
+        if rank == 0:
+            print(f"teacher {tc.teacher} (weight {tc.teacher_loss}) on {', '.join(sorted(teacher.keep))}", flush=True)
     ema = copy.deepcopy(model).eval().requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     steps_total = int(args.max_steps or tc.steps)
@@ -348,7 +395,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         torch.cuda.reset_peak_memory_stats(device)
     while step < last_step:
         step_start = time.perf_counter()
-        samples, chunks = global_batch(data, pick, seed, step, batch, micro)
+        samples, chunks, indices = global_batch(data, pick, seed, step, batch, micro)
         mine = list(range(rank, len(chunks), world))
         opt.zero_grad(set_to_none=True)
         loss_sum = torch.zeros((), device=device)
@@ -362,11 +409,17 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
             noise = torch.randn(x0.shape, generator=gen).to(device)
             xt = diffusion.add_noise(x0, noise, t, acp)
             torch.manual_seed(step_seed(seed, step, 200_000 + c))  # the condition dropout draw
+            cond_indices = model.mask_cond_indices(x0.shape[0], device)
             # Gradients are all-reduced once per step, after the last micro-batch (no_sync).
             sync = not distributed or n == len(mine) - 1
             with train_model.no_sync() if not sync else contextlib.nullcontext():
-                pred = train_model(xt, t, tokens)
+                pred = train_model(xt, t, tokens, cond_indices=cond_indices)
                 loss = masked_mse(pred, x0, lengths)
+                kept = teacher.rows([indices[i] for i in chunk]) if teacher is not None else []
+                if kept:
+                    target = teacher.predict(x0, noise, t, tokens, lengths, cond_indices, acp)
+                    per_row = masked_mse_rows(pred[kept], target[kept], lengths[kept])
+                    loss = loss + tc.teacher_loss * per_row.sum() / len(chunk)
                 if foot_w or vel_w:
                     geo = geometric_losses(pred, x0, lengths, mean_t, std_t)
                     loss = loss + foot_w * geo["foot"] + vel_w * geo["velocity"]

@@ -23,7 +23,7 @@ def test_committed_configs_load_unchanged(path):
             got = getattr(getattr(cfg, section), key)
             if key == "balance":
                 got = {"power": got.power, "fixed": got.fixed}
-            assert got == value, f"{section}.{key}"
+            assert (list(got) if isinstance(got, tuple) else got) == value, f"{section}.{key}"
     for key, value in raw["model"].items():
         got = getattr(cfg.model, key)
         assert (list(got) if isinstance(got, tuple) else got) == value, f"model.{key}"

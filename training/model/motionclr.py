@@ -450,10 +450,13 @@ class MotionCLR(nn.Module):
         out = self.unet(h, timesteps, cond, cond_indices)
         return out[:, :, :t].permute(0, 2, 1)
 
-    def forward(self, x, timesteps, token_features=None, cond=None, uncond=False):
+    def forward(self, x, timesteps, token_features=None, cond=None, uncond=False, cond_indices=None):
+        """cond_indices: the conditioned rows, when the caller drew them (training with a teacher,
+        which must see the same rows unconditioned); default: drawn here (condition dropout)."""
         if cond is None:
             cond = self.encode_text(token_features)
-        cond_indices = self.mask_cond_indices(x.shape[0], x.device, uncond)
+        if cond_indices is None:
+            cond_indices = self.mask_cond_indices(x.shape[0], x.device, uncond)
         return self.forward_unet(x, timesteps, cond, cond_indices)
 
     def forward_with_cfg(self, x, timesteps, cond, scale: float = 2.5):

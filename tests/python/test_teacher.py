@@ -1,0 +1,124 @@
+"""The teacher term of a fine-tune (train.teacher, training/trainer.py's Teacher): samples of the
+groups a model already does well regress onto that model's own prediction, so a fine-tune that
+teaches rare actions keeps the common ones (and the edits made on them).
+
+The unit tests need no data: a tiny random model exported with one set of feature statistics is
+asked about a clip normalised with another, and its answer must be the one it gives in raw
+units. The run test trains two steps on a small real build (needs ../shared).
+"""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from training.model import diffusion
+from training.model.io import export_model
+from training.model.motionclr import MotionCLR, MotionCLRConfig
+from training.trainer import Teacher
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+ARCHIVE = REPO.parent / "shared" / "data" / "bandai-namco" / "bandai-namco-train.tar.xz"
+TINY = {"base_dim": 16, "dim_mults": [1, 1], "time_dim": 16, "text_latent_dim": 16, "text_ff": 32, "text_layers": 1,
+        "text_dim": 384, "max_tokens": 8}  # fmt: skip
+
+
+def _tiny_file(tmp_path, mean, std):
+    torch.manual_seed(0)
+    model = MotionCLR(MotionCLRConfig.from_dict(TINY)).eval()
+    path = tmp_path / "teacher.safetensors"
+    export_model(model, path, mean, std, "f32")
+    return model, path
+
+
+def _stats(seed):
+    rng = np.random.default_rng(seed)
+    return rng.normal(0, 1, 263).astype(np.float32), rng.uniform(0.2, 2.0, 263).astype(np.float32)
+
+
+def test_the_teacher_answers_in_the_students_normalisation(tmp_path):
+    t_mean, t_std = _stats(1)
+    s_mean, s_std = _stats(2)  # a newer dataset: other statistics
+    model, path = _tiny_file(tmp_path, t_mean, t_std)
+    groups = ["walk", "kick", "walk"]
+    teacher = Teacher(path, ["walk"], groups, s_mean, s_std, "cpu")
+    assert teacher.rows([0, 1, 2, 1]) == [0, 2]
+
+    gen = torch.Generator().manual_seed(3)
+    raw = torch.randn(2, 16, 263, generator=gen) * 0.5  # a clip in raw feature units
+    noise = torch.randn(raw.shape, generator=gen)
+    t = torch.tensor([10, 700])
+    tokens = torch.randn(2, 8, 384, generator=gen)
+    lengths = torch.tensor([16, 16])
+    cond_indices = torch.tensor([0])  # row 1 unconditioned, as condition dropout does
+    acp = diffusion.alphas_cumprod()
+
+    x0_student = (raw - torch.from_numpy(s_mean)) / torch.from_numpy(s_std)
+    got = teacher.predict(x0_student, noise, t, tokens, lengths, cond_indices, acp)
+    got_raw = got * torch.from_numpy(s_std) + torch.from_numpy(s_mean)
+
+    # The same question asked of the model directly, in its own normalisation.
+    x0_teacher = (raw - torch.from_numpy(t_mean)) / torch.from_numpy(t_std)
+    with torch.no_grad():
+        xt = diffusion.add_noise(x0_teacher, noise, t, acp)
+        out = model.forward_unet(xt, t, model.encode_text(tokens), cond_indices)
+    want_raw = out * torch.from_numpy(t_std) + torch.from_numpy(t_mean)
+    err = float(((got_raw - want_raw) ** 2).sum() / (want_raw**2).sum())
+    assert err < 1e-10, f"normalised error {err:.3g}"
+
+
+def test_unknown_teacher_groups_are_named(tmp_path):
+    mean, std = _stats(1)
+    _, path = _tiny_file(tmp_path, mean, std)
+    with pytest.raises(ValueError, match=r"\['kcik'\] are not groups of the data"):
+        Teacher(path, ["walk", "kcik"], ["walk", "kick"], mean, std, "cpu")
+
+
+@pytest.fixture(scope="module")
+def small_build(tmp_path_factory) -> pathlib.Path:
+    if not ARCHIVE.exists():
+        pytest.skip(f"{ARCHIVE} is absent: this test needs ../shared next to the repository")
+    from training.data.build_dataset import build
+    from training.eval.clips import extract_sample
+
+    work = tmp_path_factory.mktemp("teacher")
+    source = extract_sample(ARCHIVE, work / "bn", 24)
+    return build(source, work / "built", n_compositions=8, seed=3, n_stops=4)
+
+
+def _run(work, root, name, train_extra, init=None):
+    cfg = json.loads((REPO / "training" / "configs" / "tiny.json").read_text())
+    cfg["data"] = {"kind": "bandai", "root": str(root)}
+    cfg["train"].update({"steps": 2, "batch_size": 8, "micro_batches": 2, "save_minutes": 100} | train_extra)
+    (work / f"{name}.json").write_text(json.dumps(cfg))
+    cmd = [sys.executable, "-m", "training.train", "--config", str(work / f"{name}.json"), "--run-dir",
+           str(work / name), "--threads", "1", "--export", str(work / f"{name}.safetensors")]  # fmt: skip
+    if init:
+        cmd += ["--init-from", str(init), "--restart-schedule"]
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    r = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, f"{' '.join(cmd)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    losses = [float(line.split("\t")[1]) for line in (work / name / "loss.log").read_text().splitlines()]
+    return r.stdout, losses
+
+
+def test_a_student_equal_to_its_teacher_adds_nothing_then_differs(small_build, tmp_path):
+    # A base model, then two fine-tunes from it: one with the base as teacher on every group.
+    # On the first step the student is the teacher (same weights, same rows unconditioned), so
+    # the teacher term is zero and the loss is the plain one; after one optimiser step it is not.
+    _run(tmp_path, small_build, "base", {})
+    base = tmp_path / "base.safetensors"
+    from training.data.datasets import BandaiDataset
+
+    groups = sorted(set(BandaiDataset(small_build, "train", 64).groups))
+    _, plain = _run(tmp_path, small_build, "plain", {}, init=base)
+    out, taught = _run(tmp_path, small_build, "taught",
+                       {"teacher": str(base), "teacher_loss": 1.0, "teacher_groups": groups}, init=base)  # fmt: skip
+    assert f"teacher {base} (weight 1.0) on " in out
+    assert taught[0] == pytest.approx(plain[0], abs=2e-5)
+    assert taught[1] != pytest.approx(plain[1], abs=1e-6)
