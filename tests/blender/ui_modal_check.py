@@ -120,8 +120,9 @@ def _step(phase):
         s = bpy.context.scene.motionclr
         report["takes_after_cancel"] = len(s.takes)
         report["actions_after_cancel"] = sorted(a.name for a in bpy.data.actions)
-        report["worker_thread_seen"] = state["job"].thread_name == "MotionCLR generate" if "job" in state else (
-            "MotionCLR generate" in state["threads_seen"])
+        job = state.get("job")  # the cancelled run's job, kept when Esc was sent
+        ran_in = job.thread_name if job is not None else None
+        report["worker_thread_seen"] = ran_in == "MotionCLR generate" or "MotionCLR generate" in state["threads_seen"]
         # Undo (Ctrl+Z) takes the first generation back: no take, no action left.
         window, area, region = _view3d()
         with bpy.context.temp_override(window=window, area=area, region=region):
