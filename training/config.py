@@ -151,6 +151,9 @@ class TrainConfig:
     teacher: str | None = None
     teacher_loss: float = 0.0
     teacher_groups: tuple = ()
+    # Rows per micro-batch (of the teacher's groups) asked again with a random attention edit of
+    # a span of their caption, in teacher and student alike (training/edit_distill.py).
+    teacher_edits: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

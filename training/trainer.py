@@ -209,13 +209,39 @@ class Teacher:
         return [k for k, i in enumerate(indices) if self.data_groups[i] in self.keep]
 
     @torch.no_grad()
-    def predict(self, x0, noise, t, tokens, lengths, cond_indices, acp) -> torch.Tensor:
+    def predict(self, x0, noise, t, tokens, lengths, cond_indices, acp, hidden=None, hook=None) -> torch.Tensor:
+        """hidden, hook: an attention edit (training/edit_distill.py) the teacher answers under."""
         mask = (torch.arange(x0.shape[1], device=x0.device)[None] < lengths.to(x0.device)[:, None]).float()[..., None]
         x0_t = (x0 * self.scale + self.shift) * mask
         xt_t = diffusion.add_noise(x0_t, noise, t, acp)
-        cond = self.model.encode_text(tokens)
-        out = self.model.forward_unet(xt_t, t, cond, cond_indices)
+        self.model.set_attention_hook(hook)
+        try:
+            cond = self.model.encode_text(tokens, hidden)
+            out = self.model.forward_unet(xt_t, t, cond, cond_indices)
+        finally:
+            self.model.set_attention_hook(None)
         return ((out * self.t_std + self.t_mean) - self.mean) / self.std
+
+
+def edited_rows_loss(model, teacher, encoder, rng, kept, count, caps, x0, noise, xt, t, lengths, acp):
+    """Sum over up to `count` of the kept rows of the student's error against the teacher, both
+    answering the row under the same random attention edit (training/edit_distill.py)."""
+    from training import edit_distill
+
+    rows = rng.sample(kept, min(count, len(kept)))
+    edits = [edit_distill.draw(encoder, caps[k], rng) for k in rows]
+    hidden = edit_distill.hidden(edits)
+    tokens, _ = encoder.encode([caps[k] for k in rows], hidden=hidden)
+    tokens = tokens.to(x0.device)
+    hook = edit_distill.make_hook(edits, tokens.shape[1])
+    every = torch.arange(len(rows), device=x0.device)
+    target = teacher.predict(x0[rows], noise[rows], t[rows], tokens, lengths[rows], every, acp, hidden, hook)
+    model.set_attention_hook(hook)
+    try:
+        pred = model.forward_unet(xt[rows], t[rows], model.encode_text(tokens, hidden), every)
+    finally:
+        model.set_attention_hook(None)
+    return masked_mse_rows(pred, target, lengths[rows]).sum()
 
 
 def check_ranks_agree(model: torch.nn.Module, world: int, rank: int) -> None:
@@ -288,6 +314,15 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         teacher = Teacher(tc.teacher, tc.teacher_groups, data.groups, data.mean, data.std, device)
         if rank == 0:
             print(f"teacher {tc.teacher} (weight {tc.teacher_loss}) on {', '.join(sorted(teacher.keep))}", flush=True)
+    edit_encoder = None
+    if tc.teacher_edits:
+        if teacher is None:
+            raise ValueError("train.teacher_edits needs the teacher term (train.teacher and train.teacher_loss)")
+        if distributed:
+            raise ValueError("train.teacher_edits runs in one process (its second forward bypasses DDP)")
+        from training.model.text_encoders import MiniLMEncoder
+
+        edit_encoder = MiniLMEncoder(max_tokens=mcfg.max_tokens)  # captions re-encoded with the span hidden
     ema = copy.deepcopy(model).eval().requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     steps_total = int(args.max_steps or tc.steps)
@@ -420,6 +455,10 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
                     target = teacher.predict(x0, noise, t, tokens, lengths, cond_indices, acp)
                     per_row = masked_mse_rows(pred[kept], target[kept], lengths[kept])
                     loss = loss + tc.teacher_loss * per_row.sum() / len(chunk)
+                if kept and edit_encoder is not None:
+                    loss = loss + tc.teacher_loss * edited_rows_loss(
+                        model, teacher, edit_encoder, random.Random(step_seed(seed, step, 300_000 + c)),
+                        kept, tc.teacher_edits, caps, x0, noise, xt, t, lengths, acp) / len(chunk)  # fmt: skip
                 if foot_w or vel_w:
                     geo = geometric_losses(pred, x0, lengths, mean_t, std_t)
                     loss = loss + foot_w * geo["foot"] + vel_w * geo["velocity"]

@@ -31,6 +31,9 @@ TINY = {"base_dim": 16, "dim_mults": [1, 1], "time_dim": 16, "text_latent_dim": 
 def _tiny_file(tmp_path, mean, std):
     torch.manual_seed(0)
     model = MotionCLR(MotionCLRConfig.from_dict(TINY)).eval()
+    with torch.no_grad():  # a fresh model's zero-initialised output layers would answer 0 to everything
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
     path = tmp_path / "teacher.safetensors"
     export_model(model, path, mean, std, "f32")
     return model, path
@@ -69,7 +72,7 @@ def test_the_teacher_answers_in_the_students_normalisation(tmp_path):
         out = model.forward_unet(xt, t, model.encode_text(tokens), cond_indices)
     want_raw = out * torch.from_numpy(t_std) + torch.from_numpy(t_mean)
     err = float(((got_raw - want_raw) ** 2).sum() / (want_raw**2).sum())
-    assert err < 1e-10, f"normalised error {err:.3g}"
+    assert err < 1e-6, f"normalised error {err:.3g}"
 
 
 def test_unknown_teacher_groups_are_named(tmp_path):
@@ -122,3 +125,72 @@ def test_a_student_equal_to_its_teacher_adds_nothing_then_differs(small_build, t
     assert f"teacher {base} (weight 1.0) on " in out
     assert taught[0] == pytest.approx(plain[0], abs=2e-5)
     assert taught[1] != pytest.approx(plain[1], abs=1e-6)
+
+
+def test_an_edit_hook_changes_only_its_span_and_window():
+    from training import edit_distill
+
+    erase = edit_distill.RowEdit("erase", 2, 4, 0.1, -0.05, (0.5, 1.0), True)
+    ground = edit_distill.RowEdit("ground", 1, 2, 0.0, 0.0, (0.25, 0.75), False)
+    same = edit_distill.RowEdit("emphasize", 3, 5, 1.0, 0.0, (0.0, 1.0), True)  # scale 1, weight 0: no change
+    hook = edit_distill.make_hook([erase, ground, same], tokens=6)
+    probs = torch.rand(3, 2, 8, 6).softmax(-1)  # rows, heads, 8 frames, 6 tokens
+    assert hook("self", 0, probs, torch.arange(3)) is None
+    out = hook("cross", 0, probs, torch.arange(3))
+    changed = (out - probs).abs() > 0
+    # erase: columns 2-3 in frames 4-7 only, p * 0.1 - 0.05
+    assert changed[0, :, 4:, 2:4].all() and not changed[0, :, :4].any() and not changed[0, :, :, [0, 1, 4, 5]].any()
+    torch.testing.assert_close(out[0, :, 4:, 2:4], probs[0, :, 4:, 2:4] * 0.1 - 0.05)
+    # ground: column 1 zero outside frames 2-5, untouched inside
+    assert (out[1, :, [0, 1, 6, 7], 1] == 0).all() and not changed[1, :, 2:6].any()
+    assert not changed[2].any()
+    # A layer that got only some rows (the engine's conditioned rows) edits those rows' own way.
+    out_sub = hook("cross", 0, probs[[2, 0]], torch.tensor([2, 0]))
+    torch.testing.assert_close(out_sub, out[[2, 0]])
+    # Isolating edits hide their span from the other tokens; emphasis hides nothing.
+    assert edit_distill.hidden([erase, ground, same]) == {0: [2, 3], 1: [1]}
+
+
+def test_edited_rows_agree_when_the_student_is_the_teacher(tmp_path):
+    # Teacher and student the same weights and statistics: the edited answers are equal (the
+    # term is zero at the start of a fine-tune from the teacher) and differ from the unedited.
+    import random
+
+    from training.model.text_encoders import MiniLMEncoder
+    from training.trainer import edited_rows_loss
+
+    mean, std = _stats(1)
+    model, path = _tiny_file(tmp_path, mean, std)
+    teacher = Teacher(path, ["walk"], ["walk"] * 4, mean, std, "cpu")
+    encoder = MiniLMEncoder(max_tokens=8)
+    caps = ["a person walks forward", "somebody waves", "the figure raises both hands", "a man runs"]
+    gen = torch.Generator().manual_seed(5)
+    lengths = torch.tensor([16, 12, 16, 9])
+    x0 = torch.randn(4, 16, 263, generator=gen)
+    x0 *= (torch.arange(16)[None] < lengths[:, None]).float()[..., None]  # zero padding, as collate() pads
+    noise = torch.randn(x0.shape, generator=gen)
+    t = torch.tensor([5, 300, 600, 900])
+    acp = diffusion.alphas_cumprod()
+    xt = diffusion.add_noise(x0, noise, t, acp)
+    loss = edited_rows_loss(model, teacher, encoder, random.Random(0), [0, 1, 2, 3], 4, caps, x0, noise, xt, t,
+                            lengths, acp)  # fmt: skip
+    assert float(loss.detach()) < 1e-10
+    tokens, _ = encoder.encode(caps)
+    every = torch.arange(4)
+    plain = teacher.predict(x0, noise, t, tokens, lengths, every, acp)
+    rng = random.Random(0)
+    rows = rng.sample([0, 1, 2, 3], 4)
+    edits = [edit_distill_draw(encoder, caps[k], rng) for k in rows]
+    hidden = {r: list(range(e.begin, e.end)) for r, e in enumerate(edits) if e.isolate}
+    edited_tokens, _ = encoder.encode([caps[k] for k in rows], hidden=hidden)
+    from training import edit_distill
+
+    edited = teacher.predict(x0[rows], noise[rows], t[rows], edited_tokens, lengths[rows], every, acp, hidden,
+                             edit_distill.make_hook(edits, edited_tokens.shape[1]))  # fmt: skip
+    assert float((edited - plain[rows]).abs().max()) > 1e-4
+
+
+def edit_distill_draw(encoder, caption, rng):
+    from training import edit_distill
+
+    return edit_distill.draw(encoder, caption, rng)
