@@ -11,6 +11,19 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 SHARED = REPO.parent / "shared" / "data"
 MINILM = REPO / "models" / "minilm-l6-v2.safetensors"
+BANDAI_ARCHIVE = SHARED / "bandai-namco" / "bandai-namco-train.tar.xz"
+
+
+def small_bandai_build(work: pathlib.Path, clips: int, compositions: int, stops: int) -> pathlib.Path:
+    """A real dataset build (training.data.build_dataset) of the archive's first `clips` clips,
+    under `work`; the calling test skips when ../shared is absent."""
+    if not BANDAI_ARCHIVE.exists():
+        pytest.skip(f"{BANDAI_ARCHIVE} is absent: this test needs ../shared next to the repository")
+    from training.data.build_dataset import build
+    from training.eval.clips import extract_sample
+
+    source = extract_sample(BANDAI_ARCHIVE, work / "bn", clips)
+    return build(source, work / "built", n_compositions=compositions, seed=3, n_stops=stops)
 
 
 def randomize(model: torch.nn.Module, seed: int = 0, scale: float = 0.05) -> torch.nn.Module:

@@ -15,9 +15,9 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import small_bandai_build
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
-ARCHIVE = REPO.parent / "shared" / "data" / "bandai-namco" / "bandai-namco-train.tar.xz"
 # Float32 sums in another order (two processes' gradients averaged by gloo): measured 7e-8 on
 # weights of magnitude 1 after 3 steps and 1.2e-7 after the 6 steps with two moves on the bn-v3
 # subset; 1.1e-6 after 3 steps on the bn-v4 subset (other windows), where the largest
@@ -42,14 +42,8 @@ def test_trainer_options_cannot_be_taken_by_torchrun():
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory) -> pathlib.Path:
-    if not ARCHIVE.exists():
-        pytest.skip(f"{ARCHIVE} is absent: this test needs ../shared next to the repository")
-    from training.data.build_dataset import build
-    from training.eval.clips import extract_sample
-
     work = tmp_path_factory.mktemp("ddp")
-    source = extract_sample(ARCHIVE, work / "bn", 48)
-    root = build(source, work / "built", n_compositions=16, seed=3, n_stops=8)
+    root = small_bandai_build(work, clips=48, compositions=16, stops=8)
     cfg = json.loads((REPO / "training" / "configs" / "tiny.json").read_text())
     cfg["data"] = {"kind": "bandai", "root": str(root)}
     cfg["train"].update({"steps": 6, "batch_size": 8, "micro_batches": 4, "save_minutes": 100})

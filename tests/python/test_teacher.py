@@ -16,6 +16,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from conftest import randomize, small_bandai_build
 
 from training.model import diffusion
 from training.model.io import export_model
@@ -23,17 +24,14 @@ from training.model.motionclr import MotionCLR, MotionCLRConfig
 from training.trainer import Teacher
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
-ARCHIVE = REPO.parent / "shared" / "data" / "bandai-namco" / "bandai-namco-train.tar.xz"
 TINY = {"base_dim": 16, "dim_mults": [1, 1], "time_dim": 16, "text_latent_dim": 16, "text_ff": 32, "text_layers": 1,
         "text_dim": 384, "max_tokens": 8}  # fmt: skip
 
 
 def _tiny_file(tmp_path, mean, std):
     torch.manual_seed(0)
-    model = MotionCLR(MotionCLRConfig.from_dict(TINY)).eval()
-    with torch.no_grad():  # a fresh model's zero-initialised output layers would answer 0 to everything
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.1)
+    # randomize(): a fresh model's zero-initialised output layers would answer 0 to everything.
+    model = randomize(MotionCLR(MotionCLRConfig.from_dict(TINY))).eval()
     path = tmp_path / "teacher.safetensors"
     export_model(model, path, mean, std, "f32")
     return model, path
@@ -84,14 +82,7 @@ def test_unknown_teacher_groups_are_named(tmp_path):
 
 @pytest.fixture(scope="module")
 def small_build(tmp_path_factory) -> pathlib.Path:
-    if not ARCHIVE.exists():
-        pytest.skip(f"{ARCHIVE} is absent: this test needs ../shared next to the repository")
-    from training.data.build_dataset import build
-    from training.eval.clips import extract_sample
-
-    work = tmp_path_factory.mktemp("teacher")
-    source = extract_sample(ARCHIVE, work / "bn", 24)
-    return build(source, work / "built", n_compositions=8, seed=3, n_stops=4)
+    return small_bandai_build(tmp_path_factory.mktemp("teacher"), clips=24, compositions=8, stops=4)
 
 
 def _run(work, root, name, train_extra, init=None):
