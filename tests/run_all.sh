@@ -46,7 +46,7 @@ clang-format --dry-run -Werror "${cpp[@]}"
 step "lint: clang-tidy"
 mapfile -t srcs < <(git ls-files 'native/src/*.cpp' 'native/cli/*.cpp')
 if ! printf '%s\n' "${srcs[@]}" | xargs -P 2 -n 4 clang-tidy -p build --quiet >build/clang-tidy.log 2>&1; then
-  grep -v -E '^[0-9]+ warnings? (and [0-9]+ errors? )?generated' build/clang-tidy.log | head -n 60
+  grep -v -E '^[0-9]+ warnings? (and [0-9]+ errors? )?generated' build/clang-tidy.log | sed -n 1,60p
   echo "clang-tidy found problems (full log: build/clang-tidy.log)"; exit 1
 fi
 

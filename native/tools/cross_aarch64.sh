@@ -69,13 +69,15 @@ for ((i = 0; i < jobs; i++)); do
 done
 failed=0
 incomplete=0
-echo "host: $(nproc) cores, $(qemu-aarch64 --version | head -n 1)"
+# sed -n / awk NR, not head: under pipefail a head that exits early can kill the writer with
+# SIGPIPE, and set -e then ends the script without a word (it did, after a shard's summary).
+echo "host: $(nproc) cores, $(qemu-aarch64 --version | sed -n 1p)"
 for ((i = 0; i < jobs; i++)); do
   if wait "${pids[$i]}"; then
     grep -E '^\[==========\] .* ran\.|^\[  PASSED  \]' "$logs/shard$i.log" | sed "s/^/shard $i: /"
     # The three slowest tests of the shard, so a lane that grows shows where.
-    sed -n -E 's/^\[ +OK \] ([^ ]+) \(([0-9]+) ms\)$/\2 \1/p' "$logs/shard$i.log" | sort -rn | head -n 3 |
-      awk -v s="$i" '{printf "shard %s: slowest %s (%.1f s)\n", s, $2, $1 / 1000}'
+    sed -n -E 's/^\[ +OK \] ([^ ]+) \(([0-9]+) ms\)$/\2 \1/p' "$logs/shard$i.log" | sort -rn |
+      awk -v s="$i" 'NR <= 3 {printf "shard %s: slowest %s (%.1f s)\n", s, $2, $1 / 1000}'
   else
     rc=$?
     if [ "$rc" -eq 124 ]; then

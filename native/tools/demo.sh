@@ -24,7 +24,7 @@ if [ ! -f "$model" ]; then
   ln -sf "$here/models/minilm-l6-v2.safetensors" build/minilm-l6-v2.safetensors
 fi
 mkdir -p build/demo
-./build/bin/motionclr info --model "$model" | head -n 40
+./build/bin/motionclr info --model "$model" | sed -n 1,40p  # not head: SIGPIPE under pipefail
 for ext in bvh npy json; do
   ./build/bin/motionclr generate --model "$model" --prompt "$prompt" --frames "$frames" --seed 1 \
     --threads 2 --out "build/demo/motion.$ext"
