@@ -202,7 +202,6 @@ class Teacher:
         to = lambda a: torch.tensor(np.asarray(a, np.float32), device=device)  # noqa: E731
         self.scale = to(std) / to(t_std)  # student-normalised x -> teacher-normalised: x * scale + shift
         self.shift = (to(mean) - to(t_mean)) / to(t_std)
-        self.t_std, self.t_mean, self.mean, self.std = to(t_std), to(t_mean), to(mean), to(std)
 
     def rows(self, indices: list) -> list:
         """Positions (in `indices`) of the samples whose group the teacher keeps."""
@@ -214,13 +213,9 @@ class Teacher:
         mask = (torch.arange(x0.shape[1], device=x0.device)[None] < lengths.to(x0.device)[:, None]).float()[..., None]
         x0_t = (x0 * self.scale + self.shift) * mask
         xt_t = diffusion.add_noise(x0_t, noise, t, acp)
-        self.model.set_attention_hook(hook)
-        try:
-            cond = self.model.encode_text(tokens, hidden)
-            out = self.model.forward_unet(xt_t, t, cond, cond_indices)
-        finally:
-            self.model.set_attention_hook(None)
-        return ((out * self.t_std + self.t_mean) - self.mean) / self.std
+        with self.model.attention_hooked(hook):
+            out = self.model.forward_unet(xt_t, t, self.model.encode_text(tokens, hidden), cond_indices)
+        return (out - self.shift) / self.scale
 
 
 def edited_rows_loss(model, teacher, encoder, rng, kept, count, caps, x0, noise, xt, t, lengths, acp):
@@ -236,11 +231,8 @@ def edited_rows_loss(model, teacher, encoder, rng, kept, count, caps, x0, noise,
     hook = edit_distill.make_hook(edits, tokens.shape[1])
     every = torch.arange(len(rows), device=x0.device)
     target = teacher.predict(x0[rows], noise[rows], t[rows], tokens, lengths[rows], every, acp, hidden, hook)
-    model.set_attention_hook(hook)
-    try:
+    with model.attention_hooked(hook):
         pred = model.forward_unet(xt[rows], t[rows], model.encode_text(tokens, hidden), every)
-    finally:
-        model.set_attention_hook(None)
     return masked_mse_rows(pred, target, lengths[rows]).sum()
 
 

@@ -18,6 +18,7 @@ import pytest
 import torch
 from conftest import randomize, small_bandai_build
 
+from training import edit_distill
 from training.model import diffusion
 from training.model.io import export_model
 from training.model.motionclr import MotionCLR, MotionCLRConfig
@@ -119,8 +120,6 @@ def test_a_student_equal_to_its_teacher_adds_nothing_then_differs(small_build, t
 
 
 def test_an_edit_hook_changes_only_its_span_and_window():
-    from training import edit_distill
-
     erase = edit_distill.RowEdit("erase", 2, 4, 0.1, -0.05, (0.5, 1.0), True)
     ground = edit_distill.RowEdit("ground", 1, 2, 0.0, 0.0, (0.25, 0.75), False)
     same = edit_distill.RowEdit("emphasize", 3, 5, 1.0, 0.0, (0.0, 1.0), True)  # scale 1, weight 0: no change
@@ -171,17 +170,9 @@ def test_edited_rows_agree_when_the_student_is_the_teacher(tmp_path):
     plain = teacher.predict(x0, noise, t, tokens, lengths, every, acp)
     rng = random.Random(0)
     rows = rng.sample([0, 1, 2, 3], 4)
-    edits = [edit_distill_draw(encoder, caps[k], rng) for k in rows]
-    hidden = {r: list(range(e.begin, e.end)) for r, e in enumerate(edits) if e.isolate}
+    edits = [edit_distill.draw(encoder, caps[k], rng) for k in rows]
+    hidden = edit_distill.hidden(edits)
     edited_tokens, _ = encoder.encode([caps[k] for k in rows], hidden=hidden)
-    from training import edit_distill
-
     edited = teacher.predict(x0[rows], noise[rows], t[rows], edited_tokens, lengths[rows], every, acp, hidden,
                              edit_distill.make_hook(edits, edited_tokens.shape[1]))  # fmt: skip
     assert float((edited - plain[rows]).abs().max()) > 1e-4
-
-
-def edit_distill_draw(encoder, caption, rng):
-    from training import edit_distill
-
-    return edit_distill.draw(encoder, caption, rng)

@@ -15,6 +15,7 @@ Quirks reproduced on purpose (each is a spec item, not an accident):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -427,6 +428,15 @@ class MotionCLR(nn.Module):
     def set_attention_hook(self, hook: AttentionHook | None) -> None:
         for layer in self.attention_layers():
             layer.hook = hook
+
+    @contextlib.contextmanager
+    def attention_hooked(self, hook: AttentionHook | None):
+        """`with model.attention_hooked(hook):` installs hook for the block and removes it after."""
+        self.set_attention_hook(hook)
+        try:
+            yield self
+        finally:
+            self.set_attention_hook(None)
 
     def set_qkv_hook(self, hook: QKVHook | None) -> None:
         """Installs hook on every attention layer (self and cross); None removes it."""
