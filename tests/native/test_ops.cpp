@@ -15,6 +15,7 @@
 #include "motionclr/safetensors.h"
 #include "ops/gemm.h"
 #include "ops/ops.h"
+#include "ops/winograd.h"
 
 namespace motionclr {
 namespace {
@@ -99,6 +100,76 @@ TEST_F(OpsFixture, Conv1d) {
                         b.data(), c["stride"].get<int>(), c["padding"].get<int>(), &pool);
     expect_close(y, mat(n + ".y"), n);
   }
+}
+
+// Winograd F(2,5) (ops/winograd.h) against the same float64 references as the direct form: an
+// even (40) and an odd (21) frame count, 263 and 96 input channels.
+TEST_F(OpsFixture, Conv1dWinograd5) {
+  ThreadPool pool(2);
+  for (const char* name : {"conv1d.k5", "conv1d.k5_wide"}) {
+    const std::string n = name;
+    const TensorInfo& wi = st_->info(n + ".w");
+    const int64_t O = wi.shape[0], C = wi.shape[1];
+    std::vector<float> w = raw(n + ".w"), b = raw(n + ".b");
+    const Mat x = mat(n + ".x");
+    const int64_t T = x.rows();
+    const auto wino = ops::WinogradConv5::pack(w.data(), O, C);
+    std::vector<float> scratch(static_cast<size_t>(ops::winograd5_scratch(1, T, C, O)));
+    Mat y(T, O);
+    ops::conv1d_winograd5(x.data(), 1, T, C, C, wino, b.data(), y.data(), O, false, scratch.data(),
+                          &pool);
+    expect_close(y, mat(n + ".y"), n + " winograd");
+  }
+}
+
+TEST(OpsWinograd, SegmentsStridesAccumulateAndThreadsMatchTheDirectForm) {
+  // Three stacked sequences of 23 frames (odd: the last tile has one frame), strided input and
+  // output, accumulate with a bias, against the direct conv on the same data; the result must not
+  // depend on the thread count nor on which segments share the products.
+  std::mt19937 rng(5);
+  std::normal_distribution<float> nd;
+  const int64_t T = 23, C = 37, O = 45, S = 3, ldx = 41, ldy = 50;
+  std::vector<float> x(static_cast<size_t>(S * T * ldx)), w(static_cast<size_t>(O * C * 5)),
+      b(static_cast<size_t>(O)), base(static_cast<size_t>(S * T * ldy));
+  for (float& v : x) v = nd(rng);
+  for (float& v : w) v = nd(rng) * 0.1f;
+  for (float& v : b) v = nd(rng);
+  for (float& v : base) v = nd(rng);
+  const PackedWeight direct = ops::pack_conv1d(w.data(), O, C, 5);
+  const auto wino = ops::WinogradConv5::pack(w.data(), O, C);
+  std::vector<float> scratch(static_cast<size_t>(ops::winograd5_scratch(S, T, C, O)));
+  std::vector<float> want = base, ref;
+  ops::conv1d(x.data(), S, T, C, ldx, direct, 5, 1, 2, b.data(), want.data(), ldy, true, nullptr);
+  for (int threads : {1, 2, 3}) {
+    ThreadPool pool(threads);
+    std::vector<float> got = base;
+    ops::conv1d_winograd5(x.data(), S, T, C, ldx, wino, b.data(), got.data(), ldy, true,
+                          scratch.data(), &pool);
+    double num = 0, den = 0;
+    for (int64_t r = 0; r < S * T; ++r)
+      for (int64_t o = 0; o < O; ++o) {
+        const double d =
+            got[static_cast<size_t>(r * ldy + o)] - want[static_cast<size_t>(r * ldy + o)];
+        num += d * d;
+        den += static_cast<double>(want[static_cast<size_t>(r * ldy + o)]) *
+               want[static_cast<size_t>(r * ldy + o)];
+      }
+    EXPECT_LE(num / den, 1e-12) << threads << " threads";
+    // Padding columns past O are left alone.
+    for (int64_t r = 0; r < S * T; ++r)
+      for (int64_t o = O; o < ldy; ++o)
+        EXPECT_EQ(got[static_cast<size_t>(r * ldy + o)], base[static_cast<size_t>(r * ldy + o)]);
+    if (ref.empty()) ref = got;
+    EXPECT_EQ(std::memcmp(ref.data(), got.data(), sizeof(float) * ref.size()), 0) << threads;
+  }
+  // Segment 1 alone gives the bits it had among the three.
+  std::vector<float> one(static_cast<size_t>(T * ldy), 0.0f);
+  ops::conv1d_winograd5(x.data() + T * ldx, 1, T, C, ldx, wino, b.data(), one.data(), ldy, false,
+                        scratch.data(), nullptr);
+  std::vector<float> three(static_cast<size_t>(S * T * ldy), 0.0f);
+  ops::conv1d_winograd5(x.data(), S, T, C, ldx, wino, b.data(), three.data(), ldy, false,
+                        scratch.data(), nullptr);
+  EXPECT_EQ(std::memcmp(one.data(), three.data() + T * ldy, sizeof(float) * one.size()), 0);
 }
 
 TEST_F(OpsFixture, ConvTranspose1d) {

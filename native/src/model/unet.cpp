@@ -40,6 +40,7 @@ enum Slot {
   kTemb,
   kFilm,
   kOut,
+  kWinograd,
   kSkip0  // kSkip0 + level
 };
 
@@ -103,7 +104,19 @@ struct Pass {
   bool any_cond = false;             // Batch::any_cond
   // scratch
   float *h1, *normed, *qkv, *ffn, *cross_q, *text_normed, *cross_kv, *probs, *film;
+  float* winograd = nullptr;  // scratch of the Winograd convolutions, when the model has any
 };
+
+// A block's 5-tap convolution (stride 1, padding 2): in Winograd form where the loader packed
+// it so (large products), else direct.
+void block_conv(const ConvWeights& cw, const float* x, int64_t segments, int64_t t, int64_t cin,
+                int64_t ldx, int k, float* y, int64_t ldy, const Pass& ps) {
+  if (!cw.wino.empty())
+    ops::conv1d_winograd5(x, segments, t, cin, ldx, cw.wino, cw.bias(), y, ldy, false, ps.winograd,
+                          ps.pool);
+  else
+    ops::conv1d(x, segments, t, cin, ldx, cw.w, k, 1, k / 2, cw.bias(), y, ldy, false, ps.pool);
+}
 
 // Attention over every attention row and head, with the controller hooks in between
 // (layers/attention.h). q/k/v of row r start at q + r*tq*ldq (etc.); row r's output is added
@@ -159,8 +172,7 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
   const int Rconv = (layer == 0 && ps.pairs > 0 && 2 * ps.pairs == R) ? ps.pairs : R;
   const int64_t Mc = Rconv * t;
   b.time.forward(ps.mish_temb, ps.unique_t, c.time_dim, ps.film, 2 * C, false, pool);
-  ops::conv1d(x, Rconv, t, b.cin, ldx, b.conv1.w, k, 1, k / 2, b.conv1.bias(), ps.h1, C, false,
-              pool);
+  block_conv(b.conv1, x, Rconv, t, b.cin, ldx, k, ps.h1, C, ps);
   ops::Film film;
   film.scale = ps.film;
   film.shift = ps.film + C;
@@ -168,7 +180,7 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
   film.film_of_segment = ps.film_of_row.data();
   film.frames_per_segment = t;
   b.gn1.forward_inplace(ps.h1, Mc, C, &film, true, pool);
-  ops::conv1d(ps.h1, Rconv, t, C, C, b.conv2.w, k, 1, k / 2, b.conv2.bias(), y, C, false, pool);
+  block_conv(b.conv2, ps.h1, Rconv, t, C, C, k, y, C, ps);
   b.gn2.forward_inplace(y, Mc, C, nullptr, true, pool);
   if (b.has_res) {
     ops::linear(x, Mc, ldx, b.res.w, b.res.bias(), y, C, true, pool);
@@ -260,6 +272,12 @@ int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Mo
       H * std::max(rows_max * tp, static_cast<size_t>(Rc) * tp * static_cast<size_t>(N));
   ps.probs = ws.get(kProbs, std::max<size_t>(1, probs_n));
   ps.film = ws.get(kFilm, static_cast<size_t>(R) * 2 * cm);
+  for (const Block& b : w.blocks)
+    if (!b.conv1.wino.empty() || !b.conv2.wino.empty()) {
+      ps.winograd =
+          ws.get(kWinograd, static_cast<size_t>(ops::winograd5_scratch(R, Tp, cmax, cmax)));
+      break;
+    }
   float* text = ws.get(kText, static_cast<size_t>(std::max<int64_t>(1, Rc * N * D)));
   for (int r = 0; r < R; ++r) {
     AttentionRow ar;

@@ -11,15 +11,18 @@
 #include "layers/transformer_encoder_layer.h"
 #include "model/motionclr.h"
 #include "ops/gemm.h"
+#include "ops/winograd.h"
 
 namespace motionclr {
 
-// A convolution's packed weight (im2col or col2im order, ops/ops.h) and bias.
+// A convolution's packed weight (im2col or col2im order, ops/ops.h) and bias. A large 5-tap
+// convolution holds its Winograd matrices instead (wino; w is then empty; model/loader.cpp).
 struct ConvWeights {
   PackedWeight w;
+  ops::WinogradConv5 wino;
   std::vector<float> b;
   const float* bias() const { return b.empty() ? nullptr : b.data(); }
-  size_t bytes() const { return w.bytes() + b.size() * sizeof(float); }
+  size_t bytes() const { return w.bytes() + wino.bytes() + b.size() * sizeof(float); }
 };
 
 // One CLR block (spec section 1.2).
