@@ -180,6 +180,10 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
               precision == "bf16"
                   ? (bf16_dot_instruction() ? " (vdpbf16ps dot products)" : " (portable kernel)")
                   : "");
+  const EngineInfo einfo = engine->info();
+  std::printf("convolutions     %d of %d block convolutions in Winograd form%s\n",
+              einfo.winograd_convolutions, einfo.block_convolutions,
+              einfo.winograd_convolutions ? " (GFLOP/s counts the direct form's work)" : "");
   std::printf("peak memory      %.0f MB\n", rss);
   nlohmann::json j;
   j["model"] = model;
@@ -194,6 +198,7 @@ int cmd_bench(const std::string& model, int frames, int steps, int threads,
   j["precision"] = precision;
   j["kernel"] = cpu_kernel_info().kernel;
   j["cpu"] = cpu_json();
+  j["winograd_convolutions"] = einfo.winograd_convolutions;
   if (precision == "bf16") j["bf16_dot_instruction"] = bf16_dot_instruction();
   if (vs_torch) {
     std::string out =

@@ -251,6 +251,8 @@ int cmd_info(const Args& a) {
   j["frames"] = {
       {"min", engine->min_frames()}, {"max", engine->max_frames()}, {"fps", engine->fps()}};
   j["cpu"] = cli::cpu_json();  // the kernel family in use (docs/cpu-dispatch.md)
+  j["convolutions"] = {{"block", info.block_convolutions},
+                       {"winograd", info.winograd_convolutions}};
   std::cout << j.dump(2) << "\n";
   return 0;
 }

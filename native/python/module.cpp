@@ -578,6 +578,8 @@ PYBIND11_MODULE(_motionclr, m) {
         d["coverage_threshold"] = i.has_vocabulary ? py::object(py::float_(i.coverage_threshold))
                                                    : py::object(py::none());
         d["known_actions"] = known_actions_to_list(i.known_actions);
+        d["block_convolutions"] = i.block_convolutions;
+        d["winograd_convolutions"] = i.winograd_convolutions;
         return d;
       });
 

@@ -27,6 +27,7 @@
 #include "motionclr/edit.h"
 #include "motionclr/error.h"
 #include "motionclr/safetensors.h"
+#include "scoped_env.h"
 
 namespace motionclr {
 namespace {
@@ -74,25 +75,6 @@ std::string slurp(const fs::path& p) {
   s << f.rdbuf();
   return s.str();
 }
-
-// Sets an environment variable for one scope (the atomic writer's test hooks).
-struct ScopedEnv {
-  std::string name;
-  ScopedEnv(const std::string& n, const std::string& v) : name(n) {
-#if defined(_WIN32)
-    _putenv_s(n.c_str(), v.c_str());
-#else
-    setenv(n.c_str(), v.c_str(), 1);
-#endif
-  }
-  ~ScopedEnv() {
-#if defined(_WIN32)
-    _putenv_s(name.c_str(), "");
-#else
-    unsetenv(name.c_str());
-#endif
-  }
-};
 
 // ---- 1. model config: no value may crash the loader -------------------------------------------
 

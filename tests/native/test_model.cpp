@@ -16,6 +16,7 @@
 #include "motionclr/attention.h"
 #include "motionclr/error.h"
 #include "motionclr/safetensors.h"
+#include "scoped_env.h"
 
 namespace motionclr {
 namespace {
@@ -238,6 +239,34 @@ TEST_F(ModelSmall, Forwards) {
       rows_of(*ref_, "mixed.y"), "forward, mixed cond_indices");
 }
 
+TEST_F(ModelSmall, WinogradConvolutionsMatchTheReference) {
+  // The small model keeps the direct form by default; forced, every block convolution runs in
+  // Winograd form (ops/winograd.h) and the forwards still match PyTorch.
+  EXPECT_EQ(model_->winograd_convolutions(), 0);
+  ThreadPool pool(2);
+  std::unique_ptr<Model> wino;
+  {
+    ScopedEnv force("MOTIONCLR_WINOGRAD", "1");
+    wino = Model::load(fixture_path("model_small_weights.safetensors"), &pool);
+  }
+  EXPECT_EQ(wino->winograd_convolutions(), wino->block_convolutions());
+  ForwardOptions opt;
+  opt.pool = &pool;
+  const std::vector<Mat> x = rows_of(*ref_, "x");
+  const std::vector<int> t = ints(*ref_, "timesteps");
+  expect_close(wino->forward(x, t, cond(), {0, 1}, opt), rows_of(*ref_, "fwd.cond"),
+               "forward, Winograd convolutions");
+  {
+    ScopedEnv bad("MOTIONCLR_WINOGRAD", "yes");
+    try {
+      Model::load(fixture_path("model_small_weights.safetensors"));
+      ADD_FAILURE() << "MOTIONCLR_WINOGRAD=yes was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("MOTIONCLR_WINOGRAD"), std::string::npos) << e.what();
+    }
+  }
+}
+
 TEST_F(ModelSmall, GuidedForwardMapsAndDeterminism) {
   ThreadPool pool(2);
   const std::vector<Mat> x = rows_of(*ref_, "x");
@@ -437,6 +466,8 @@ TEST(ModelRelease, GuidedForwardF16Weights) {
   auto ref = SafeTensors::open(r);
   EXPECT_EQ(model->config().base_dim, 512);
   EXPECT_EQ(model->config().num_blocks(), 18);
+  // 1024 channels: the two finest levels' block convolutions run in Winograd form.
+  EXPECT_EQ(model->winograd_convolutions(), 16);
   const std::vector<Mat> feats = rows_of(*ref, "text.features");
   std::vector<Mat> cond;
   for (const Mat& f : feats) cond.push_back(model->encode_text(f, &pool));

@@ -135,6 +135,10 @@ struct EngineInfo {
   bool has_vocabulary = false;
   float coverage_threshold = 0.0f;
   std::vector<KnownAction> known_actions;
+  // The U-Net's block convolutions, and how many of them run in Winograd form (large models;
+  // docs/benchmarks.md, "Winograd convolutions").
+  int block_convolutions = 0;
+  int winograd_convolutions = 0;
 };
 
 class Engine;

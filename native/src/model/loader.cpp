@@ -158,6 +158,15 @@ Model::~Model() = default;
 
 size_t Model::weight_bytes() const { return w_ ? w_->bytes() : 0; }
 
+int Model::winograd_convolutions() const {
+  int n = 0;
+  if (w_)
+    for (const Block& b : w_->blocks) n += !b.conv1.wino.empty() + !b.conv2.wino.empty();
+  return n;
+}
+
+int Model::block_convolutions() const { return w_ ? 2 * static_cast<int>(w_->blocks.size()) : 0; }
+
 std::unique_ptr<Model> Model::load(const std::string& path, ThreadPool* pool) {
   auto st = SafeTensors::open(path);
   return load(*st, pool);

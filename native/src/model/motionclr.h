@@ -76,6 +76,9 @@ class Model {
   const std::vector<float>& stddev() const { return std_; }
   // Bytes of packed weights held in memory.
   size_t weight_bytes() const;
+  // Block convolutions in Winograd form (ops/winograd.h) and in all (two per block).
+  int winograd_convolutions() const;
+  int block_convolutions() const;
 
   // Text head: frozen-encoder token features [N, text_dim] -> condition tokens [N, text_latent_dim]
   // (embed_text, post-norm transformer encoder, text_ln). `hidden_tokens`: token positions that

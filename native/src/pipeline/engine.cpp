@@ -197,6 +197,8 @@ EngineInfo Engine::info() const {
   i.metadata = impl_->model->metadata();
   i.parameters = impl_->parameters;
   i.config_json = impl_->config_json;
+  i.block_convolutions = impl_->model->block_convolutions();
+  i.winograd_convolutions = impl_->model->winograd_convolutions();
   if (impl_->vocab) {
     i.has_vocabulary = true;
     i.coverage_threshold = impl_->vocab->threshold();
