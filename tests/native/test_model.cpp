@@ -466,8 +466,8 @@ TEST(ModelRelease, GuidedForwardF16Weights) {
   auto ref = SafeTensors::open(r);
   EXPECT_EQ(model->config().base_dim, 512);
   EXPECT_EQ(model->config().num_blocks(), 18);
-  // 1024 channels: the two finest levels' block convolutions run in Winograd form.
-  EXPECT_EQ(model->winograd_convolutions(), 16);
+  // 1024 channels: every block convolution runs in Winograd form.
+  EXPECT_EQ(model->winograd_convolutions(), 36);
   const std::vector<Mat> feats = rows_of(*ref, "text.features");
   std::vector<Mat> cond;
   for (const Mat& f : feats) cond.push_back(model->encode_text(f, &pool));

@@ -142,6 +142,35 @@ TEST(SafeTensors, RoundTripF32FromFile) {
   std::remove(path.c_str());
 }
 
+TEST(SafeTensors, DroppedPagesReadBackTheSameValues) {
+  // Three tensors spanning several pages; the middle one's pages are dropped after a read (the
+  // loader does so for every tensor it has packed) and every tensor still reads the same.
+  std::vector<float> a(3000), b(5000), c(7);
+  for (size_t i = 0; i < a.size(); ++i) a[i] = static_cast<float>(i) * 0.5f;
+  for (size_t i = 0; i < b.size(); ++i) b[i] = -static_cast<float>(i);
+  for (size_t i = 0; i < c.size(); ++i) c[i] = static_cast<float>(i * i);
+  const std::string path = temp_path("pages.safetensors");
+  write_file(path, build({{"a", "F32", {3000}, f32_bytes(a)},
+                          {"b", "F32", {5000}, f32_bytes(b)},
+                          {"c", "F32", {7}, f32_bytes(c)}}));
+  {
+    auto st = SafeTensors::open(path);
+    EXPECT_EQ(st->to_f32("b"), b);
+    st->drop_pages("b");
+    st->drop_pages("c");
+    EXPECT_EQ(st->to_f32("b"), b);
+    EXPECT_EQ(st->to_f32("a"), a);
+    EXPECT_EQ(st->to_f32("c"), c);
+    EXPECT_THROW(st->drop_pages("missing"), motionclr::Error);
+  }
+  // A buffer-backed file has no pages to drop; the call is harmless.
+  const Bytes bytes = build({{"c", "F32", {7}, f32_bytes(c)}});
+  auto mem = SafeTensors::from_buffer(bytes.data(), bytes.size());
+  mem->drop_pages("c");
+  EXPECT_EQ(mem->to_f32("c"), c);
+  std::remove(path.c_str());
+}
+
 TEST(SafeTensors, RoundTripF16) {
   // Normals, both zeros, the smallest and largest subnormal, the largest finite, inf and nan.
   const std::vector<uint16_t> h = {0x3c00, 0xc000, 0x0000, 0x8000, 0x0001,

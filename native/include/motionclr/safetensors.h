@@ -44,6 +44,9 @@ class SafeTensors {
   std::vector<float> to_f32(const std::string& name,
                             const std::vector<int64_t>& expected_shape) const;
   const std::string& path() const { return path_; }
+  // The tensor has been read for good: its pages of a mapped file may leave memory
+  // (MappedFile::drop_pages; a later read still works and gives the same bytes).
+  void drop_pages(const std::string& name) const;
 
  private:
   SafeTensors() = default;

@@ -121,6 +121,8 @@ void MappedFile::unmap() {
   mapping_handle_ = nullptr;
 }
 
+void MappedFile::drop_pages(size_t, size_t) const {}
+
 #else
 
 MappedFile::MappedFile(const std::string& path) {
@@ -172,6 +174,20 @@ MappedFile::MappedFile(const std::string& path) {
 void MappedFile::unmap() {
   if (mapped_ != nullptr) ::munmap(mapped_, size_);
   mapped_ = nullptr;
+}
+
+void MappedFile::drop_pages(size_t offset, size_t length) const {
+  if (mapped_ == nullptr || offset >= size_) return;
+  length = std::min(length, size_ - offset);
+  const long page_size = ::sysconf(_SC_PAGESIZE);
+  if (page_size <= 0) return;
+  const size_t page = static_cast<size_t>(page_size);
+  // Only pages wholly inside the range: a neighbouring tensor may still be read.
+  const size_t first = (offset + page - 1) / page * page;
+  const size_t last = (offset + length) / page * page;
+  if (last <= first) return;
+  // A private, never-written file mapping: dropped pages are re-read from the file.
+  ::madvise(static_cast<uint8_t*>(mapped_) + first, last - first, MADV_DONTNEED);
 }
 
 #endif

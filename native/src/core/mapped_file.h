@@ -21,6 +21,13 @@ class MappedFile {
   size_t size() const { return size_; }
   // False when the contents came from the read fallback rather than a mapping.
   bool is_mapped() const { return mapped_ != nullptr; }
+  // A hint that bytes [offset, offset + length) will not be read again soon: the whole pages
+  // inside the range may leave memory now (a later read brings them back from the file, so the
+  // contents never change). Loading a model reads each tensor once and packs it; without the
+  // hint the read pages stay resident until the file is closed, which doubled the peak memory of
+  // loading a large model. Does nothing for the read fallback and on Windows (whose working-set
+  // manager trims unused view pages by itself).
+  void drop_pages(size_t offset, size_t length) const;
 
  private:
   void unmap();

@@ -349,6 +349,14 @@ const TensorInfo& SafeTensors::info(const std::string& name) const {
 
 const uint8_t* SafeTensors::raw(const std::string& name) const { return data_ + info(name).begin; }
 
+void SafeTensors::drop_pages(const std::string& name) const {
+  if (!map_ || !map_->file) return;
+  const TensorInfo& t = info(name);
+  const size_t start = static_cast<size_t>(data_ - map_->file->data());
+  map_->file->drop_pages(start + static_cast<size_t>(t.begin),
+                         static_cast<size_t>(t.end - t.begin));
+}
+
 std::vector<float> SafeTensors::to_f32(const std::string& name) const {
   const TensorInfo& t = info(name);
   const uint8_t* src = data_ + t.begin;

@@ -27,19 +27,17 @@ std::string shape_str(const std::vector<int64_t>& s) {
 // multiply-adds, but float32 matrices (6 x 4 bytes per weight pair against 5 x 2 for a 16-bit
 // direct packing) and results equal to the direct form up to rounding only. It pays for the large
 // products of release-size models (1.5-1.8x faster convolution products at 1024 channels on
-// AVX2, docs/benchmarks.md), and most at the two finest levels, which hold about 80 % of the
-// convolution work (frames halve per level) but under half the convolution weights: keeping the
-// coarser levels direct holds the extra memory to about 260 MB for the release architecture.
-// The small default model (256 x 128 at most) keeps the direct form and its exact bits.
-// MOTIONCLR_WINOGRAD=1 or 0 forces the choice for every block convolution (tests, measurements).
-bool winograd_pays(int64_t out, int64_t in, int level) {
+// AVX2, docs/benchmarks.md, "Winograd convolutions"); the small default model (256 x 128 at most)
+// keeps the direct form and its exact bits. MOTIONCLR_WINOGRAD=1 or 0 forces the choice for every
+// block convolution (tests, measurements).
+bool winograd_pays(int64_t out, int64_t in) {
   if (const char* env = std::getenv("MOTIONCLR_WINOGRAD")) {
     const std::string v = env;
     if (v == "1") return true;
     if (v == "0") return false;
     if (!v.empty()) throw Error("MOTIONCLR_WINOGRAD must be 0 or 1 (or unset), not '" + v + "'");
   }
-  return level <= 1 && out * in >= int64_t{512} * 512;
+  return out * in >= int64_t{512} * 512;
 }
 
 // Reads tensors by name with their expected shapes; the reader's errors name file and tensor.
@@ -51,7 +49,9 @@ class Reader {
     if (!st_.has(name))
       throw Error(st_.path() + ": missing tensor '" + name + "' (expected shape " +
                   shape_str(shape) + ")");
-    return st_.to_f32(name, shape);
+    std::vector<float> v = st_.to_f32(name, shape);
+    st_.drop_pages(name);  // read once: the packed copy is what stays (halves a load's peak)
+    return v;
   }
   layers::LayerNorm norm(const std::string& p, int64_t n) const {
     layers::LayerNorm l;
@@ -88,11 +88,11 @@ class Reader {
     return layers::Linear::packed(packed_linear(p + ".weight", out, in), get(p + ".bias", {out}));
   }
   // winograd: the Winograd form may be used (a U-Net block's stride-1, padding-2 convolution).
-  ConvWeights conv(const std::string& p, int64_t out, int64_t in, int k, bool winograd = false,
-                   int level = 0) const {
+  ConvWeights conv(const std::string& p, int64_t out, int64_t in, int k,
+                   bool winograd = false) const {
     ConvWeights l;
     const std::vector<float> w = get(p + ".weight", {out, in, k});
-    if (winograd && k == ops::WinogradConv5::kTaps && winograd_pays(out, in, level))
+    if (winograd && k == ops::WinogradConv5::kTaps && winograd_pays(out, in))
       l.wino = ops::WinogradConv5::pack(w.data(), out, in);
     else
       l.w = compact(ops::pack_conv1d(w.data(), out, in, k), {p + ".weight"});
@@ -228,12 +228,12 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
     W->time2 = rd.linear("unet.time_mlp.3", td, 4 * td);
   });
 
-  auto block = [&](Block& b, const std::string& p, int level) {
+  auto block = [&](Block& b, const std::string& p) {
     const int64_t cin = b.cin, cout = b.cout;
     b.time = rd.linear(p + ".conv1d.time_mlp.1", 2 * cout, td);
-    b.conv1 = rd.conv(p + ".conv1d.blocks.0.block", cout, cin, k, true, level);
+    b.conv1 = rd.conv(p + ".conv1d.blocks.0.block", cout, cin, k, true);
     b.gn1 = rd.group_norm(p + ".conv1d.blocks.0.group_norm", cout, c.n_groups);
-    b.conv2 = rd.conv(p + ".conv1d.blocks.1.block", cout, cout, k, true, level);
+    b.conv2 = rd.conv(p + ".conv1d.blocks.1.block", cout, cout, k, true);
     b.gn2 = rd.group_norm(p + ".conv1d.blocks.1.norm", cout, c.n_groups);
     b.has_res = cin != cout;
     if (b.has_res) b.res = rd.conv(p + ".conv1d.residual_conv", cout, cin, 1);
@@ -249,20 +249,19 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
     b.ffn.lin2 = rd.linear(p + ".ffn.linear2", cout, 4 * cout);
     b.ffn.activation = layers::Activation::Gelu;
   };
-  // Block prefixes, widths and resolution levels (0: full frame rate) in forward order.
+  // Block prefixes and widths in forward order.
   struct Planned {
     std::string prefix;
     int64_t cin, cout;
-    int level;
   };
   std::vector<Planned> plan;
   for (int i = 0; i < L; ++i) {
     const std::string p = "unet.downs." + std::to_string(i);
-    plan.push_back({p + ".0", dims[i], dims[i + 1], i});
-    plan.push_back({p + ".1", dims[i + 1], dims[i + 1], i});
+    plan.push_back({p + ".0", dims[i], dims[i + 1]});
+    plan.push_back({p + ".1", dims[i + 1], dims[i + 1]});
   }
-  plan.push_back({"unet.mid_block1", dims[L], dims[L], L});
-  plan.push_back({"unet.mid_block2", dims[L], dims[L], L});
+  plan.push_back({"unet.mid_block1", dims[L], dims[L]});
+  plan.push_back({"unet.mid_block2", dims[L], dims[L]});
   w->down.resize(static_cast<size_t>(L));
   w->up.resize(static_cast<size_t>(L));
   for (int i = 0; i < L; ++i) {
@@ -273,8 +272,8 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
     const int64_t target = cin == dims[0] ? cout : cin;
     const std::string p = "unet.ups." + std::to_string(i);
     w->up_width.push_back(cout);
-    plan.push_back({p + ".1", 2 * cout, target, lvl});
-    plan.push_back({p + ".2", target, target, lvl});
+    plan.push_back({p + ".1", 2 * cout, target});
+    plan.push_back({p + ".2", target, target});
     jobs.push_back([&, p, cout, u = &w->up[static_cast<size_t>(i)]] {
       *u = rd.conv_transpose(p + ".0.conv", cout, cout, 4);
     });
@@ -288,7 +287,7 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
     Block& b = w->blocks[j];
     b.cin = plan[j].cin;
     b.cout = plan[j].cout;
-    jobs.push_back([&, j, bp = &b] { block(*bp, plan[j].prefix, plan[j].level); });
+    jobs.push_back([&, j, bp = &b] { block(*bp, plan[j].prefix); });
   }
   w->final_in = w->blocks.back().cout;
   jobs.push_back([&, W = w.get()] {
