@@ -154,6 +154,10 @@ class TrainConfig:
     # Rows per micro-batch (of the teacher's groups) asked again with a random attention edit of
     # a span of their caption, in teacher and student alike (training/edit_distill.py).
     teacher_edits: int = 0
+    # Parameters kept as they are (names starting with one of these, e.g. "embed_text",
+    # "textTransEncoder" and "text_ln" for the whole text head): a fine-tune that must not move
+    # what they compute, such as each word's condition tokens, which the attention edits act on.
+    frozen: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)

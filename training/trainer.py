@@ -146,6 +146,24 @@ class CaptionFeatures:
         return self.features[[self.index[c] for c in captions]].float()
 
 
+def freeze(model: torch.nn.Module, prefixes) -> list:
+    """Keeps the parameters whose names start with one of `prefixes` fixed (no gradient, no
+    optimiser state, no weight decay) and returns the others. Every prefix must name at least one
+    parameter: a misspelt one would silently train what it meant to keep."""
+    params = []
+    used = set()
+    for name, p in model.named_parameters():
+        hit = [q for q in prefixes if name == q or name.startswith(q + ".")]
+        used.update(hit)
+        p.requires_grad_(not hit)
+        if not hit:
+            params.append(p)
+    unknown = sorted(set(prefixes) - used)
+    if unknown:
+        raise ValueError(f"train.frozen {unknown} name no parameter of the model")
+    return params
+
+
 def collate(samples: list, multiple: int) -> tuple:
     caps = [s[0] for s in samples]
     lengths = torch.tensor([s[2] for s in samples])
@@ -315,8 +333,9 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         from training.model.text_encoders import MiniLMEncoder
 
         edit_encoder = MiniLMEncoder(max_tokens=mcfg.max_tokens)  # captions re-encoded with the span hidden
+    trainable = freeze(model, tc.frozen)
     ema = copy.deepcopy(model).eval().requires_grad_(False)
-    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    opt = torch.optim.AdamW(trainable, lr=tc.lr, weight_decay=tc.weight_decay)
     steps_total = int(args.max_steps or tc.steps)
     warmup = tc.warmup
     batch = tc.batch_size  # the global batch, whatever the number of processes
@@ -461,7 +480,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
             loss_sum += loss.detach() * share
         if distributed:
             dist.all_reduce(loss_sum)
-        torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+        torch.nn.utils.clip_grad_norm_(trainable, clip)
         opt.step()
         sched.step()
         step += 1
