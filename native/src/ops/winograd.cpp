@@ -1,5 +1,6 @@
 #include "ops/winograd.h"
 
+#include <algorithm>
 #include <cstring>
 #include <stdexcept>
 #include <vector>
