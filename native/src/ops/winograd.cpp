@@ -28,6 +28,16 @@ struct Matrices {
   float bt[kA][kA] = {};
   Matrices() {
     const double p[kA - 1] = {0.0, 1.0, -1.0, 2.0, -2.0};
+    // Ascending coefficients of prod_{l != skip} (x - p_l) into b^T's row (skip -1: every point).
+    auto product_row = [&](int skip, float* row) {
+      double poly[kA] = {1.0};
+      int deg = 0;
+      for (int l = 0; l < kA - 1; ++l) {
+        if (l == skip) continue;
+        for (int i = ++deg; i >= 0; --i) poly[i] = (i ? poly[i - 1] : 0.0) - p[l] * poly[i];
+      }
+      for (int i = 0; i < kA; ++i) row[i] = static_cast<float>(poly[i]);
+    };
     for (int k = 0; k < kA - 1; ++k) {
       double f = 1.0;
       for (int l = 0; l < kA - 1; ++l)
@@ -36,20 +46,11 @@ struct Matrices {
       for (int i = 0; i < kM; ++i, pw *= p[k]) at[i][k] = static_cast<float>(pw);
       pw = 1.0;
       for (int j = 0; j < kR; ++j, pw *= p[k]) g[k][j] = pw / f;
-      double poly[kA] = {1.0};
-      int deg = 0;
-      for (int l = 0; l < kA - 1; ++l) {
-        if (l == k) continue;
-        for (int i = ++deg; i >= 0; --i) poly[i] = (i ? poly[i - 1] : 0.0) - p[l] * poly[i];
-      }
-      for (int i = 0; i < kA; ++i) bt[k][i] = static_cast<float>(poly[i]);
+      product_row(k, bt[k]);
     }
     at[kM - 1][kA - 1] = 1.0f;
     g[kA - 1][kR - 1] = 1.0;
-    double poly[kA + 1] = {1.0};
-    for (int l = 0; l < kA - 1; ++l)
-      for (int i = l + 1; i >= 0; --i) poly[i] = (i ? poly[i - 1] : 0.0) - p[l] * poly[i];
-    for (int i = 0; i < kA; ++i) bt[kA - 1][i] = static_cast<float>(poly[i]);
+    product_row(-1, bt[kA - 1]);
   }
 };
 
