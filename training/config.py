@@ -105,8 +105,8 @@ class DataConfig:
     cache: str = ".cache/dataset"  # where the bandai dataset is built when root is not given
     balance: BalanceConfig | None = None
     sources: tuple[SourceConfig, ...] = ()  # kind "mixture": the datasets and their shares (summing to 1)
-    # kind "mixture": a model file (.safetensors) or dataset folder whose mean/std normalise every
-    # source (a fine-tune keeps its model's); default: the first source's
+    # A model file (.safetensors) or dataset folder whose mean/std normalise the data (a fine-tune
+    # keeps its model's); default: the dataset's own (kind "mixture": the first source's)
     stats: str | None = None
 
     def __post_init__(self):
@@ -158,6 +158,9 @@ class TrainConfig:
     # "textTransEncoder" and "text_ln" for the whole text head): a fine-tune that must not move
     # what they compute, such as each word's condition tokens, which the attention edits act on.
     frozen: tuple = ()
+    # Train only what a grown model added (model.ffn_mult wider than the --init-from file's):
+    # every weight of the file stays exactly as it was (training/grow.py).
+    new_only: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

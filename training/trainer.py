@@ -66,7 +66,12 @@ def make_dataset(data_cfg: DataConfig, split: str, max_frames: int):
         from training.data.build_dataset import build, default_source
 
         root = build(default_source(), pathlib.Path(data_cfg.cache))
-    return BandaiDataset(pathlib.Path(root), split, max_frames)
+    ds = BandaiDataset(pathlib.Path(root), split, max_frames)
+    if data_cfg.stats:  # a fine-tune that must keep its model's normalisation (a grown model's base)
+        from training.data.datasets import load_stats
+
+        ds.mean, ds.std = load_stats(pathlib.Path(data_cfg.stats))
+    return ds
 
 
 class CaptionFeatures:
@@ -333,9 +338,33 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         from training.model.text_encoders import MiniLMEncoder
 
         edit_encoder = MiniLMEncoder(max_tokens=mcfg.max_tokens)  # captions re-encoded with the span hidden
-    trainable = freeze(model, tc.frozen)
+    grown = {}
+    init_meta = {}
+    if args.init_from:
+        # The weights a fine-tune starts from (a resumed checkpoint replaces them below); a config
+        # with wider FFNs than the file grows them (training/grow.py).
+        from training.grow import load_grown
+        from training.model.io import load_exported
+
+        init, _, _, init_meta = load_exported(args.init_from)
+        grown = load_grown(model, init.state_dict())
+        del init
+    new_only = None
+    if tc.new_only:
+        from training.grow import NewOnly
+
+        if not args.init_from:
+            raise ValueError("train.new_only needs --init-from, the model whose weights stay as they are")
+        if tc.frozen:
+            raise ValueError("train.new_only already keeps every loaded weight fixed; leave train.frozen empty")
+        new_only = NewOnly(model, grown)
+        trainable = new_only.partial
+        groups = new_only.param_groups(tc.weight_decay)
+    else:
+        trainable = freeze(model, tc.frozen)
+        groups = trainable
     ema = copy.deepcopy(model).eval().requires_grad_(False)
-    opt = torch.optim.AdamW(trainable, lr=tc.lr, weight_decay=tc.weight_decay)
+    opt = torch.optim.AdamW(groups, lr=tc.lr, weight_decay=tc.weight_decay)
     steps_total = int(args.max_steps or tc.steps)
     warmup = tc.warmup
     batch = tc.batch_size  # the global batch, whatever the number of processes
@@ -375,12 +404,8 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         if rank == 0:
             print(f"resumed {ckpt_path} at step {step} (saved by {ck.get('world', 1)} processes)", flush=True)
     elif args.init_from:
-        # Sessions lose runs/ but keep the committed model: continue from its (EMA) weights.
-        from training.model.io import load_exported
-
-        init, _, _, init_meta = load_exported(args.init_from)
-        model.load_state_dict(init.state_dict())
-        ema.load_state_dict(init.state_dict())
+        # Sessions lose runs/ but keep the committed model: continue from its (EMA) weights,
+        # loaded into the model (and so into its average) above.
         step = 0 if args.restart_schedule else int(init_meta.get("train_steps", 0))
         for _ in range(step):
             sched.step()
@@ -489,7 +514,10 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
             # trained weights, and a warm-up would hand it the first noisy steps of a fresh optimiser.
             d = ema_decay if args.restart_schedule else min(ema_decay, (1 + step) / (10 + step))
             for pe, pm in zip(ema.parameters(), model.parameters()):
-                pe.mul_(d).add_(pm.detach(), alpha=1 - d)
+                if pm.requires_grad:  # a kept parameter's average is the parameter itself
+                    pe.mul_(d).add_(pm.detach(), alpha=1 - d)
+            if new_only is not None:
+                new_only.keep_old(ema, model)
         loss_value = float(loss_sum.item())  # waits for the device: the step is done here
         step_seconds.append(time.perf_counter() - step_start)
         if rank == 0:

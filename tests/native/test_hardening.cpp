@@ -100,6 +100,8 @@ TEST(HardeningConfig, SizesThatAllocateAreBounded) {
   EXPECT_TRUE(has(config_error("dim_mults", "[2, 100000]"), "dim_mults"));
   EXPECT_TRUE(has(config_error("max_tokens", "1"), "max_tokens"));
   EXPECT_TRUE(has(config_error("dropout", "2"), "dropout"));
+  EXPECT_TRUE(has(config_error("ffn_mult", "0"), "ffn_mult must be in [1, 64], got 0"));
+  EXPECT_TRUE(has(config_error("ffn_mult", "100000"), "ffn_mult"));
   EXPECT_TRUE(has(config_error("fps", "[[[[1]]]]"), "must be an integer"));
   // A config nested far too deep is refused while parsing, before anything recurses over it.
   const std::string deep = "{\"x\": " + std::string(300000, '[') + std::string(300000, ']') + "}";
@@ -121,7 +123,7 @@ TEST(HardeningConfig, UnknownKeysAreRefusedByName) {
                       "fps": 20, "input_feats": 263, "kernel_size": 5, "max_frames": 196,
                       "max_tokens": 32, "n_groups": 8, "num_heads": 8, "pe_len": 5000,
                       "text_dim": 384, "text_encoder": "minilm", "text_ff": 2048, "text_heads": 4,
-                      "text_latent_dim": 256, "text_layers": 4, "time_dim": 512})");
+                      "text_latent_dim": 256, "text_layers": 4, "time_dim": 512, "ffn_mult": 4})");
       }),
       "");
 }

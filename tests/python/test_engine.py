@@ -58,6 +58,32 @@ def test_whole_run_matches_reference(motionclr_module, small_model_file, sampler
     assert err <= 1e-8
 
 
+def test_a_grown_ffn_matches_reference(motionclr_module, small_model_file, tmp_path):
+    """A model grown with wider FFNs (training/grow.py, config ffn_mult) runs natively as in PyTorch."""
+    import dataclasses
+
+    from training.model.io import export_model
+    from training.model.motionclr import MotionCLR
+
+    path, model, mean, std = small_model_file
+    grown = MotionCLR(dataclasses.replace(model.cfg, ffn_mult=6)).eval()
+    torch.manual_seed(4)
+    with torch.no_grad():  # every parameter random, the new FFN channels included
+        for p in grown.parameters():
+            p.copy_(torch.randn_like(p) * 0.05)
+    out_path = tmp_path / "grown.safetensors"
+    export_model(grown, out_path, mean, std, "f32", {"model_name": "grown-test"})
+    (tmp_path / "minilm-l6-v2.safetensors").symlink_to(path.parent / "minilm-l6-v2.safetensors")
+    frames, steps = 24, 4
+    x_init = np.random.default_rng(2).standard_normal(frames * 263).astype(np.float32)
+    out = motionclr_module.Engine(str(out_path)).generate(
+        PROMPT, frames=frames, steps=steps, sampler="ddim", threads=2, initial_noise=x_init
+    )
+    err = nmse(out["normalized"][0], reference_run(grown, PROMPT, frames, steps, "ddim", x_init, None))
+    print(f"ffn_mult 6: normalised error {err:.3e}")
+    assert err <= 1e-8
+
+
 def test_same_seed_same_bits(motionclr_module, small_model_file):
     engine = motionclr_module.Engine(str(small_model_file[0]))
     a = engine.generate([PROMPT, "someone jogs"], frames=48, seed=7, threads=2, sampler="dpmpp-sde")

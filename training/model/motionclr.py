@@ -42,6 +42,9 @@ class MotionCLRConfig:
     text_layers: int = 4
     n_groups: int = 8
     kernel_size: int = 5
+    # FFN hidden width per CLR block, as a multiple of its channels (the paper's 4). A fine-tune may
+    # grow it: the new channels start at zero output (training/grow.py), so the model is unchanged.
+    ffn_mult: int = 4
     dropout: float = 0.1
     cond_mask_prob: float = 0.1
     pe_len: int = 5000
@@ -271,10 +274,10 @@ class ResidualCLRAttentionLayer(nn.Module):
 
 
 class FFN(nn.Module):
-    def __init__(self, dim, dropout):
+    def __init__(self, dim, dropout, mult: int = 4):
         super().__init__()
-        self.linear1 = nn.Linear(dim, 4 * dim)
-        self.linear2 = nn.Linear(4 * dim, dim)
+        self.linear1 = nn.Linear(dim, mult * dim)
+        self.linear2 = nn.Linear(mult * dim, dim)
         self.activation = nn.GELU()
         self.dropout = nn.Dropout(dropout)
         nn.init.zeros_(self.linear2.weight)
@@ -291,7 +294,7 @@ class CLRBlock(nn.Module):
         super().__init__()
         self.conv1d = ResidualTemporalBlock(cin, cout, cfg)
         self.clr_attn = ResidualCLRAttentionLayer(cout, cfg)
-        self.ffn = FFN(cout, cfg.dropout)
+        self.ffn = FFN(cout, cfg.dropout, cfg.ffn_mult)
 
     def forward(self, x, temb, text, cond_indices):
         x = self.conv1d(x, temb)

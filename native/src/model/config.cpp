@@ -69,7 +69,7 @@ ModelConfig ModelConfig::from_json(const std::string& text) {
       "input_feats",    "base_dim",    "dim_mults",    "time_dim",    "text_latent_dim",
       "text_dim",       "max_tokens",  "text_encoder", "num_heads",   "text_heads",
       "text_ff",        "text_layers", "n_groups",     "kernel_size", "dropout",
-      "cond_mask_prob", "pe_len",      "fps",          "max_frames"};
+      "cond_mask_prob", "pe_len",      "fps",          "max_frames",  "ffn_mult"};
   for (const auto& item : j.items()) {
     bool known = false;
     for (const char* k : kKeys) known = known || item.key() == k;
@@ -90,6 +90,7 @@ ModelConfig ModelConfig::from_json(const std::string& text) {
   read(j, "text_layers", c.text_layers);
   read(j, "n_groups", c.n_groups);
   read(j, "kernel_size", c.kernel_size);
+  read(j, "ffn_mult", c.ffn_mult);
   read(j, "dropout", c.dropout);
   read(j, "cond_mask_prob", c.cond_mask_prob);
   read(j, "pe_len", c.pe_len);
@@ -132,6 +133,7 @@ void ModelConfig::validate() const {
   in(n_groups, 1, kWide, "n_groups");
   in(kernel_size, 1, 63, "kernel_size");
   need(kernel_size % 2 == 1, "kernel_size must be odd");
+  in(ffn_mult, 1, 64, "ffn_mult");
   // The timestep embedding table is indexed by the sampler's training timesteps 0..999.
   in(pe_len, kTrainTimesteps, 1 << 20, "pe_len");
   in(fps, 1, 1000, "fps");

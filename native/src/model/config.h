@@ -33,6 +33,9 @@ struct ModelConfig {
   int text_layers = 4;
   int n_groups = 8;
   int kernel_size = 5;
+  // Hidden width of each CLR block's FFN as a multiple of its channels (the paper's 4; a model
+  // grown with new, zero-initialised FFN channels for a fine-tune has more).
+  int ffn_mult = 4;
   double dropout = 0.1;         // training only; recorded for completeness
   double cond_mask_prob = 0.1;  // training only
   int pe_len = 5000;

@@ -245,8 +245,8 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
     b.ca_text_norm = rd.norm(ca + ".text_norm", D);
     b.ca_q = rd.linear(ca + ".query", cout, cout);
     b.ca_kv = rd.stacked({ca + ".key", ca + ".value"}, cout, D);
-    b.ffn.lin1 = rd.linear(p + ".ffn.linear1", 4 * cout, cout);
-    b.ffn.lin2 = rd.linear(p + ".ffn.linear2", cout, 4 * cout);
+    b.ffn.lin1 = rd.linear(p + ".ffn.linear1", c.ffn_mult * cout, cout);
+    b.ffn.lin2 = rd.linear(p + ".ffn.linear2", cout, c.ffn_mult * cout);
     b.ffn.activation = layers::Activation::Gelu;
   };
   // Block prefixes and widths in forward order.

@@ -262,7 +262,7 @@ int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Mo
   ps.h1 = ws.get(kH1, rows_max * cm);
   ps.normed = ws.get(kNormed, rows_max * cm);
   ps.qkv = ws.get(kQKV, rows_max * cm * 3);
-  ps.ffn = ws.get(kFFN, rows_max * cm * 4);
+  ps.ffn = ws.get(kFFN, rows_max * cm * static_cast<size_t>(c.ffn_mult));
   ps.cross_q = ws.get(kCrossQ, rows_max * cm);
   ps.text_normed = ws.get(kTextNormed, static_cast<size_t>(std::max<int64_t>(1, Rc * N * D)));
   ps.cross_kv = ws.get(kCrossKV, static_cast<size_t>(std::max<int64_t>(1, Rc * N * 2 * cmax)));

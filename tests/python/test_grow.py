@@ -1,0 +1,87 @@
+"""Growing a model's FFNs (training/grow.py): the grown model computes what the file does, training
+with train.new_only moves only the new channels (every old entry stays bit for bit), and anything
+other than FFN growth is refused by name."""
+
+import dataclasses
+
+import pytest
+import torch
+from conftest import randomize
+
+from training.grow import NewOnly, load_grown
+from training.model.motionclr import MotionCLR, MotionCLRConfig
+
+TINY = {"base_dim": 16, "dim_mults": [1, 1], "time_dim": 16, "text_latent_dim": 16, "text_ff": 32, "text_layers": 1,
+        "text_dim": 384, "max_tokens": 8, "dropout": 0.0}  # fmt: skip
+
+
+def _inputs():
+    g = torch.Generator().manual_seed(1)
+    return torch.randn(2, 16, 263, generator=g), torch.tensor([5, 500]), torch.randn(2, 8, 384, generator=g)
+
+
+def _pair():
+    torch.manual_seed(0)
+    base = randomize(MotionCLR(MotionCLRConfig.from_dict(TINY))).eval()
+    grown = MotionCLR(MotionCLRConfig.from_dict(TINY | {"ffn_mult": 8})).eval()
+    return base, grown, load_grown(grown, base.state_dict())
+
+
+def test_a_grown_model_computes_what_its_file_does():
+    base, grown, masks = _pair()
+    x, t, tokens = _inputs()
+    with torch.no_grad():
+        want = base(x, t, tokens, cond_indices=torch.tensor([0, 1]))
+        got = grown(x, t, tokens, cond_indices=torch.tensor([0, 1]))
+    assert torch.allclose(got, want, atol=1e-6, rtol=0)
+    assert masks and all(".ffn.linear" in n for n in masks)
+    # half of every grown FFN tensor is new: linear1's rows and bias, linear2's columns
+    assert all(abs(m.float().mean().item() - 0.5) < 1e-6 for m in masks.values())
+
+
+def test_new_only_trains_the_new_channels_and_keeps_every_old_entry():
+    base, grown, masks = _pair()
+    grown.train()
+    before = {n: p.detach().clone() for n, p in grown.named_parameters()}
+    keep = NewOnly(grown, masks)
+    opt = torch.optim.AdamW(keep.param_groups(0.1), lr=1e-2, weight_decay=0.1)
+    ema = MotionCLR(MotionCLRConfig.from_dict(TINY | {"ffn_mult": 8}))
+    ema.load_state_dict(grown.state_dict())
+    x, t, tokens = _inputs()
+    for _ in range(3):
+        opt.zero_grad()
+        grown(x, t, tokens, cond_indices=torch.tensor([0, 1])).square().mean().backward()
+        opt.step()
+        with torch.no_grad():
+            for pe, pm in zip(ema.parameters(), grown.parameters()):
+                if pm.requires_grad:
+                    pe.mul_(0.9).add_(pm.detach(), alpha=0.1)
+        keep.keep_old(ema, grown)
+    for name, p in grown.named_parameters():
+        old = ~masks[name] if name in masks else torch.ones_like(p, dtype=torch.bool)
+        assert torch.equal(p[old], before[name][old]), name
+        assert torch.equal(dict(ema.named_parameters())[name][old], before[name][old]), name
+    moved = [n for n in masks if not torch.equal(dict(grown.named_parameters())[n], before[n])]
+    assert len(moved) >= len(masks) // 2  # linear2's new columns train from the first step, linear1's after
+    # and the grown model now answers differently from its file
+    with torch.no_grad():
+        assert not torch.allclose(grown.eval()(x, t, tokens, cond_indices=torch.tensor([0, 1])),
+                                  base(x, t, tokens, cond_indices=torch.tensor([0, 1])))  # fmt: skip
+
+
+def test_growth_other_than_the_ffn_is_refused():
+    torch.manual_seed(0)
+    base = MotionCLR(MotionCLRConfig.from_dict(TINY))
+    wider_text = MotionCLR(MotionCLRConfig.from_dict(TINY | {"text_ff": 64}))
+    with pytest.raises(ValueError, match="textTransEncoder"):
+        load_grown(wider_text, base.state_dict())
+    narrower = MotionCLR(dataclasses.replace(MotionCLRConfig.from_dict(TINY), ffn_mult=2))
+    with pytest.raises(ValueError, match="ffn.linear"):
+        load_grown(narrower, base.state_dict())
+
+
+def test_new_only_refuses_a_model_that_did_not_grow():
+    base = MotionCLR(MotionCLRConfig.from_dict(TINY))
+    same = MotionCLR(MotionCLRConfig.from_dict(TINY))
+    with pytest.raises(ValueError, match="did not grow"):
+        NewOnly(same, load_grown(same, base.state_dict()))
