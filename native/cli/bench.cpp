@@ -88,6 +88,7 @@ double unet_flops(const std::string& config_json, int frames, int rows) {
   const int k = c.value("kernel_size", 5);
   const int tdim = c.value("text_latent_dim", 256);
   const int ntok = c.value("max_tokens", 32);
+  const int ffn = c.value("ffn_mult", 4);  // FFN hidden width / channels (a grown model's is wider)
   const int levels = static_cast<int>(mults.size());
   const int mult = 1 << levels;
   const int padded = (frames + mult - 1) / mult * mult;  // the U-Net pads to a multiple of 2^levels
@@ -100,7 +101,7 @@ double unet_flops(const std::string& config_json, int frames, int rows) {
     f += 3 * cout * cout * T + 2 * T * T * cout;          // self-attention
     if (cond)
       f += cout * cout * T + 2 * ntok * tdim * cout + 2 * T * ntok * cout;  // cross-attention
-    f += 8 * cout * cout * T;                                               // FFN
+    f += 2.0 * ffn * cout * cout * T;                                       // FFN
     return 2.0 * f;
   };
   double total = 0.0;
