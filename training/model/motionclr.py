@@ -62,6 +62,8 @@ class MotionCLRConfig:
     def to_json(self) -> str:
         d = dataclasses.asdict(self)
         d["dim_mults"] = list(self.dim_mults)
+        if d["ffn_mult"] == 4:  # the standard width: the same config text as files before the key existed
+            del d["ffn_mult"]
         return json.dumps(d, sort_keys=True)
 
     @classmethod
