@@ -55,10 +55,13 @@ def load_grown(model: torch.nn.Module, state: dict) -> dict:
                 target.copy_(source)
                 continue
             dim = _grown_dim(name)
-            same_elsewhere = dim is not None and all(
-                s == t for d, (s, t) in enumerate(zip(source.shape, target.shape)) if d != dim
+            wider = (
+                dim is not None
+                and source.dim() == target.dim()
+                and all(s == t or d == dim for d, (s, t) in enumerate(zip(source.shape, target.shape)))
+                and source.shape[dim] < target.shape[dim]
             )
-            if not same_elsewhere or source.dim() != target.dim() or source.shape[dim] > target.shape[dim]:
+            if not wider:
                 raise ValueError(
                     f"cannot grow {name}: {tuple(source.shape)} -> {tuple(target.shape)} "
                     "(only the CLR blocks' FFN hidden width may grow, model.ffn_mult)"
@@ -91,9 +94,9 @@ class NewOnly:
             self.partial.append(p)
             p.register_hook(lambda g, m=mask: g * m)
 
-    def param_groups(self, weight_decay: float) -> list:
-        """The optimiser's groups: the grown tensors without decay (it would shrink the old part)."""
-        del weight_decay  # every trainable tensor here is partly old
+    def param_groups(self) -> list:
+        """The optimiser's groups: the grown tensors, every one partly old, so without decay
+        (decoupled decay would shrink the old part)."""
         return [{"params": self.partial, "weight_decay": 0.0}]
 
     def keep_old(self, ema: torch.nn.Module, model: torch.nn.Module) -> None:

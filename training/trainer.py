@@ -359,7 +359,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
             raise ValueError("train.new_only already keeps every loaded weight fixed; leave train.frozen empty")
         new_only = NewOnly(model, grown)
         trainable = new_only.partial
-        groups = new_only.param_groups(tc.weight_decay)
+        groups = new_only.param_groups()
     else:
         trainable = freeze(model, tc.frozen)
         groups = trainable

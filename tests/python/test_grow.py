@@ -44,7 +44,7 @@ def test_new_only_trains_the_new_channels_and_keeps_every_old_entry():
     grown.train()
     before = {n: p.detach().clone() for n, p in grown.named_parameters()}
     keep = NewOnly(grown, masks)
-    opt = torch.optim.AdamW(keep.param_groups(0.1), lr=1e-2, weight_decay=0.1)
+    opt = torch.optim.AdamW(keep.param_groups(), lr=1e-2, weight_decay=0.1)
     ema = MotionCLR(MotionCLRConfig.from_dict(TINY | {"ffn_mult": 8}))
     ema.load_state_dict(grown.state_dict())
     x, t, tokens = _inputs()
