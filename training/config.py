@@ -151,6 +151,12 @@ class TrainConfig:
     teacher: str | None = None
     teacher_loss: float = 0.0
     teacher_groups: tuple = ()
+    # Groups whose samples regress onto the teacher's upper-body posture only (spine, neck, head,
+    # arms: their root-relative positions and rotations, training/losses.py UPPER_BODY_FEATURES),
+    # learning everything else from the data: standing clips, so a fine-tune that learns to stand
+    # without drifting keeps the teacher's standing posture, the rest pose its erased and hidden
+    # actions return to (docs/training.md, "An action adapter").
+    teacher_pose_groups: tuple = ()
     # Rows per micro-batch (of the teacher's groups) asked again with a random attention edit of
     # a span of their caption, in teacher and student alike (training/edit_distill.py).
     teacher_edits: int = 0

@@ -202,8 +202,10 @@ class Vocabulary:
         clauses = split_clauses(prompt)
         vectors = embed(clauses)
         worst = None
+        clause_actions = []  # each clause's best action, in order (the action adapter routes by them)
         for clause, vector in zip(clauses, vectors):
             per_action = self.clause_scores(vector)
+            clause_actions.append(self.actions[int(np.argmax(per_action))]["content"])
             score = float(per_action.max())
             if worst is None or score < worst[1]:
                 worst = (clause, score, per_action)
@@ -216,7 +218,14 @@ class Vocabulary:
             "flagged": score < self.threshold,
             "clause": clause,
             "clauses": clauses,
+            "clause_actions": clause_actions,
             "nearest": [(self.actions[a]["content"], self.actions[a]["phrase"], float(per_action[a])) for a in order],
             "non_english": non_english,
             "language_reason": reason,
         }
+
+
+def adapter_on(record: dict, adapter_actions) -> bool:
+    """Whether a model's action adapter runs for a prompt: some clause's nearest action is one of
+    its actions (a sequence that ends in a kick needs the kick's channels)."""
+    return any(a in set(adapter_actions) for a in record["clause_actions"])

@@ -2,12 +2,19 @@
 training/model/io.py).
 
 Usage: python -m training.export --checkpoint runs/x/ckpt.pt --out models/m.safetensors [--dtype f16]
-           [--vocabulary .cache/dataset]
+           [--vocabulary .cache/dataset] [--adapter-from 4 --adapter-actions kick,punch,...]
+
+--adapter-from / --adapter-actions turn a grown model (training/grow.py) into one with an action
+adapter: its FFN channels from that multiple on switch on only for prompts whose nearest known
+action is listed, so every other prompt runs exactly the model it was grown from (docs/training.md,
+"An action adapter"). The actions must be contents of the file's vocabulary, so --vocabulary is
+needed with them.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 
 import torch
@@ -28,9 +35,22 @@ def main(argv=None) -> None:
     parser.add_argument("--vocabulary", type=pathlib.Path, metavar="DATASET",
                         help="write the vocabulary of this dataset's training captions (a bn-v2-* folder or the "
                         "cache folder above it) and calibrate its coverage threshold (training/coverage.py)")  # fmt: skip
+    parser.add_argument("--adapter-from", type=int, default=0, metavar="MULT",
+                        help="the FFN multiple the adapter channels start at (the grown-from model's ffn_mult)")  # fmt: skip
+    parser.add_argument("--adapter-actions", default="", metavar="A,B,...",
+                        help="vocabulary contents whose prompts switch the adapter on")  # fmt: skip
     args = parser.parse_args(argv)
     ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
     cfg = MotionCLRConfig.from_dict(ckpt["config"])
+    actions = tuple(a.strip() for a in args.adapter_actions.split(",") if a.strip())
+    if args.adapter_from or actions:
+        if args.vocabulary is None:
+            parser.error("--adapter-from/--adapter-actions need --vocabulary (the adapter routes by its actions)")
+        cfg.adapter_from, cfg.adapter_actions = args.adapter_from, actions
+        try:
+            cfg.check_adapter()
+        except ValueError as e:
+            parser.error(str(e))
     model = MotionCLR(cfg)
     key = "model" if args.raw or "ema" not in ckpt else "ema"
     model.load_state_dict(ckpt[key])
@@ -43,6 +63,11 @@ def main(argv=None) -> None:
 
         embeddings, vocab_json, cal, _ = make_vocabulary(args.vocabulary)
         print_calibration(cal)
+        known = {a["content"] for a in json.loads(vocab_json)["actions"]}
+        if set(actions) - known:
+            parser.error(
+                f"--adapter-actions {sorted(set(actions) - known)} are not actions of the vocabulary ({sorted(known)})"
+            )
         vocabulary = (embeddings, vocab_json)
     export_model(model, args.out, ckpt.get("mean"), ckpt.get("std"), args.dtype, meta, vocabulary)
     print(f"wrote {args.out} ({key} weights, {args.dtype})")

@@ -34,6 +34,14 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor) 
 # Feature layout (spec 4.1): yaw rate, root XZ velocity, root height, 21 root-relative joints,
 # ... , then four foot contacts (left ankle, left toe, right ankle, right toe).
 _RIC = slice(4, 67)
+# Joints of the upper body (SMPL 22-joint order): spine1-3, neck, collars, head, shoulders, elbows,
+# wrists. Their features: root-relative positions (ric, joint j at 4 + 3 (j-1)) and 6-d rotations
+# (67 + 6 (j-1)); the root channels, velocities and foot contacts are not among them.
+UPPER_BODY = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
+UPPER_BODY_FEATURES = tuple(
+    [4 + 3 * (j - 1) + k for j in UPPER_BODY for k in range(3)]
+    + [67 + 6 * (j - 1) + k for j in UPPER_BODY for k in range(6)]
+)
 CONTACT_JOINTS = (7, 10, 8, 11)
 _CONTACTS = slice(259, 263)
 

@@ -28,7 +28,7 @@ import torch
 import torch.distributed as dist
 
 from training.config import DataConfig, TrainingConfig
-from training.losses import geometric_losses, masked_mse, masked_mse_rows
+from training.losses import UPPER_BODY_FEATURES, geometric_losses, masked_mse, masked_mse_rows
 from training.model import diffusion
 from training.model.motionclr import MotionCLR
 
@@ -212,15 +212,21 @@ class Teacher:
     (up to 0.3 standard deviations), so it gets the same clip under the same noise in its own
     normalisation, and its answer is mapped back to the student's."""
 
-    def __init__(self, path, groups, data_groups: list, mean: np.ndarray, std: np.ndarray, device):
+    def __init__(self, path, groups, data_groups: list, mean: np.ndarray, std: np.ndarray, device, pose_groups=()):
         from training.model.io import load_exported
 
         model, t_mean, t_std, _ = load_exported(pathlib.Path(path))
         self.model = model.to(device).eval().requires_grad_(False)
-        unknown = sorted(set(groups) - set(data_groups))
-        if unknown:
-            raise ValueError(f"train.teacher_groups {unknown} are not groups of the data ({sorted(set(data_groups))})")
+        for key, names in (("teacher_groups", groups), ("teacher_pose_groups", pose_groups)):
+            unknown = sorted(set(names) - set(data_groups))
+            if unknown:
+                raise ValueError(f"train.{key} {unknown} are not groups of the data ({sorted(set(data_groups))})")
+        if set(groups) & set(pose_groups):
+            raise ValueError(
+                f"groups {sorted(set(groups) & set(pose_groups))} are in both train.teacher_groups and train.teacher_pose_groups"
+            )
         self.keep = set(groups)
+        self.pose = set(pose_groups)
         self.data_groups = data_groups
         to = lambda a: torch.tensor(np.asarray(a, np.float32), device=device)  # noqa: E731
         self.scale = to(std) / to(t_std)  # student-normalised x -> teacher-normalised: x * scale + shift
@@ -229,6 +235,10 @@ class Teacher:
     def rows(self, indices: list) -> list:
         """Positions (in `indices`) of the samples whose group the teacher keeps."""
         return [k for k, i in enumerate(indices) if self.data_groups[i] in self.keep]
+
+    def pose_rows(self, indices: list) -> list:
+        """Positions of the samples whose upper-body posture the teacher keeps."""
+        return [k for k, i in enumerate(indices) if self.data_groups[i] in self.pose]
 
     @torch.no_grad()
     def predict(self, x0, noise, t, tokens, lengths, cond_indices, acp, hidden=None, hook=None) -> torch.Tensor:
@@ -326,9 +336,15 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
             raise ValueError("train.teacher_loss needs train.teacher, the exported model file to keep close to")
         if not getattr(data, "groups", None):
             raise ValueError("train.teacher_loss needs a dataset with sampling groups (the Bandai cache)")
-        teacher = Teacher(tc.teacher, tc.teacher_groups, data.groups, data.mean, data.std, device)
+        teacher = Teacher(
+            tc.teacher, tc.teacher_groups, data.groups, data.mean, data.std, device, tc.teacher_pose_groups
+        )
         if rank == 0:
             print(f"teacher {tc.teacher} (weight {tc.teacher_loss}) on {', '.join(sorted(teacher.keep))}", flush=True)
+            if teacher.pose:
+                print(f"teacher's upper-body posture on {', '.join(sorted(teacher.pose))}", flush=True)
+    elif tc.teacher_pose_groups:
+        raise ValueError("train.teacher_pose_groups needs the teacher term (train.teacher and train.teacher_loss)")
     edit_encoder = None
     if tc.teacher_edits:
         if teacher is None:
@@ -487,9 +503,15 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
                 pred = train_model(xt, t, tokens, cond_indices=cond_indices)
                 loss = masked_mse(pred, x0, lengths)
                 kept = teacher.rows([indices[i] for i in chunk]) if teacher is not None else []
-                if kept:
+                posed = teacher.pose_rows([indices[i] for i in chunk]) if teacher is not None else []
+                if kept or posed:
                     target = teacher.predict(x0, noise, t, tokens, lengths, cond_indices, acp)
+                if kept:
                     per_row = masked_mse_rows(pred[kept], target[kept], lengths[kept])
+                    loss = loss + tc.teacher_loss * per_row.sum() / len(chunk)
+                if posed:
+                    f = list(UPPER_BODY_FEATURES)
+                    per_row = masked_mse_rows(pred[posed][..., f], target[posed][..., f], lengths[posed])
                     loss = loss + tc.teacher_loss * per_row.sum() / len(chunk)
                 if kept and edit_encoder is not None:
                     loss = loss + tc.teacher_loss * edited_rows_loss(

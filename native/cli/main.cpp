@@ -248,6 +248,8 @@ int cmd_info(const Args& a) {
     cov["note"] = "this model carries no vocabulary (no coverage check)";
   }
   j["coverage"] = cov;
+  // The actions a grown model's adapter channels were trained for (docs/training.md).
+  if (!info.adapter_actions.empty()) j["adapter_actions"] = info.adapter_actions;
   j["frames"] = {
       {"min", engine->min_frames()}, {"max", engine->max_frames()}, {"fps", engine->fps()}};
   j["cpu"] = cli::cpu_json();  // the kernel family in use (docs/cpu-dispatch.md)
@@ -330,7 +332,7 @@ int cmd_generate(const Args& a) {
       motion::write_joints_json(path, joints);
     }
     std::cout << "wrote " << path << " (" << joints.rows() << " frames, \"" << res.rows[r].prompt
-              << "\")\n";
+              << "\"" << (res.rows[r].adapter ? ", action adapter on" : "") << ")\n";
   }
   std::cout << "generated in " << res.seconds << " s\n";
   return 0;

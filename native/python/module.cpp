@@ -85,6 +85,7 @@ py::dict coverage_to_dict(const Coverage& c) {
   d["flagged"] = c.flagged;
   d["clause"] = c.clause;
   d["nearest"] = nearest;
+  d["clause_actions"] = c.clause_actions;
   d["non_english"] = c.non_english;
   d["warning"] = c.warning();
   d["message"] = c.message;
@@ -317,6 +318,9 @@ py::dict result_to_python(const Engine& engine, GenerateResult& res) {
   py::list coverage;
   for (const auto& r : res.rows) coverage.append(coverage_to_dict(r.coverage));
   out["coverage"] = coverage;
+  py::list adapter;  // per row: the model's action adapter ran for its prompt
+  for (const auto& r : res.rows) adapter.append(r.adapter);
+  out["adapter"] = adapter;
   out["timesteps"] = res.timesteps;
   out["seconds"] = res.seconds;
   out["warnings"] = res.warnings;
@@ -578,6 +582,7 @@ PYBIND11_MODULE(_motionclr, m) {
         d["coverage_threshold"] = i.has_vocabulary ? py::object(py::float_(i.coverage_threshold))
                                                    : py::object(py::none());
         d["known_actions"] = known_actions_to_list(i.known_actions);
+        d["adapter_actions"] = i.adapter_actions;
         d["block_convolutions"] = i.block_convolutions;
         d["winograd_convolutions"] = i.winograd_convolutions;
         return d;

@@ -102,6 +102,13 @@ TEST(HardeningConfig, SizesThatAllocateAreBounded) {
   EXPECT_TRUE(has(config_error("dropout", "2"), "dropout"));
   EXPECT_TRUE(has(config_error("ffn_mult", "0"), "ffn_mult must be in [1, 64], got 0"));
   EXPECT_TRUE(has(config_error("ffn_mult", "100000"), "ffn_mult"));
+  // An action adapter must sit inside the FFN (the defaults' ffn_mult is 4) and name its actions.
+  EXPECT_TRUE(
+      has(config_error("adapter_from", "4"), "adapter_from (below ffn_mult) must be in [1, 3]"));
+  EXPECT_TRUE(has(config_error("adapter_from", "2"), "adapter_from needs adapter_actions"));
+  EXPECT_TRUE(has(config_error("adapter_actions", "[\"kick\"]"), "adapter_from (below ffn_mult)"));
+  EXPECT_TRUE(has(config_error("adapter_actions", "[1]"), "must hold strings"));
+  EXPECT_TRUE(has(config_error("adapter_actions", "\"kick\""), "must be a list of action names"));
   EXPECT_TRUE(has(config_error("fps", "[[[[1]]]]"), "must be an integer"));
   // A config nested far too deep is refused while parsing, before anything recurses over it.
   const std::string deep = "{\"x\": " + std::string(300000, '[') + std::string(300000, ']') + "}";
@@ -123,7 +130,8 @@ TEST(HardeningConfig, UnknownKeysAreRefusedByName) {
                       "fps": 20, "input_feats": 263, "kernel_size": 5, "max_frames": 196,
                       "max_tokens": 32, "n_groups": 8, "num_heads": 8, "pe_len": 5000,
                       "text_dim": 384, "text_encoder": "minilm", "text_ff": 2048, "text_heads": 4,
-                      "text_latent_dim": 256, "text_layers": 4, "time_dim": 512, "ffn_mult": 4})");
+                      "text_latent_dim": 256, "text_layers": 4, "time_dim": 512, "ffn_mult": 4,
+                      "adapter_from": 2, "adapter_actions": ["kick", "punch"]})");
       }),
       "");
 }

@@ -81,6 +81,22 @@ def test_unknown_teacher_groups_are_named(tmp_path):
         Teacher(path, ["walk", "kcik"], ["walk", "kick"], mean, std, "cpu")
 
 
+def test_posture_groups_are_their_own_rows_and_checked(tmp_path):
+    from training.losses import UPPER_BODY_FEATURES
+
+    mean, std = _stats(1)
+    _, path = _tiny_file(tmp_path, mean, std)
+    teacher = Teacher(path, ["walk"], ["walk", "stand", "kick"], mean, std, "cpu", pose_groups=["stand"])
+    assert teacher.rows([0, 1, 2]) == [0] and teacher.pose_rows([1, 0, 1, 2]) == [0, 2]
+    with pytest.raises(ValueError, match=r"train.teacher_pose_groups \['sit'\] are not groups"):
+        Teacher(path, ["walk"], ["walk", "stand"], mean, std, "cpu", pose_groups=["sit"])
+    with pytest.raises(ValueError, match=r"\['walk'\] are in both"):
+        Teacher(path, ["walk"], ["walk", "stand"], mean, std, "cpu", pose_groups=["walk"])
+    # 13 joints, 3 positions and 6 rotation values each; no root channel, velocity or foot contact.
+    assert len(set(UPPER_BODY_FEATURES)) == 13 * 9
+    assert min(UPPER_BODY_FEATURES) >= 4 and max(UPPER_BODY_FEATURES) < 193
+
+
 @pytest.fixture(scope="module")
 def small_build(tmp_path_factory) -> pathlib.Path:
     return small_bandai_build(tmp_path_factory.mktemp("teacher"), clips=24, compositions=8, stops=4)
@@ -117,6 +133,12 @@ def test_a_student_equal_to_its_teacher_adds_nothing_then_differs(small_build, t
     assert f"teacher {base} (weight 1.0) on " in out
     assert taught[0] == pytest.approx(plain[0], abs=2e-5)
     assert taught[1] != pytest.approx(plain[1], abs=1e-6)
+    # The posture-only term behaves alike: nothing while the student is the teacher, then a term.
+    out, posed = _run(tmp_path, small_build, "posed", {"teacher": str(base), "teacher_loss": 1.0,
+                      "teacher_groups": groups[:1], "teacher_pose_groups": groups[1:]}, init=base)  # fmt: skip
+    assert "teacher's upper-body posture on " in out
+    assert posed[0] == pytest.approx(plain[0], abs=2e-5)
+    assert posed[1] != pytest.approx(plain[1], abs=1e-6)
 
 
 def test_an_edit_hook_changes_only_its_span_and_window():

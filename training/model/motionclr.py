@@ -45,6 +45,12 @@ class MotionCLRConfig:
     # FFN hidden width per CLR block, as a multiple of its channels (the paper's 4). A fine-tune may
     # grow it: the new channels start at zero output (training/grow.py), so the model is unchanged.
     ffn_mult: int = 4
+    # An action adapter (docs/training.md "An action adapter"): FFN hidden channels from
+    # adapter_from * channels on are switched on only for prompts whose nearest known action (the
+    # file's vocabulary) is one of adapter_actions; elsewhere the model is exactly its first
+    # adapter_from * channels, i.e. the model it was grown from. 0: no adapter.
+    adapter_from: int = 0
+    adapter_actions: tuple = ()
     dropout: float = 0.1
     cond_mask_prob: float = 0.1
     pe_len: int = 5000
@@ -64,6 +70,10 @@ class MotionCLRConfig:
         d["dim_mults"] = list(self.dim_mults)
         if d["ffn_mult"] == 4:  # the standard width: the same config text as files before the key existed
             del d["ffn_mult"]
+        if not d["adapter_from"]:  # likewise without an adapter
+            del d["adapter_from"], d["adapter_actions"]
+        else:
+            d["adapter_actions"] = list(self.adapter_actions)
         return json.dumps(d, sort_keys=True)
 
     @classmethod
@@ -73,7 +83,20 @@ class MotionCLRConfig:
         network than the one written down."""
         from training.config import strict_from_dict
 
-        return strict_from_dict(cls, d, section)
+        cfg = strict_from_dict(cls, d, section)
+        cfg.adapter_actions = tuple(cfg.adapter_actions)
+        cfg.check_adapter()
+        return cfg
+
+    def check_adapter(self) -> None:
+        if not self.adapter_from and not self.adapter_actions:
+            return
+        if not 1 <= self.adapter_from < self.ffn_mult:
+            raise ValueError(
+                f"model.adapter_from must be in 1..ffn_mult-1 ({self.ffn_mult - 1}), got {self.adapter_from}"
+            )
+        if not self.adapter_actions or not all(isinstance(a, str) and a for a in self.adapter_actions):
+            raise ValueError("model.adapter_actions must list the vocabulary actions that switch the adapter on")
 
 
 def release_config() -> MotionCLRConfig:
@@ -276,8 +299,10 @@ class ResidualCLRAttentionLayer(nn.Module):
 
 
 class FFN(nn.Module):
-    def __init__(self, dim, dropout, mult: int = 4):
+    def __init__(self, dim, dropout, mult: int = 4, adapter_from: int = 0):
         super().__init__()
+        self.adapter_begin = adapter_from * dim  # first adapter channel (0: none)
+        self.gate = None  # [B] per-row factor of the adapter channels; None: all on (as trained)
         self.linear1 = nn.Linear(dim, mult * dim)
         self.linear2 = nn.Linear(mult * dim, dim)
         self.activation = nn.GELU()
@@ -287,7 +312,12 @@ class FFN(nn.Module):
 
     def forward(self, x):  # x: [B, C, T]
         h = x.permute(0, 2, 1)
-        h = h + self.linear2(self.dropout(self.activation(self.linear1(h))))
+        a = self.activation(self.linear1(h))
+        if self.gate is not None and self.adapter_begin:
+            keep = torch.ones(a.shape[0], 1, a.shape[2], dtype=a.dtype, device=a.device)
+            keep[:, :, self.adapter_begin :] = self.gate.to(a)[:, None, None]
+            a = a * keep
+        h = h + self.linear2(self.dropout(a))
         return h.permute(0, 2, 1)
 
 
@@ -296,7 +326,7 @@ class CLRBlock(nn.Module):
         super().__init__()
         self.conv1d = ResidualTemporalBlock(cin, cout, cfg)
         self.clr_attn = ResidualCLRAttentionLayer(cout, cfg)
-        self.ffn = FFN(cout, cfg.dropout, cfg.ffn_mult)
+        self.ffn = FFN(cout, cfg.dropout, cfg.ffn_mult, cfg.adapter_from)
 
     def forward(self, x, temb, text, cond_indices):
         x = self.conv1d(x, temb)
@@ -448,6 +478,20 @@ class MotionCLR(nn.Module):
         for layer in self.attention_layers():
             layer.qkv_hook = hook
 
+    # -- action adapter -------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def adapter_gated(self, gate: torch.Tensor | None):
+        """`with model.adapter_gated(g):` runs every FFN with row i's adapter channels times g[i]
+        (0: the base model, 1: the whole width); None leaves them all on."""
+        ffns = [b.ffn for b in self.unet.blocks_in_order()]
+        for f in ffns:
+            f.gate = gate
+        try:
+            yield self
+        finally:
+            for f in ffns:
+                f.gate = None
+
     # -- forward --------------------------------------------------------------------------------
     def mask_cond_indices(self, batch: int, device, uncond: bool = False) -> torch.Tensor:
         if uncond:
@@ -474,13 +518,15 @@ class MotionCLR(nn.Module):
             cond_indices = self.mask_cond_indices(x.shape[0], x.device, uncond)
         return self.forward_unet(x, timesteps, cond, cond_indices)
 
-    def forward_with_cfg(self, x, timesteps, cond, scale: float = 2.5):
-        """Guided x0: rows [x; x] where the first half is conditioned and the second is not."""
+    def forward_with_cfg(self, x, timesteps, cond, scale: float = 2.5, gate: torch.Tensor | None = None):
+        """Guided x0: rows [x; x] where the first half is conditioned and the second is not.
+        gate: the adapter factor per row of x (its unconditional copy gets the same)."""
         b = x.shape[0]
         xx = torch.cat([x, x], dim=0)
         tt = torch.cat([timesteps, timesteps], dim=0)
         cc = torch.cat([cond, cond], dim=0)
-        out = self.forward_unet(xx, tt, cc, torch.arange(b, device=x.device))
+        with self.adapter_gated(None if gate is None else torch.cat([gate, gate])):
+            out = self.forward_unet(xx, tt, cc, torch.arange(b, device=x.device))
         out_cond, out_uncond = out[:b], out[b:]
         return out_uncond + scale * (out_cond - out_uncond)
 

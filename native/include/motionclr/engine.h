@@ -98,6 +98,8 @@ struct Coverage {
   bool flagged = false;                // checked and score < threshold
   std::string clause;                  // the clause the score comes from (the least known one)
   std::vector<NearestAction> nearest;  // up to 3 for that clause, best first
+  std::vector<std::string>
+      clause_actions;  // each clause's best-matching action (content), in order
   // The text looks like another language or script (the text encoders read English only);
   // judged for every model, vocabulary or not.
   bool non_english = false;
@@ -110,6 +112,9 @@ struct GeneratedRow {
   std::string prompt;
   Tokens tokens;
   Coverage coverage;
+  // The model's action adapter ran for this prompt: a clause's nearest known action is one of the
+  // adapter's (EngineInfo::adapter_actions). False for every prompt of a model without one.
+  bool adapter = false;
   Mat normalized;  // [frames, feats] the sampler's output in model space
   Mat features;    // [frames, feats] de-normalised HumanML3D features
   Mat joints;      // [frames, 66] post-processed joint positions (metres)
@@ -135,6 +140,8 @@ struct EngineInfo {
   bool has_vocabulary = false;
   float coverage_threshold = 0.0f;
   std::vector<KnownAction> known_actions;
+  // The actions whose prompts switch on the model's action adapter; empty: it has none.
+  std::vector<std::string> adapter_actions;
   // The U-Net's block convolutions, and how many of them run in Winograd form (large models;
   // docs/benchmarks.md, "Winograd convolutions").
   int block_convolutions = 0;

@@ -27,10 +27,23 @@ void activate(Activation act, float* x, int64_t n, ThreadPool* pool) {
 }
 
 void FeedForward::forward_add(const float* x, int64_t rows, int64_t ldx, float* scratch, float* y,
-                              int64_t ldy, ThreadPool* pool) const {
+                              int64_t ldy, ThreadPool* pool, const HiddenGate* gate) const {
   const int64_t f = hidden();
   lin1.forward(x, rows, ldx, scratch, f, false, pool);
   activate(activation, scratch, rows * f, pool);
+  if (gate != nullptr && gate->begin < f) {
+    parallel_for(
+        pool, 0, rows,
+        [&](int64_t a, int64_t b, int) {
+          for (int64_t r = a; r < b; ++r) {
+            const float g = gate->factor[r / gate->segment_rows];
+            if (g == 1.0f) continue;
+            float* h = scratch + r * f;
+            for (int64_t j = gate->begin; j < f; ++j) h[j] *= g;
+          }
+        },
+        64);
+  }
   lin2.forward(scratch, rows, f, y, ldy, true, pool);
 }
 

@@ -20,6 +20,15 @@ enum class Activation {
 // In place on n floats; the pool splits the buffer (each element is computed alike in any chunk).
 void activate(Activation act, float* x, int64_t n, ThreadPool* pool);
 
+// Scales part of the hidden layer per segment of rows, after the activation: row i's channels
+// [begin, hidden) are multiplied by factor[i / segment_rows] (an action adapter's channels,
+// model/config.h, switched per prompt).
+struct HiddenGate {
+  const float* factor = nullptr;
+  int64_t segment_rows = 1;
+  int64_t begin = 0;
+};
+
 struct FeedForward {
   Linear lin1, lin2;
   Activation activation = Activation::Gelu;
@@ -28,7 +37,7 @@ struct FeedForward {
   // y[rows, lin2.out()] (stride ldy) += lin2(act(lin1(x))); scratch holds [rows, hidden()].
   // y may equal x (the residual stream updated in place).
   void forward_add(const float* x, int64_t rows, int64_t ldx, float* scratch, float* y, int64_t ldy,
-                   ThreadPool* pool) const;
+                   ThreadPool* pool, const HiddenGate* gate = nullptr) const;
 };
 
 }  // namespace motionclr::layers

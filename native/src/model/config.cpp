@@ -66,10 +66,11 @@ ModelConfig ModelConfig::from_json(const std::string& text) {
   // A key the engine does not know is refused, not dropped: a misspelt "num_head" would
   // otherwise load a different network than the file describes, silently.
   static const char* const kKeys[] = {
-      "input_feats",    "base_dim",    "dim_mults",    "time_dim",    "text_latent_dim",
-      "text_dim",       "max_tokens",  "text_encoder", "num_heads",   "text_heads",
-      "text_ff",        "text_layers", "n_groups",     "kernel_size", "dropout",
-      "cond_mask_prob", "pe_len",      "fps",          "max_frames",  "ffn_mult"};
+      "input_feats",    "base_dim",       "dim_mults",    "time_dim",    "text_latent_dim",
+      "text_dim",       "max_tokens",     "text_encoder", "num_heads",   "text_heads",
+      "text_ff",        "text_layers",    "n_groups",     "kernel_size", "dropout",
+      "cond_mask_prob", "pe_len",         "fps",          "max_frames",  "ffn_mult",
+      "adapter_from",   "adapter_actions"};
   for (const auto& item : j.items()) {
     bool known = false;
     for (const char* k : kKeys) known = known || item.key() == k;
@@ -91,6 +92,16 @@ ModelConfig ModelConfig::from_json(const std::string& text) {
   read(j, "n_groups", c.n_groups);
   read(j, "kernel_size", c.kernel_size);
   read(j, "ffn_mult", c.ffn_mult);
+  read(j, "adapter_from", c.adapter_from);
+  if (auto it = j.find("adapter_actions"); it != j.end() && !it->is_null()) {
+    if (!it->is_array() || it->size() > 256)
+      throw Error("model config: key 'adapter_actions' must be a list of action names");
+    for (const auto& a : *it) {
+      if (!a.is_string())
+        throw Error("model config: key 'adapter_actions' must hold strings, got " + a.dump());
+      c.adapter_actions.push_back(a.get<std::string>());
+    }
+  }
   read(j, "dropout", c.dropout);
   read(j, "cond_mask_prob", c.cond_mask_prob);
   read(j, "pe_len", c.pe_len);
@@ -134,6 +145,12 @@ void ModelConfig::validate() const {
   in(kernel_size, 1, 63, "kernel_size");
   need(kernel_size % 2 == 1, "kernel_size must be odd");
   in(ffn_mult, 1, 64, "ffn_mult");
+  if (adapter_from != 0 || !adapter_actions.empty()) {
+    in(adapter_from, 1, ffn_mult - 1, "adapter_from (below ffn_mult)");
+    need(!adapter_actions.empty(),
+         "adapter_from needs adapter_actions, the actions that switch it on");
+    for (const auto& a : adapter_actions) need(!a.empty(), "adapter_actions holds an empty name");
+  }
   // The timestep embedding table is indexed by the sampler's training timesteps 0..999.
   in(pe_len, kTrainTimesteps, 1 << 20, "pe_len");
   in(fps, 1, 1000, "fps");

@@ -36,6 +36,13 @@ struct ModelConfig {
   // Hidden width of each CLR block's FFN as a multiple of its channels (the paper's 4; a model
   // grown with new, zero-initialised FFN channels for a fine-tune has more).
   int ffn_mult = 4;
+  // An action adapter (docs/training.md "An action adapter"): the FFN hidden channels from
+  // adapter_from * channels on run only for prompts whose nearest known action (the file's
+  // vocabulary) is in adapter_actions; for every other prompt they are off and the model computes
+  // exactly the model it was grown from. 0 / empty: no adapter.
+  int adapter_from = 0;
+  std::vector<std::string> adapter_actions;
+  bool has_adapter() const { return adapter_from > 0; }
   double dropout = 0.1;         // training only; recorded for completeness
   double cond_mask_prob = 0.1;  // training only
   int pe_len = 5000;

@@ -56,6 +56,11 @@ struct ForwardOptions {
   // Polled before every CLR block; true stops the forward with motionclr::Cancelled, so a run
   // stops within one block's time instead of one step's (empty: never).
   std::function<bool()> cancelled;
+  // A model with an action adapter (ModelConfig::adapter_from): the factor of its adapter
+  // channels per input row (forward_with_cfg: the unconditional copy of a row gets the row's).
+  // 0 computes exactly the model it was grown from, 1 the whole width. Empty: 1 for every row.
+  // Ignored by a model without an adapter.
+  std::vector<float> adapter_gate;
 };
 
 class Model {

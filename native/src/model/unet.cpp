@@ -102,6 +102,7 @@ struct Pass {
   const float* text = nullptr;       // [cond rows * tokens, text_latent_dim]
   int pairs = 0;                     // Batch::pairs
   bool any_cond = false;             // Batch::any_cond
+  std::vector<float> adapter_gate;   // per batch row (ForwardOptions::adapter_gate); empty: all on
   // scratch
   float *h1, *normed, *qkv, *ffn, *cross_q, *text_normed, *cross_kv, *probs, *film;
   float* winograd = nullptr;  // scratch of the Winograd convolutions, when the model has any
@@ -233,8 +234,13 @@ void clr_block(const Pass& ps, const Block& b, int layer, const float* x, int64_
     attend(ps, ctx, ps.cross_q, C, ps.cross_kv, 2 * C, ps.cross_kv + C, 2 * C, out, C);
   }
 
-  // (c) FFN with residual (no norm before it).
-  b.ffn.forward_add(y, M, C, ps.ffn, y, C, pool);
+  // (c) FFN with residual (no norm before it); an adapter's channels scaled per row.
+  if (ps.adapter_gate.empty()) {
+    b.ffn.forward_add(y, M, C, ps.ffn, y, C, pool);
+  } else {
+    const layers::HiddenGate gate{ps.adapter_gate.data(), t, c.adapter_from * C};
+    b.ffn.forward_add(y, M, C, ps.ffn, y, C, pool, &gate);
+  }
 }
 
 // Sizes the per-forward scratch (every slot before any pointer is taken: a later resize would
@@ -294,6 +300,16 @@ int64_t setup_pass(Pass& ps, Workspace::Impl& ws, const ModelConfig& c, const Mo
   ps.text = text;
   ps.pairs = batch.pairs;
   ps.any_cond = batch.any_cond;
+  ps.adapter_gate.clear();
+  if (c.has_adapter() && !opt.adapter_gate.empty()) {
+    for (int r = 0; r < R; ++r) {
+      const auto src = static_cast<size_t>(batch.source[static_cast<size_t>(r)]);
+      if (src >= opt.adapter_gate.size())
+        throw Error("adapter_gate has " + std::to_string(opt.adapter_gate.size()) +
+                    " factors, but the batch has input row " + std::to_string(src));
+      ps.adapter_gate.push_back(opt.adapter_gate[src]);
+    }
+  }
   return cmax;
 }
 
@@ -344,6 +360,7 @@ std::vector<Mat> Model::run(const Batch& batch, const ForwardOptions& opt) const
       ForwardOptions o;
       o.step = opt.step;
       o.cancelled = opt.cancelled;
+      o.adapter_gate = opt.adapter_gate;  // indexed by source row, which the parts keep
       o.workspace = ws.parts[static_cast<size_t>(g)].get();
       outs[static_cast<size_t>(g)] = run_rows(parts[static_cast<size_t>(g)], o);
     }

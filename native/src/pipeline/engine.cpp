@@ -3,6 +3,7 @@
 // Run (pipeline/run.cpp).
 #include "motionclr/engine.h"
 
+#include <algorithm>
 #include <cstdlib>
 #include <filesystem>
 #include <sstream>
@@ -120,7 +121,31 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
                 " does not match the model's text_dim " + std::to_string(cfg.text_dim));
   }
   e->impl_->vocab = text::Vocabulary::from_safetensors(*file, e->impl_->text->dim());
+  if (cfg.has_adapter()) {
+    // The adapter is routed by the vocabulary's actions: without them it could never switch on,
+    // and a misspelt action would silently never run its channels.
+    if (!e->impl_->vocab)
+      throw Error(model_path +
+                  ": has an action adapter (config adapter_actions) but no vocabulary " +
+                  "(known_actions) to route prompts by; export it with --vocabulary");
+    for (const std::string& a : cfg.adapter_actions) {
+      bool known = false;
+      for (const auto& v : e->impl_->vocab->actions()) known = known || v.known.content == a;
+      if (!known)
+        throw Error(model_path + ": adapter action '" + a + "' is not an action of its vocabulary");
+    }
+  }
   return e;
+}
+
+bool Engine::Impl::adapter_on(const Coverage& coverage) const {
+  const ModelConfig& cfg = model->config();
+  if (!cfg.has_adapter()) return false;
+  for (const std::string& a : coverage.clause_actions)
+    if (std::find(cfg.adapter_actions.begin(), cfg.adapter_actions.end(), a) !=
+        cfg.adapter_actions.end())
+      return true;
+  return false;
 }
 
 text::Encoding Engine::Impl::checked_encoding(const std::string& prompt) const {
@@ -204,6 +229,7 @@ EngineInfo Engine::info() const {
     i.coverage_threshold = impl_->vocab->threshold();
     i.known_actions = impl_->vocab->known_actions();
   }
+  i.adapter_actions = impl_->model->config().adapter_actions;
   return i;
 }
 

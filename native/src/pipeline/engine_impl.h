@@ -61,6 +61,8 @@ struct Engine::Impl {
   text::Encoding checked_encoding(const std::string& prompt) const;
   // The coverage record of a validated prompt.
   Coverage coverage(const std::string& prompt) const;
+  // Whether the model's action adapter runs for a prompt of this coverage (ModelConfig).
+  bool adapter_on(const Coverage& coverage) const;
 };
 
 }  // namespace motionclr

@@ -206,6 +206,7 @@ Run Engine::prepare(const Request& req_in, RunOptions options) const {
     auto& row = result.rows[static_cast<size_t>(r)];
     row.prompt = req.prompts[static_cast<size_t>(r)];
     row.coverage = std::move(coverages[static_cast<size_t>(r)]);
+    row.adapter = impl_->adapter_on(row.coverage);
     encodings.push_back(impl_->checked_encoding(row.prompt));
     row.tokens = to_tokens(encodings.back());
   }
@@ -296,6 +297,8 @@ Run Engine::prepare(const Request& req_in, RunOptions options) const {
   // Checked between the U-Net's blocks, so a cancel lands within a block rather than a step.
   Run::State* self = &s;
   s.opt.cancelled = [self] { return self->cancel_requested(); };
+  if (cfg.has_adapter())
+    for (const auto& row : result.rows) s.opt.adapter_gate.push_back(row.adapter ? 1.0f : 0.0f);
   s.xt.assign(static_cast<size_t>(rows), Mat(frames, feats));
   s.all_rows.resize(static_cast<size_t>(rows));
   std::iota(s.all_rows.begin(), s.all_rows.end(), 0);

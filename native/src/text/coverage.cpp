@@ -356,7 +356,10 @@ Coverage assess(const std::string& prompt, const Vocabulary* vocab,
     std::vector<float> worst;
     for (const std::string& clause : split_clauses(prompt)) {
       std::vector<float> scores = vocab->action_scores(embed(clause));
-      const float best = *std::max_element(scores.begin(), scores.end());
+      const auto top = std::max_element(scores.begin(), scores.end());  // the first best
+      const float best = *top;
+      c.clause_actions.push_back(
+          vocab->actions()[static_cast<size_t>(top - scores.begin())].known.content);
       if (worst.empty() || best < c.score) {  // the first least known clause wins ties
         c.score = best;
         c.clause = clause;
