@@ -28,6 +28,9 @@ def describe(engine):
     path = info["model_path"]
     actions = info.get("known_actions") or []
     finetune = meta.get("finetune", "")
+    single = {a["content"]: a["phrase"] for a in actions if not a["sequence"]}
+    # The adapter's single actions by phrase (its "then stand still" sequences are not listed).
+    adapter = [single[c] for c in info.get("adapter_actions") or [] if c in single]
     return {
         "path": path,
         "file": os.path.basename(path),
@@ -39,6 +42,8 @@ def describe(engine):
         "has_vocabulary": bool(info.get("has_vocabulary")),
         "phrases": [a["phrase"] for a in actions if not a["sequence"]],
         "sequences": sum(1 for a in actions if a["sequence"]),
+        # The actions an action adapter (docs/training.md) was trained for; empty: none.
+        "adapter": adapter,
         "default": os.path.abspath(path) == os.path.abspath(paths.default_model_path() or "/nonexistent"),
     }
 
@@ -96,6 +101,8 @@ def info_lines(info):
     if info["attribution"]:
         lines.append(("BLANK1", "Attribution: " + info["attribution"]))
     lines.append(("BLANK1", "Text encoder: " + os.path.basename(info["text_encoder"])))
+    if info.get("adapter"):
+        lines.append(("BLANK1", "Added channels for: " + ", ".join(info["adapter"])))
     return lines
 
 
