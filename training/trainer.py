@@ -345,6 +345,18 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
                 print(f"teacher's upper-body posture on {', '.join(sorted(teacher.pose))}", flush=True)
     elif tc.teacher_pose_groups:
         raise ValueError("train.teacher_pose_groups needs the teacher term (train.teacher and train.teacher_loss)")
+    second = None
+    if tc.second_teacher:
+        if teacher is None:
+            raise ValueError("train.second_teacher needs the teacher term (train.teacher and train.teacher_loss)")
+        both = set(tc.second_teacher_groups) & (teacher.keep | teacher.pose)
+        if both or not tc.second_teacher_groups:
+            raise ValueError(
+                f"train.second_teacher_groups must name groups of its own (shared with the first teacher: {sorted(both)})"
+            )
+        second = Teacher(tc.second_teacher, tc.second_teacher_groups, data.groups, data.mean, data.std, device)
+        if rank == 0:
+            print(f"second teacher {tc.second_teacher} on {', '.join(sorted(second.keep))}", flush=True)
     edit_encoder = None
     if tc.teacher_edits:
         if teacher is None:
@@ -512,6 +524,11 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
                 if posed:
                     f = list(UPPER_BODY_FEATURES)
                     per_row = masked_mse_rows(pred[posed][..., f], target[posed][..., f], lengths[posed])
+                    loss = loss + tc.teacher_loss * per_row.sum() / len(chunk)
+                kept2 = second.rows([indices[i] for i in chunk]) if second is not None else []
+                if kept2:
+                    target2 = second.predict(x0, noise, t, tokens, lengths, cond_indices, acp)
+                    per_row = masked_mse_rows(pred[kept2], target2[kept2], lengths[kept2])
                     loss = loss + tc.teacher_loss * per_row.sum() / len(chunk)
                 if kept and edit_encoder is not None:
                     loss = loss + tc.teacher_loss * edited_rows_loss(

@@ -139,6 +139,13 @@ def test_a_student_equal_to_its_teacher_adds_nothing_then_differs(small_build, t
     assert "teacher's upper-body posture on " in out
     assert posed[0] == pytest.approx(plain[0], abs=2e-5)
     assert posed[1] != pytest.approx(plain[1], abs=1e-6)
+    # A second teacher (here the base again) on the other groups: the same, on its own rows.
+    out, second = _run(tmp_path, small_build, "second", {"teacher": str(base), "teacher_loss": 1.0,
+                       "teacher_groups": groups[:1], "second_teacher": str(base),
+                       "second_teacher_groups": groups[1:]}, init=base)  # fmt: skip
+    assert f"second teacher {base} on " in out
+    assert second[0] == pytest.approx(plain[0], abs=2e-5)
+    assert second[1] != pytest.approx(plain[1], abs=1e-6)
 
 
 def test_an_edit_hook_changes_only_its_span_and_window():
