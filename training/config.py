@@ -157,11 +157,12 @@ class TrainConfig:
     # without drifting keeps the teacher's standing posture, the rest pose its erased and hidden
     # actions return to (docs/training.md, "An action adapter").
     teacher_pose_groups: tuple = ()
-    # A second teacher for other groups, with the same weight: typically a fine-tune that already
+    # A second teacher for other groups: typically a fine-tune that already
     # does the rare actions, distilled into a grown model's adapter channels while the first
     # teacher keeps the base's actions (docs/training.md, "An action adapter").
     second_teacher: str | None = None
     second_teacher_groups: tuple = ()
+    second_teacher_loss: float | None = None  # its weight; None: teacher_loss
     # Rows per micro-batch (of the teacher's groups) asked again with a random attention edit of
     # a span of their caption, in teacher and student alike (training/edit_distill.py).
     teacher_edits: int = 0

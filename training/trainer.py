@@ -355,8 +355,12 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
                 f"train.second_teacher_groups must name groups of its own (shared with the first teacher: {sorted(both)})"
             )
         second = Teacher(tc.second_teacher, tc.second_teacher_groups, data.groups, data.mean, data.std, device)
+        second_weight = tc.teacher_loss if tc.second_teacher_loss is None else tc.second_teacher_loss
         if rank == 0:
-            print(f"second teacher {tc.second_teacher} on {', '.join(sorted(second.keep))}", flush=True)
+            print(
+                f"second teacher {tc.second_teacher} (weight {second_weight}) on {', '.join(sorted(second.keep))}",
+                flush=True,
+            )
     edit_encoder = None
     if tc.teacher_edits:
         if teacher is None:
@@ -529,7 +533,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
                 if kept2:
                     target2 = second.predict(x0, noise, t, tokens, lengths, cond_indices, acp)
                     per_row = masked_mse_rows(pred[kept2], target2[kept2], lengths[kept2])
-                    loss = loss + tc.teacher_loss * per_row.sum() / len(chunk)
+                    loss = loss + second_weight * per_row.sum() / len(chunk)
                 if kept and edit_encoder is not None:
                     loss = loss + tc.teacher_loss * edited_rows_loss(
                         model, teacher, edit_encoder, random.Random(step_seed(seed, step, 300_000 + c)),

@@ -143,7 +143,7 @@ def test_a_student_equal_to_its_teacher_adds_nothing_then_differs(small_build, t
     out, second = _run(tmp_path, small_build, "second", {"teacher": str(base), "teacher_loss": 1.0,
                        "teacher_groups": groups[:1], "second_teacher": str(base),
                        "second_teacher_groups": groups[1:]}, init=base)  # fmt: skip
-    assert f"second teacher {base} on " in out
+    assert f"second teacher {base} (weight 1.0) on " in out
     assert second[0] == pytest.approx(plain[0], abs=2e-5)
     assert second[1] != pytest.approx(plain[1], abs=1e-6)
 
