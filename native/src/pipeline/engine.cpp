@@ -79,6 +79,8 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
     if (text::Vocabulary::from_safetensors(*file, 384) != nullptr)
       throw Error(model_path + ": carries a coverage vocabulary (MiniLM) but its text encoder is " +
                   "CLIP; remove the vocabulary (known_actions) from the file");
+    if (cfg.has_adapter())  // routed by a MiniLM vocabulary, which a CLIP model cannot carry
+      throw Error(model_path + ": has an action adapter, which needs the MiniLM text encoder");
     e->impl_->clip = std::make_unique<text::ClipTextEncoder>(*file);
     e->impl_->text_path = model_path;
     if (e->impl_->clip->dim() != cfg.text_dim || e->impl_->clip->max_tokens() != cfg.max_tokens) {
