@@ -228,4 +228,4 @@ class Vocabulary:
 def adapter_on(record: dict, adapter_actions) -> bool:
     """Whether a model's action adapter runs for a prompt: some clause's nearest action is one of
     its actions (a sequence that ends in a kick needs the kick's channels)."""
-    return any(a in set(adapter_actions) for a in record["clause_actions"])
+    return not set(adapter_actions).isdisjoint(record["clause_actions"])

@@ -518,8 +518,9 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
             with train_model.no_sync() if not sync else contextlib.nullcontext():
                 pred = train_model(xt, t, tokens, cond_indices=cond_indices)
                 loss = masked_mse(pred, x0, lengths)
-                kept = teacher.rows([indices[i] for i in chunk]) if teacher is not None else []
-                posed = teacher.pose_rows([indices[i] for i in chunk]) if teacher is not None else []
+                sources = [indices[i] for i in chunk]  # this micro-batch's dataset indices
+                kept = teacher.rows(sources) if teacher is not None else []
+                posed = teacher.pose_rows(sources) if teacher is not None else []
                 if kept or posed:
                     target = teacher.predict(x0, noise, t, tokens, lengths, cond_indices, acp)
                 if kept:
@@ -529,7 +530,7 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
                     f = list(UPPER_BODY_FEATURES)
                     per_row = masked_mse_rows(pred[posed][..., f], target[posed][..., f], lengths[posed])
                     loss = loss + tc.teacher_loss * per_row.sum() / len(chunk)
-                kept2 = second.rows([indices[i] for i in chunk]) if second is not None else []
+                kept2 = second.rows(sources) if second is not None else []
                 if kept2:
                     target2 = second.predict(x0, noise, t, tokens, lengths, cond_indices, acp)
                     per_row = masked_mse_rows(pred[kept2], target2[kept2], lengths[kept2])
