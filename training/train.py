@@ -47,6 +47,13 @@ def make_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --init-from: run this config's schedule from step 0 (a fine-tune) instead of resuming at the file's train_steps",
     )
+    parser.add_argument(
+        "--fork-from",
+        type=pathlib.Path,
+        default=None,
+        help="when the run has no checkpoint: start from another run's ckpt.pt (weights, EMA, optimiser) "
+        "with this config's schedule and lr from step 0",
+    )
     return parser
 
 
@@ -57,7 +64,7 @@ def options(args: argparse.Namespace):
     return RunOptions(
         run_dir=args.run_dir, max_steps=args.max_steps, until_step=args.until_step, max_minutes=args.max_minutes,
         max_cpu_minutes=args.max_cpu_minutes, threads=args.threads, export=args.export, init_from=args.init_from,
-        restart_schedule=args.restart_schedule, model_name=args.config.stem,
+        restart_schedule=args.restart_schedule, fork_from=args.fork_from, model_name=args.config.stem,
     )  # fmt: skip
 
 

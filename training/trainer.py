@@ -49,6 +49,10 @@ class RunOptions:
     # With init_from: start a schedule of its own at step 0 (a fine-tune) instead of continuing the
     # file's at its train_steps; the EMA then keeps its full decay from the first step.
     restart_schedule: bool = False
+    # When the run has no checkpoint: continue another run's checkpoint (weights, EMA, optimiser
+    # moments, sample counts) under this config's schedule from step 0, at this config's lr. A new
+    # recipe (shares, lr, teachers) from where an earlier run got to, without losing Adam's state.
+    fork_from: pathlib.Path | None = None
     metadata: dict | None = None  # replaces entries of the checkpoint's (and export's) metadata
 
 
@@ -435,6 +439,17 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         sampled.update(ck.get("sampled") or {})
         if rank == 0:
             print(f"resumed {ckpt_path} at step {step} (saved by {ck.get('world', 1)} processes)", flush=True)
+    elif args.fork_from:
+        ck = torch.load(args.fork_from, map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["model"])
+        ema.load_state_dict(ck["ema"])
+        opt.load_state_dict(ck["opt"])  # brings the old run's lr with it: set this schedule's
+        for g, base in zip(opt.param_groups, sched.base_lrs):
+            g["initial_lr"] = base
+            g["lr"] = base * lr_at(0)
+        sampled.update(ck.get("sampled") or {})
+        if rank == 0:
+            print(f"forked {args.fork_from} (its step {ck['step']}) into a new schedule at step 0", flush=True)
     elif args.init_from:
         # Sessions lose runs/ but keep the committed model: continue from its (EMA) weights,
         # loaded into the model (and so into its average) above.
@@ -555,8 +570,8 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         step += 1
         with torch.no_grad():
             # A short warm-up of the average, except in a fine-tune: there the average starts from
-            # trained weights, and a warm-up would hand it the first noisy steps of a fresh optimiser.
-            d = ema_decay if args.restart_schedule else min(ema_decay, (1 + step) / (10 + step))
+            # trained weights (a fork's too), and a warm-up would hand it the first noisy steps.
+            d = ema_decay if args.restart_schedule or args.fork_from else min(ema_decay, (1 + step) / (10 + step))
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 if pm.requires_grad:  # a kept parameter's average is the parameter itself
                     pe.mul_(d).add_(pm.detach(), alpha=1 - d)
