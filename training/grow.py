@@ -4,7 +4,7 @@ Why: every fine-tune that taught the bundled model its rare actions (kicks, punc
 dances) weakened its attention edits on the actions it already had (models/README.md), because
 the new actions had to take capacity from the weights the edits rely on. A grown model keeps all
 of those weights as they were and learns the new actions in extra hidden channels of each CLR
-block's FFN:
+block's FFN (and, with `model.adapter_output`, in an output layer of their own):
 
 - the config's `model.ffn_mult` is larger than the init file's; `load_grown` copies the file's
   FFN matrices into the leading rows (linear1) and columns (linear2) of the wider ones, and the
@@ -21,6 +21,10 @@ from __future__ import annotations
 import re
 
 import torch
+
+# Tensors a grown model may have that its file lacks: the action adapter's output layer
+# (model.adapter_output), zero at first so the grown model still computes what the file does.
+NEW_TENSORS = ("unet.final_adapter.",)
 
 # The CLR blocks' FFN tensors and the dimension along which a wider FFN has more entries.
 _FFN = re.compile(r"\.ffn\.linear(1|2)\.(weight|bias)$")
@@ -43,13 +47,19 @@ def load_grown(model: torch.nn.Module, state: dict) -> dict:
     difference between the two (a missing or extra tensor, another shape) is an error naming it:
     growth adds FFN channels and nothing else."""
     own = model.state_dict()
-    missing = sorted(set(own) - set(state))
+    new = sorted(n for n in set(own) - set(state) if n.startswith(NEW_TENSORS))
+    missing = sorted(set(own) - set(state) - set(new))
     extra = sorted(set(state) - set(own))
     if missing or extra:
         raise ValueError(f"cannot grow: tensors missing from the file {missing[:3]}, not in the model {extra[:3]}")
     masks = {}
     with torch.no_grad():
+        for name in new:  # wholly new (the adapter's output layer): keeps its zero start, all trained
+            own[name].zero_()
+            masks[name] = torch.ones(own[name].shape, dtype=torch.bool)
         for name, target in own.items():
+            if name in new:
+                continue
             source = state[name]
             if source.shape == target.shape:
                 target.copy_(source)

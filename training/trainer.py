@@ -56,6 +56,36 @@ class RunOptions:
     metadata: dict | None = None  # replaces entries of the checkpoint's (and export's) metadata
 
 
+def _load_fork(model, ema, opt, ck) -> list:
+    """Loads a checkpoint into a model that may have more tensors than it (the grown model's
+    wholly new ones, training/grow.py NEW_TENSORS, at their zero start). Returns their names.
+
+    Adam's state is by position in the parameter list; the new tensors come last (they are
+    registered after every block), so the old state lines up and theirs starts empty."""
+    from training.grow import NEW_TENSORS
+
+    missing, unexpected = model.load_state_dict(ck["model"], strict=False)
+    wrong = [n for n in missing if not n.startswith(NEW_TENSORS)]
+    if wrong or unexpected:
+        raise ValueError(
+            f"--fork-from: the checkpoint is another network (missing {wrong[:3]}, extra {unexpected[:3]})"
+        )
+    ema.load_state_dict(ck["ema"], strict=False)
+    state = copy.deepcopy(ck["opt"])
+    groups = opt.state_dict()["param_groups"]
+    if len(groups) != len(state["param_groups"]):
+        raise ValueError("--fork-from: the checkpoint's optimiser has other parameter groups")
+    names = {id(p): n for n, p in model.named_parameters()}
+    for saved, now, live in zip(state["param_groups"], groups, opt.param_groups):
+        extra = len(now["params"]) - len(saved["params"])
+        tail = [names[id(p)] for p in live["params"][len(saved["params"]) :]]
+        if extra < 0 or not all(n.startswith(NEW_TENSORS) for n in tail):
+            raise ValueError("--fork-from: the checkpoint's optimiser holds other parameters")
+        saved["params"] = now["params"]
+    opt.load_state_dict(state)
+    return sorted(missing)
+
+
 def make_dataset(data_cfg: DataConfig, split: str, max_frames: int):
     from training.data.datasets import BandaiDataset, HumanML3DDataset
 
@@ -441,9 +471,10 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
             print(f"resumed {ckpt_path} at step {step} (saved by {ck.get('world', 1)} processes)", flush=True)
     elif args.fork_from:
         ck = torch.load(args.fork_from, map_location="cpu", weights_only=False)
-        model.load_state_dict(ck["model"])
-        ema.load_state_dict(ck["ema"])
-        opt.load_state_dict(ck["opt"])  # brings the old run's lr with it: set this schedule's
+        added = _load_fork(model, ema, opt, ck)
+        if added and rank == 0:
+            print(f"new in this fork (zero at first, fresh optimiser state): {', '.join(added)}", flush=True)
+        # opt.load_state_dict brought the old run's lr with it: set this schedule's.
         for g, base in zip(opt.param_groups, sched.base_lrs):
             g["initial_lr"] = base
             g["lr"] = base * lr_at(0)

@@ -109,6 +109,7 @@ TEST(HardeningConfig, SizesThatAllocateAreBounded) {
   EXPECT_TRUE(has(config_error("adapter_actions", "[\"kick\"]"), "adapter_from (below ffn_mult)"));
   EXPECT_TRUE(has(config_error("adapter_actions", "[1]"), "must hold strings"));
   EXPECT_TRUE(has(config_error("adapter_actions", "\"kick\""), "must be a list of action names"));
+  EXPECT_TRUE(has(config_error("adapter_output", "1"), "'adapter_output' has the wrong type"));
   EXPECT_TRUE(has(config_error("fps", "[[[[1]]]]"), "must be an integer"));
   // A config nested far too deep is refused while parsing, before anything recurses over it.
   const std::string deep = "{\"x\": " + std::string(300000, '[') + std::string(300000, ']') + "}";
@@ -131,7 +132,8 @@ TEST(HardeningConfig, UnknownKeysAreRefusedByName) {
                       "max_tokens": 32, "n_groups": 8, "num_heads": 8, "pe_len": 5000,
                       "text_dim": 384, "text_encoder": "minilm", "text_ff": 2048, "text_heads": 4,
                       "text_latent_dim": 256, "text_layers": 4, "time_dim": 512, "ffn_mult": 4,
-                      "adapter_from": 2, "adapter_actions": ["kick", "punch"]})");
+                      "adapter_from": 2, "adapter_actions": ["kick", "punch"],
+                      "adapter_output": true})");
       }),
       "");
 }

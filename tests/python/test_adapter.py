@@ -1,6 +1,7 @@
-"""The action adapter (docs/training.md, "An action adapter"): a grown model's new FFN channels run
-only for prompts whose nearest known action is one of the adapter's, so every other prompt gets
-exactly the model it was grown from. Checked in PyTorch, natively, and between the two."""
+"""The action adapter (docs/training.md, "An action adapter"): a grown model's new FFN channels (and
+its own output layer, model.adapter_output) run only for prompts whose nearest known action is one
+of the adapter's, so every other prompt gets exactly the model it was grown from. Checked in
+PyTorch, natively, and between the two."""
 
 import dataclasses
 import json
@@ -25,12 +26,18 @@ def nmse(a, b) -> float:
     return float(((a - b) ** 2).sum() / (b**2).sum())
 
 
-def grown_from(base: MotionCLR) -> MotionCLR:
-    """The base grown to ffn_mult 8 with random new channels (as after a fine-tune, not zero)."""
-    grown = MotionCLR(dataclasses.replace(base.cfg, ffn_mult=8)).eval()
+def grown_from(base: MotionCLR, output: bool = True) -> MotionCLR:
+    """The base grown to ffn_mult 8 with random new channels (as after a fine-tune, not zero), and
+    with `output` an adapter output layer, random too."""
+    grown = MotionCLR(dataclasses.replace(base.cfg, ffn_mult=8, adapter_output=output)).eval()
     load_grown(grown, base.state_dict())
     g = torch.Generator().manual_seed(5)
     with torch.no_grad():
+        if output:
+            grown.unet.final_adapter.weight.copy_(
+                torch.randn(grown.unet.final_adapter.weight.shape, generator=g) * 0.05
+            )
+            grown.unet.final_adapter.bias.copy_(torch.randn(grown.unet.final_adapter.bias.shape, generator=g) * 0.05)
         for block in grown.unet.blocks_in_order():
             c = block.ffn.linear2.out_features
             block.ffn.linear1.weight[4 * c :] = torch.randn(4 * c, c, generator=g) * 0.05
@@ -60,9 +67,10 @@ def files(small_model_file):
     return out, base, grown
 
 
-def test_gate_zero_is_the_base_model_and_one_the_grown_model(small_model_file):
+@pytest.mark.parametrize("output", [False, True], ids=["ffn", "ffn+output"])
+def test_gate_zero_is_the_base_model_and_one_the_grown_model(small_model_file, output):
     base = small_model_file[1]
-    grown = grown_from(base)
+    grown = grown_from(base, output)
     adapted = MotionCLR(dataclasses.replace(grown.cfg, adapter_from=4, adapter_actions=ADAPTER_ACTIONS)).eval()
     adapted.load_state_dict(grown.state_dict())
     torch.manual_seed(0)
@@ -78,6 +86,12 @@ def test_gate_zero_is_the_base_model_and_one_the_grown_model(small_model_file):
     assert nmse(out[0], want_base[0]) < 1e-24
     assert nmse(out[1], want_grown[0]) < 1e-24
     assert nmse(ungated[0], want_base[0]) > 1e-4  # the new channels do change the base's answer
+    if output:  # and the output layer is part of what the gate switches
+        with torch.no_grad():
+            grown.unet.final_adapter.weight.zero_()
+            grown.unet.final_adapter.bias.zero_()
+            no_output = grown.forward_with_cfg(x[1:], t[1:], cond[1:], 2.0)
+        assert nmse(no_output[0], want_grown[0]) > 1e-4
 
 
 def test_native_rows_follow_their_prompts(motionclr_module, files):
@@ -101,6 +115,7 @@ def test_native_rows_follow_their_prompts(motionclr_module, files):
     info = motionclr_module.Engine(str(paths["adapter"])).info
     assert tuple(info["adapter_actions"]) == ADAPTER_ACTIONS
     assert json.loads(info["config"])["adapter_from"] == 4
+    assert json.loads(info["config"])["adapter_output"] is True
 
 
 def test_native_routing_matches_the_reference(motionclr_module, files):
@@ -140,6 +155,7 @@ def test_adapter_files_that_cannot_route_are_refused(motionclr_module, files, tm
 def test_config_checks_and_the_standard_text():
     plain = MotionCLRConfig(ffn_mult=8)
     assert "adapter" not in plain.to_json()  # files without an adapter keep their config text
+    assert json.loads(MotionCLRConfig(adapter_output=True).to_json())["adapter_output"] is True
     cfg = MotionCLRConfig(ffn_mult=8, adapter_from=4, adapter_actions=("kick",))
     again = MotionCLRConfig.from_dict(json.loads(cfg.to_json()))
     assert again.adapter_from == 4 and again.adapter_actions == ("kick",)

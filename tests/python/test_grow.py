@@ -85,3 +85,58 @@ def test_new_only_refuses_a_model_that_did_not_grow():
     same = MotionCLR(MotionCLRConfig.from_dict(TINY))
     with pytest.raises(ValueError, match="did not grow"):
         NewOnly(same, load_grown(same, base.state_dict()))
+
+
+def test_the_adapter_output_layer_is_new_zero_and_trained_whole():
+    torch.manual_seed(0)
+    base = randomize(MotionCLR(MotionCLRConfig.from_dict(TINY))).eval()
+    grown = MotionCLR(MotionCLRConfig.from_dict(TINY | {"ffn_mult": 8, "adapter_output": True})).eval()
+    masks = load_grown(grown, base.state_dict())
+    x, t, tokens = _inputs()
+    with torch.no_grad():
+        want = base(x, t, tokens, cond_indices=torch.tensor([0, 1]))
+        got = grown(x, t, tokens, cond_indices=torch.tensor([0, 1]))
+    assert torch.allclose(got, want, atol=1e-6, rtol=0)
+    for name in ("unet.final_adapter.weight", "unet.final_adapter.bias"):
+        assert masks[name].all()
+        assert not dict(grown.named_parameters())[name].any()
+    # It is registered after every block, so it comes last among the trained tensors (the order a
+    # fork from a checkpoint without it relies on, training/trainer.py _load_fork).
+    keep = NewOnly(grown, masks)
+    names = {id(p): n for n, p in grown.named_parameters()}
+    assert [names[id(p)] for p in keep.partial][-2:] == ["unet.final_adapter.weight", "unet.final_adapter.bias"]
+
+
+def test_a_fork_into_a_model_with_the_output_layer_keeps_the_optimiser_state():
+    from training.trainer import _load_fork
+
+    torch.manual_seed(0)
+    base = randomize(MotionCLR(MotionCLRConfig.from_dict(TINY))).eval()
+
+    def run(cfg):
+        model = MotionCLR(MotionCLRConfig.from_dict(TINY | cfg))
+        keep = NewOnly(model, load_grown(model, base.state_dict()))
+        return model, keep, torch.optim.AdamW(keep.param_groups(), lr=1e-3)
+
+    old, _, old_opt = run({"ffn_mult": 8})
+    x, t, tokens = _inputs()
+    for _ in range(2):
+        old_opt.zero_grad()
+        old(x, t, tokens, cond_indices=torch.tensor([0, 1])).square().mean().backward()
+        old_opt.step()
+    ck = {"model": old.state_dict(), "ema": old.state_dict(), "opt": old_opt.state_dict()}
+    new, _, new_opt = run({"ffn_mult": 8, "adapter_output": True})
+    ema = MotionCLR(new.cfg)
+    ema.load_state_dict(new.state_dict())
+    added = _load_fork(new, ema, new_opt, ck)
+    assert added == ["unet.final_adapter.bias", "unet.final_adapter.weight"]
+    for name, p in old.state_dict().items():
+        assert torch.equal(new.state_dict()[name], p)
+    params = new_opt.param_groups[0]["params"]
+    assert all(int(new_opt.state[p]["step"]) == 2 for p in params[:-2])
+    assert all(p not in new_opt.state for p in params[-2:])
+    # the other way round (a checkpoint with tensors this model lacks) is another network
+    with pytest.raises(ValueError, match="another network"):
+        small, _, small_opt = run({"ffn_mult": 8})
+        _load_fork(small, MotionCLR(small.cfg), small_opt, {"model": new.state_dict(), "ema": new.state_dict(),
+                                                             "opt": new_opt.state_dict()})  # fmt: skip

@@ -51,6 +51,11 @@ class MotionCLRConfig:
     # adapter_from * channels, i.e. the model it was grown from. 0: no adapter.
     adapter_from: int = 0
     adapter_actions: tuple = ()
+    # The adapter's own output layer: a second 1x1 conv from the last block to the features, added
+    # to final_conv's output where the adapter is on (zero at first, like every new FFN channel).
+    # Why: with final_conv kept as the base's, every output lies in the range the base learned for
+    # its own motions, and a high kick is not in it (docs/training.md "An action adapter").
+    adapter_output: bool = False
     dropout: float = 0.1
     cond_mask_prob: float = 0.1
     pe_len: int = 5000
@@ -74,6 +79,8 @@ class MotionCLRConfig:
             del d["adapter_from"], d["adapter_actions"]
         else:
             d["adapter_actions"] = list(self.adapter_actions)
+        if not d["adapter_output"]:
+            del d["adapter_output"]
         return json.dumps(d, sort_keys=True)
 
     @classmethod
@@ -371,6 +378,12 @@ class CondUnet1D(nn.Module):
         self.final_conv = nn.Conv1d(dims[1], cfg.input_feats, 1)
         nn.init.zeros_(self.final_conv.weight)
         nn.init.zeros_(self.final_conv.bias)
+        self.adapter_from = cfg.adapter_from
+        self.output_gate = None  # [B] per-row factor of final_adapter (see FFN.gate)
+        if cfg.adapter_output:
+            self.final_adapter = nn.Conv1d(dims[1], cfg.input_feats, 1)
+            nn.init.zeros_(self.final_adapter.weight)
+            nn.init.zeros_(self.final_adapter.bias)
         for j, block in enumerate(self.blocks_in_order()):
             block.clr_attn.self_attention.layer_index = j
             block.clr_attn.cross_attention.layer_index = j
@@ -412,7 +425,13 @@ class CondUnet1D(nn.Module):
             x = torch.cat([x, skips.pop()], dim=1)
             x = b1(x, temb, text, cond_indices)
             x = b2(x, temb, text, cond_indices)
-        return self.final_conv(x)
+        out = self.final_conv(x)
+        if hasattr(self, "final_adapter"):
+            extra = self.final_adapter(x)
+            if self.output_gate is not None and self.adapter_from:
+                extra = extra * self.output_gate.to(extra)[:, None, None]
+            out = out + extra
+        return out
 
 
 class MotionCLR(nn.Module):
@@ -482,15 +501,18 @@ class MotionCLR(nn.Module):
     @contextlib.contextmanager
     def adapter_gated(self, gate: torch.Tensor | None):
         """`with model.adapter_gated(g):` runs every FFN with row i's adapter channels times g[i]
-        (0: the base model, 1: the whole width); None leaves them all on."""
+        (0: the base model, 1: the whole width), and the adapter's output layer likewise; None
+        leaves them all on."""
         ffns = [b.ffn for b in self.unet.blocks_in_order()]
         for f in ffns:
             f.gate = gate
+        self.unet.output_gate = gate
         try:
             yield self
         finally:
             for f in ffns:
                 f.gate = None
+            self.unet.output_gate = None
 
     # -- forward --------------------------------------------------------------------------------
     def mask_cond_indices(self, batch: int, device, uncond: bool = False) -> torch.Tensor:

@@ -66,11 +66,11 @@ ModelConfig ModelConfig::from_json(const std::string& text) {
   // A key the engine does not know is refused, not dropped: a misspelt "num_head" would
   // otherwise load a different network than the file describes, silently.
   static const char* const kKeys[] = {
-      "input_feats",    "base_dim",       "dim_mults",    "time_dim",    "text_latent_dim",
-      "text_dim",       "max_tokens",     "text_encoder", "num_heads",   "text_heads",
-      "text_ff",        "text_layers",    "n_groups",     "kernel_size", "dropout",
-      "cond_mask_prob", "pe_len",         "fps",          "max_frames",  "ffn_mult",
-      "adapter_from",   "adapter_actions"};
+      "input_feats",    "base_dim",        "dim_mults",     "time_dim",    "text_latent_dim",
+      "text_dim",       "max_tokens",      "text_encoder",  "num_heads",   "text_heads",
+      "text_ff",        "text_layers",     "n_groups",      "kernel_size", "dropout",
+      "cond_mask_prob", "pe_len",          "fps",           "max_frames",  "ffn_mult",
+      "adapter_from",   "adapter_actions", "adapter_output"};
   for (const auto& item : j.items()) {
     bool known = false;
     for (const char* k : kKeys) known = known || item.key() == k;
@@ -102,6 +102,7 @@ ModelConfig ModelConfig::from_json(const std::string& text) {
       c.adapter_actions.push_back(a.get<std::string>());
     }
   }
+  read(j, "adapter_output", c.adapter_output);
   read(j, "dropout", c.dropout);
   read(j, "cond_mask_prob", c.cond_mask_prob);
   read(j, "pe_len", c.pe_len);

@@ -43,6 +43,11 @@ struct ModelConfig {
   int adapter_from = 0;
   std::vector<std::string> adapter_actions;
   bool has_adapter() const { return adapter_from > 0; }
+  // The adapter's own output layer (tensor unet.final_adapter): a second 1x1 conv from the last
+  // block, added to final_conv's output where the adapter is on (everywhere without an adapter).
+  // Why: final_conv kept as the base's cannot express motions outside the base's range (a high
+  // kick). false: none.
+  bool adapter_output = false;
   double dropout = 0.1;         // training only; recorded for completeness
   double cond_mask_prob = 0.1;  // training only
   int pe_len = 5000;

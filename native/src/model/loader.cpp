@@ -150,6 +150,7 @@ size_t Model::Weights::bytes() const {
   for (const auto& l : down) conv(l);
   for (const auto& l : up) conv(l);
   conv(final_conv);
+  conv(final_adapter);
   return n;
 }
 
@@ -292,6 +293,8 @@ std::unique_ptr<Model> Model::load(const SafeTensors& st, ThreadPool* pool) {
   w->final_in = w->blocks.back().cout;
   jobs.push_back([&, W = w.get()] {
     W->final_conv = rd.conv("unet.final_conv", c.input_feats, W->final_in, 1);
+    if (c.adapter_output)
+      W->final_adapter = rd.conv("unet.final_adapter", c.input_feats, W->final_in, 1);
   });
   parallel_for(pool, 0, static_cast<int64_t>(jobs.size()), [&](int64_t a, int64_t b, int) {
     for (int64_t j = a; j < b; ++j) jobs[static_cast<size_t>(j)]();

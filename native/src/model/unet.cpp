@@ -41,6 +41,7 @@ enum Slot {
   kFilm,
   kOut,
   kWinograd,
+  kAdapterOut,
   kSkip0  // kSkip0 + level
 };
 
@@ -494,6 +495,25 @@ std::vector<Mat> Model::run_rows(const Batch& batch, const ForwardOptions& opt) 
   crop.pad = 0;
   crop.channels = width;
   gemm(GemmA::windows(cur, width, crop), w.final_conv.w, w.final_conv.bias(), out, F, false, pool);
+  // The adapter's output layer (ModelConfig::adapter_output), added with each row's adapter
+  // factor: a row whose factor is 0 keeps final_conv's output bit for bit, and a batch with no
+  // row on skips the layer.
+  if (c.adapter_output) {
+    bool any = ps.adapter_gate.empty();
+    for (const float g : ps.adapter_gate) any = any || g != 0.0f;
+    if (any) {
+      float* extra = ws.get(kAdapterOut, static_cast<size_t>(R * T * F));
+      gemm(GemmA::windows(cur, width, crop), w.final_adapter.w, w.final_adapter.bias(), extra, F,
+           false, pool);
+      for (int r = 0; r < R; ++r) {
+        const float g = ps.adapter_gate.empty() ? 1.0f : ps.adapter_gate[static_cast<size_t>(r)];
+        if (g == 0.0f) continue;
+        float* o = out + static_cast<int64_t>(r) * T * F;
+        const float* e = extra + static_cast<int64_t>(r) * T * F;
+        for (int64_t i = 0; i < T * F; ++i) o[i] += g * e[i];
+      }
+    }
+  }
 
   std::vector<Mat> result;
   result.reserve(static_cast<size_t>(R));

@@ -54,6 +54,7 @@ struct Model::Weights {
   std::vector<ConvWeights> up;    // per up level, ConvTranspose1d(k4, s2, p1)
   std::vector<int64_t> up_width;
   ConvWeights final_conv;
+  ConvWeights final_adapter;  // ModelConfig::adapter_output; empty otherwise
   int64_t final_in = 0;
 
   size_t bytes() const;
