@@ -150,6 +150,11 @@ def test_adapter_files_that_cannot_route_are_refused(motionclr_module, files, tm
     tool.write_model(unknown, tensors, dict(meta, config=json.dumps(cfg)))
     with pytest.raises(Exception, match="'cartwheel' is not an action of its vocabulary"):
         motionclr_module.Engine(str(unknown))
+    # adapter_output without the layer's tensors
+    no_layer = tmp_path / "no-output-layer.safetensors"
+    tool.write_model(no_layer, {k: v for k, v in tensors.items() if not k.startswith("unet.final_adapter.")}, meta)
+    with pytest.raises(Exception, match="missing tensor 'unet.final_adapter.weight'"):
+        motionclr_module.Engine(str(no_layer))
 
 
 def test_config_checks_and_the_standard_text():
