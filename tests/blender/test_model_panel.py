@@ -64,7 +64,10 @@ class ModelPanelTest(AddonTestCase):
         toggle = [e for e in log if e[0] == "prop" and e[1] == "show_vocabulary"]
         phrases = [a["phrase"] for a in engine.known_actions if not a["sequence"]]
         self.assertEqual(toggle[0][2], f"Vocabulary ({len(phrases)} actions)")
-        self.assertNotIn("stand still", text)  # closed
+        # closed: no phrase of the list (the adapter's line names its own actions, so test another's)
+        adapter = set(engine.info.get("adapter_actions") or [])
+        others = [a["phrase"] for a in engine.known_actions if not a["sequence"] and a["content"] not in adapter]
+        self.assertNotIn(others[-1], text)
         labels, _ = self.draw("MOTIONCLR_PT_model", show_vocabulary=True)
         shown = " ".join(labels)
         for phrase in phrases:
