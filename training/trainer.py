@@ -77,9 +77,8 @@ def _load_fork(model, ema, opt, ck) -> list:
         raise ValueError("--fork-from: the checkpoint's optimiser has other parameter groups")
     names = {id(p): n for n, p in model.named_parameters()}
     for saved, now, live in zip(state["param_groups"], groups, opt.param_groups):
-        extra = len(now["params"]) - len(saved["params"])
         tail = [names[id(p)] for p in live["params"][len(saved["params"]) :]]
-        if extra < 0 or not all(n.startswith(NEW_TENSORS) for n in tail):
+        if len(now["params"]) < len(saved["params"]) or not all(n.startswith(NEW_TENSORS) for n in tail):
             raise ValueError("--fork-from: the checkpoint's optimiser holds other parameters")
         saved["params"] = now["params"]
     opt.load_state_dict(state)

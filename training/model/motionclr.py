@@ -380,8 +380,8 @@ class CondUnet1D(nn.Module):
         nn.init.zeros_(self.final_conv.bias)
         self.adapter_from = cfg.adapter_from
         self.output_gate = None  # [B] per-row factor of final_adapter (see FFN.gate)
-        if cfg.adapter_output:
-            self.final_adapter = nn.Conv1d(dims[1], cfg.input_feats, 1)
+        self.final_adapter = nn.Conv1d(dims[1], cfg.input_feats, 1) if cfg.adapter_output else None
+        if self.final_adapter is not None:
             nn.init.zeros_(self.final_adapter.weight)
             nn.init.zeros_(self.final_adapter.bias)
         for j, block in enumerate(self.blocks_in_order()):
@@ -426,7 +426,7 @@ class CondUnet1D(nn.Module):
             x = b1(x, temb, text, cond_indices)
             x = b2(x, temb, text, cond_indices)
         out = self.final_conv(x)
-        if hasattr(self, "final_adapter"):
+        if self.final_adapter is not None:
             extra = self.final_adapter(x)
             if self.output_gate is not None and self.adapter_from:
                 extra = extra * self.output_gate.to(extra)[:, None, None]
