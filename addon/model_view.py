@@ -30,7 +30,8 @@ def describe(engine):
     finetune = meta.get("finetune", "")
     single = {a["content"]: a["phrase"] for a in actions if not a["sequence"]}
     # The adapter's single actions by phrase (its "then stand still" sequences are not listed).
-    adapter = [single[c] for c in info.get("adapter_actions") or [] if c in single]
+    # Phrases are listed once: an imported library names many takes alike ("a person walks").
+    adapter = list(dict.fromkeys(single[c] for c in info.get("adapter_actions") or [] if c in single))
     return {
         "path": path,
         "file": os.path.basename(path),
@@ -40,7 +41,7 @@ def describe(engine):
         "fine_tuned": bool(finetune),
         "text_encoder": info.get("text_encoder_path", ""),
         "has_vocabulary": bool(info.get("has_vocabulary")),
-        "phrases": [a["phrase"] for a in actions if not a["sequence"]],
+        "phrases": list(dict.fromkeys(a["phrase"] for a in actions if not a["sequence"])),
         "sequences": sum(1 for a in actions if a["sequence"]),
         # The actions an action adapter (docs/training.md) was trained for; empty: none.
         "adapter": adapter,
@@ -88,6 +89,9 @@ def licence_lines(info):
     return lines
 
 
+ADAPTER_NAMED = 12  # the adapter's actions named in the box; the vocabulary list has them all
+
+
 def info_lines(info):
     """(icon, text) lines of the Model box, before the vocabulary."""
     if info is None:
@@ -102,7 +106,9 @@ def info_lines(info):
         lines.append(("BLANK1", "Attribution: " + info["attribution"]))
     lines.append(("BLANK1", "Text encoder: " + os.path.basename(info["text_encoder"])))
     if info.get("adapter"):
-        lines.append(("BLANK1", "Added channels for: " + ", ".join(info["adapter"])))
+        named = info["adapter"][:ADAPTER_NAMED]
+        more = len(info["adapter"]) - len(named)
+        lines.append(("BLANK1", "Added channels for: " + ", ".join(named) + (f" and {more} more" if more else "")))
     return lines
 
 

@@ -171,7 +171,8 @@ class TrainConfig:
     # what they compute, such as each word's condition tokens, which the attention edits act on.
     frozen: tuple = ()
     # Train only what a grown model added (model.ffn_mult wider than the --init-from file's):
-    # every weight of the file stays exactly as it was (training/grow.py).
+    # every weight of the file stays exactly as it was (training/grow.py). For a model with an
+    # action adapter (model.adapter_from) of the file's own width: only the adapter trains.
     new_only: bool = False
 
 

@@ -44,6 +44,15 @@ Licences: a source's licence is the one its index states (training.import_mocap 
 Bandai-Namco dataset's (CC BY-NC 4.0) for a Bandai-Namco build, or --licence NAME=TEXT. A model
 trained on any non-commercial source, or fine-tuned from a non-commercial model, stays bound by
 that licence (CC BY-NC 4.0 for the bundled model), whatever the new data's licence allows.
+
+A base with an action adapter (the bundled model; docs/training.md "An action adapter") is taught
+through its adapter only: `train.new_only` trains the adapter's FFN channels and output layer and
+keeps every other weight bit for bit, and every sample of the original data also regresses onto
+the base model's own prediction (the teacher term, --teacher-loss, default 2), so the old actions
+stay as they were. The new takes join the adapter's actions unless the base's own actions already
+cover their captions (a CMU walk stays a walk for the base), so a prompt the base already did runs
+exactly the base, its edits included. The default --lr is then 4e-4 (only the adapter trains) and
+the default --config the adapter's own recipe (its Bandai group balance).
 """
 
 from __future__ import annotations
@@ -60,6 +69,8 @@ import time
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_MODEL = REPO / "models" / "motionclr-default.safetensors"
 DEFAULT_CONFIG = REPO / "training" / "configs" / "default.json"
+# A base with an action adapter keeps the group balance its adapter was trained with.
+ADAPTER_CONFIG = REPO / "training" / "configs" / "language-grown-ffn8-adapter-output-mix.json"
 MINILM = REPO / "models" / "minilm-l6-v2.safetensors"
 SETTINGS = "finetune.json"  # in the run folder: what this fine-tune is (a rerun must match it)
 STATE = "finetune-state.json"  # in the run folder: training minutes so far, the evaluations
@@ -188,7 +199,7 @@ def plan_sources(args) -> list:
     shares = assign_shares(args.original_share, [s for _, s in new], [i["train_motions"] for i in infos[1:]])
     # The original keeps the group balance of --config (the bundled model's language configs
     # balance the Bandai groups); a new source is drawn uniformly over its motions.
-    balance = load_config(args.config).data.balance
+    balance = load_config(args.config or default_config(args.base)).data.balance
     for k, (info, share) in enumerate(zip(infos, shares)):
         info["share"] = share
         info["role"] = "original" if k == 0 else "new"
@@ -196,15 +207,45 @@ def plan_sources(args) -> list:
     return infos
 
 
+def has_adapter(base: pathlib.Path) -> bool:
+    return bool(json.loads(_read_meta(base)["config"]).get("adapter_from"))
+
+
+def default_config(base: pathlib.Path) -> pathlib.Path:
+    """--config when none is given: the adapter's own recipe for a base with one."""
+    return ADAPTER_CONFIG if has_adapter(base) else DEFAULT_CONFIG
+
+
+def original_groups(root: pathlib.Path) -> list:
+    """The sampling groups of a dataset's training motions (as training/data/datasets.py reads them)."""
+    items = json.loads((pathlib.Path(root) / "index.json").read_text())["items"]
+    return sorted({it.get("group", it["content"]) for it in items if it["split"] == "train" and it["length"] >= 40})
+
+
+def adapter_train(train: dict, base: pathlib.Path, sources: list, teacher_loss: float) -> dict:
+    """The train section for a base with an action adapter: only the adapter trains, and the
+    original data's samples keep the base's own answers (the teacher term on all its groups)."""
+    new_groups = {g for s in sources[1:] for g in original_groups(s["root"])}
+    keep = [g for g in original_groups(sources[0]["root"]) if g not in new_groups]
+    return train | {
+        "new_only": True, "frozen": [], "teacher": str(base), "teacher_loss": teacher_loss,
+        "teacher_groups": keep, "teacher_pose_groups": [], "teacher_edits": 0,
+        "second_teacher": None, "second_teacher_groups": [], "second_teacher_loss": None,
+    }  # fmt: skip
+
+
 def make_config(base: pathlib.Path, sources: list, args):
     """The training config of the fine-tune: the base file's network, a mixture of the sources
     normalised with the base's mean/std, the train section of --config with the fine-tune's
-    schedule, the base's default guidance."""
+    schedule (for a base with an adapter: the adapter's channels only, under the base as
+    teacher), the base's default guidance."""
     from training.config import TrainingConfig, load_config
 
     meta = _read_meta(base)
     train = dict(load_config(args.config).to_dict()["train"])
     train.update(steps=args.steps, lr=args.lr, warmup=args.warmup, seed=args.seed)
+    if has_adapter(base):
+        train = adapter_train(train, base, sources, args.teacher_loss)
     if args.ema_decay is not None:
         train["ema_decay"] = args.ema_decay
     if args.batch_size:
@@ -335,7 +376,10 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
     vocabulary (which describes the original data) plus the new sources' training clauses, one
     action per take, named by its shortest caption; the base's calibrated threshold is kept (its
     out-of-data sentences include actions the new data may now cover). A base without a
-    vocabulary gets one from every source, calibrated (training.coverage)."""
+    vocabulary gets one from every source, calibrated (training.coverage).
+
+    report["adapter_new"]: the added takes that a base with an action adapter routes to it,
+    those whose clauses the base's other actions do not already cover (see covered_by)."""
     import numpy as np
 
     from training import coverage as cov
@@ -357,8 +401,14 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
         index = json.loads((pathlib.Path(s["root"]) / "index.json").read_text())
         bandai = str(index.get("version", "")).startswith("bn-")
         items = []
+        known = {a["content"] for a in actions}
         for it in index["items"]:  # imported takes: one action each, labelled by source and take
             items.append(it if bandai else dict(it, content=f"{s['name']}:{it['content']}", group=s["name"]))
+        # A take the base already knows (a second fine-tune on the same library) is not added twice.
+        items = [it for it in items if bandai or it["content"] not in known]
+        if not items:
+            log(f"  vocabulary: {s['name']}: every take is already in the base's vocabulary")
+            continue
         clauses = None if bandai else take_clauses(items)
         emb, acts = cov.build_vocabulary({"items": items}, encoder, per_action, log=lambda *_: None, clauses=clauses)
         begin = sum(len(r) for r in rows)
@@ -373,6 +423,17 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
     embeddings = np.concatenate(rows).astype(np.float16)
     vocab = Vocabulary(embeddings.astype(np.float32), actions, 0.0)
     report = {"rows": len(embeddings), "actions": len(actions), "base_rows": len(rows[0]) if has_base else 0}
+    config = json.loads(meta["config"])
+    if has_base and config.get("adapter_from"):
+        base_count = len(info["actions"])
+        own = [a for a in actions[:base_count] if a["content"] not in set(config.get("adapter_actions", ()))]
+        report["adapter_new"], report["base_covers"] = [], {}
+        for a in actions[base_count:]:
+            covering = covered_by(embeddings[a["rows"][0] : a["rows"][1]], embeddings, own, threshold)
+            if covering:
+                report["base_covers"][a["content"]] = covering
+            else:
+                report["adapter_new"].append(a["content"])
     if not has_base:
         cal = cov.calibrate(vocab, encoder)
         threshold = cal["threshold"]
@@ -391,19 +452,41 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
     return embeddings, meta_json, report
 
 
+def covered_by(clauses, embeddings, own: list, threshold: float) -> str | None:
+    """The base action that already covers a new take (None: none does): the one nearest to most
+    of the take's clauses, if at least half of them score the threshold against it. Such a take
+    (a CMU walk, for the base's walks) stays out of the adapter, so the prompts it describes keep
+    running the base exactly as before."""
+    import numpy as np
+
+    rows = np.concatenate([np.arange(*a["rows"]) for a in own])
+    owner = np.concatenate([np.full(a["rows"][1] - a["rows"][0], k) for k, a in enumerate(own)])
+    sims = clauses.astype(np.float32) @ embeddings[rows].astype(np.float32).T
+    best = sims.argmax(1)
+    near = owner[best]
+    hits = sims[np.arange(len(best)), best] >= threshold
+    k = int(np.bincount(near, minlength=len(own)).argmax())
+    return own[k]["content"] if np.sum(hits & (near == k)) * 2 >= len(near) else None
+
+
 # --- model file and card ---------------------------------------------------------------------------
 
 
 def write_model(ckpt_path: pathlib.Path, out: pathlib.Path, base: pathlib.Path, settings: dict, state: dict,
-                vocab) -> dict:  # fmt: skip
-    """Exports the checkpoint's EMA weights (fp16) with the model-card metadata; returns it."""
+                vocab, adapter_new=()) -> dict:  # fmt: skip
+    """Exports the checkpoint's EMA weights (fp16) with the model-card metadata; returns it.
+    adapter_new: vocabulary actions to add to the adapter's (a base with an action adapter)."""
     import torch
 
     from training.model.io import export_model
     from training.model.motionclr import MotionCLR, MotionCLRConfig
 
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-    model = MotionCLR(MotionCLRConfig.from_dict(ck["config"]))
+    config = MotionCLRConfig.from_dict(ck["config"])
+    if config.adapter_from and adapter_new:  # the new takes the base does not cover switch the adapter on
+        config.adapter_actions = tuple(config.adapter_actions) + tuple(a for a in adapter_new
+                                                                       if a not in config.adapter_actions)  # fmt: skip
+    model = MotionCLR(config)
     model.load_state_dict(ck["ema"])
     base_meta = _read_meta(base)
     sampled = ck.get("sampled") or {}
@@ -515,11 +598,15 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--original-share", type=float, default=0.5, help="share of every batch from the original data")
     p.add_argument("--steps", type=int, default=1500, help="the fine-tune's schedule length")
     p.add_argument("--batch-size", type=int, default=None, help="default: --config's")
-    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--lr", type=float, default=None, help="default 1e-4; 4e-4 for a base with an adapter")
     p.add_argument("--warmup", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ema-decay", type=float, default=None, help="the exported average's decay (default: --config's)")
-    p.add_argument("--config", type=pathlib.Path, default=DEFAULT_CONFIG, help="the train section to start from")
+    p.add_argument("--config", type=pathlib.Path, default=None,
+                   help="the train section to start from (default: training/configs/default.json; for a base "
+                   "with an adapter, the adapter's recipe)")  # fmt: skip
+    p.add_argument("--teacher-loss", type=float, default=2.0,
+                   help="a base with an adapter: weight of the base's own answers on the original data")  # fmt: skip
     p.add_argument("--name", default=None, help="model_name (default: the output's file name)")
     p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default: runs/finetune/<output name>")
     p.add_argument("--threads", type=int, default=None)
@@ -538,6 +625,10 @@ def main(argv=None) -> int:
     if not args.base.is_file():
         raise SystemExit(f"{args.base}: no such model file")
     args.name = args.name or args.out.stem
+    adapter = has_adapter(args.base)
+    args.config = args.config or default_config(args.base)
+    if args.lr is None:
+        args.lr = 4e-4 if adapter else 1e-4
     run_dir = (args.run_dir or REPO / "runs" / "finetune" / args.out.stem).resolve()
     sources = plan_sources(args)
     cfg = make_config(args.base, sources, args)
@@ -608,12 +699,18 @@ def main(argv=None) -> int:
     if vocab_report["out_of_data_now_known"]:
         log("  out-of-data calibration sentences the added data now covers: "
             + "; ".join(f"{s} ({v:.2f})" for s, v in vocab_report["out_of_data_now_known"]))  # fmt: skip
+    if "adapter_new" in vocab_report:
+        covers = vocab_report["base_covers"]
+        log(f"  action adapter: {len(vocab_report['adapter_new'])} new takes switch it on; {len(covers)} the base's "
+            "own actions cover stay off it" + (" (" + ", ".join(f"{a}: {b}" for a, b in sorted(covers.items())) + ")"
+                                              if covers else ""))  # fmt: skip
+    new = vocab_report.get("adapter_new", ())  # the takes that join the adapter's actions
     if evaluating and finished and "after" not in state:
-        meta = write_model(run_dir / "ckpt.pt", args.out, args.base, settings, state, (embeddings, vocab_json))
+        meta = write_model(run_dir / "ckpt.pt", args.out, args.base, settings, state, (embeddings, vocab_json), new)
         log("[4/4] evaluating the fine-tuned model")
         state["after"] = evaluate(args.out, sources, args)
         save_state()
-    meta = write_model(run_dir / "ckpt.pt", args.out, args.base, settings, state, (embeddings, vocab_json))
+    meta = write_model(run_dir / "ckpt.pt", args.out, args.base, settings, state, (embeddings, vocab_json), new)
     table = eval_table(state.get("before"), state.get("after"), sources) if evaluating else None
     card = args.out.with_suffix(".md")
     write_card(card, args.out, meta, vocab_report, table)

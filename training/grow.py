@@ -14,6 +14,12 @@ block's FFN (and, with `model.adapter_output`, in an output layer of their own):
   with nothing new get no gradient, and the partly new FFN tensors get a gradient mask and no
   weight decay (decoupled decay would shrink their old entries too). Adam's update of an entry
   whose gradient is always zero is exactly zero, so the old entries stay bit-for-bit the file's.
+
+A model that already has an action adapter (`model.adapter_from`) is taught new actions the same
+way without growing again: with `train.new_only` its adapter's entries (the FFN hidden channels
+from adapter_from * channels on, and the adapter's output layer) are the trainable ones
+(`adapter_masks`), so the rows the adapter is off for keep computing the base model bit for bit
+(training.finetune of the bundled model).
 """
 
 from __future__ import annotations
@@ -86,12 +92,39 @@ def load_grown(model: torch.nn.Module, state: dict) -> dict:
     return masks
 
 
+def adapter_masks(model: torch.nn.Module) -> dict:
+    """{parameter name: bool mask of its adapter entries} of a model with an action adapter
+    (training/model/motionclr.py FFN.adapter_begin, final_adapter); {} without one."""
+    masks = {}
+    for name, p in model.named_parameters():
+        if name.startswith(NEW_TENSORS):
+            masks[name] = torch.ones(p.shape, dtype=torch.bool)
+            continue
+        m = _FFN.search(name)
+        dim = _grown_dim(name)
+        if not m or dim is None:
+            continue
+        begin = model.get_submodule(name[: m.start()] + ".ffn").adapter_begin
+        if begin:
+            mask = torch.zeros(p.shape, dtype=torch.bool)
+            mask.narrow(dim, begin, p.shape[dim] - begin).fill_(True)
+            masks[name] = mask
+    return masks
+
+
+def union(a: dict, b: dict) -> dict:
+    """Masks of the entries either set trains."""
+    return {n: a[n] | b[n] if n in a and n in b else a.get(n, b.get(n)) for n in set(a) | set(b)}
+
+
 class NewOnly:
     """Trains only the entries `load_grown` added; everything the file had stays as it was."""
 
     def __init__(self, model: torch.nn.Module, masks: dict):
         if not masks:
-            raise ValueError("train.new_only: the model did not grow (model.ffn_mult is the init file's)")
+            raise ValueError(
+                "train.new_only: nothing new to train (model.ffn_mult is the init file's and it has no adapter)"
+            )
         self.masks = {}
         self.partial = []
         for name, p in model.named_parameters():

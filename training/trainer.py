@@ -416,13 +416,13 @@ def train(cfg: TrainingConfig, args: RunOptions) -> dict:
         del init
     new_only = None
     if tc.new_only:
-        from training.grow import NewOnly
+        from training.grow import NewOnly, adapter_masks, union
 
         if not args.init_from:
             raise ValueError("train.new_only needs --init-from, the model whose weights stay as they are")
         if tc.frozen:
             raise ValueError("train.new_only already keeps every loaded weight fixed; leave train.frozen empty")
-        new_only = NewOnly(model, grown)
+        new_only = NewOnly(model, union(grown, adapter_masks(model)))
         trainable = new_only.partial
         groups = new_only.param_groups()
     else:

@@ -62,8 +62,8 @@ class ModelPanelTest(AddonTestCase):
         self.assertIn("Licence: CC BY-NC 4.0", text)
         self.assertIn("Bandai Namco Research Inc.", text)
         toggle = [e for e in log if e[0] == "prop" and e[1] == "show_vocabulary"]
-        phrases = [a["phrase"] for a in engine.known_actions if not a["sequence"]]
-        self.assertEqual(toggle[0][2], f"Vocabulary ({len(phrases)} actions)")
+        phrases = list(dict.fromkeys(a["phrase"] for a in engine.known_actions if not a["sequence"]))
+        self.assertEqual(toggle[0][2], f"Vocabulary ({len(phrases)} actions)")  # each phrase once
         # closed: no phrase of the list (the adapter's line names its own actions, so test another's)
         adapter = set(engine.info.get("adapter_actions") or [])
         others = [a["phrase"] for a in engine.known_actions if not a["sequence"] and a["content"] not in adapter]

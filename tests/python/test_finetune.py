@@ -1,6 +1,8 @@
 """training.finetune: the mixture of sources at stated shares, the licence of a mix, and a smoke
 fine-tune of the bundled model on a small Bandai-Namco build plus five imported CMU files
-(weights change, model-card metadata, draws per source, resuming, the native engine loads it).
+(only the action adapter's weights change, the new takes join its actions, model-card metadata,
+draws per source, resuming, the native engine loads it and runs the base bit for bit where the
+adapter is off), and a short one of a model without an adapter (all its weights train).
 
 The smoke run reads ../shared (the Bandai-Namco archive, the CMU library) and skips without it.
 """
@@ -185,7 +187,7 @@ def finetuned(sources, tmp_path_factory):
     out = tmp / "ft.safetensors"
     argv = ["--from", str(DEFAULT_MODEL), "--original", str(bandai), "--original-share", "0.7",
             "--data", f"{cmu}:0.3", "--out", str(out), "--run-dir", str(tmp / "run"), "--steps", str(STEPS),
-            "--batch-size", str(BATCH), "--warmup", "2", "--lr", "2e-4", "--ema-decay", "0.5", "--config",
+            "--batch-size", str(BATCH), "--warmup", "2", "--lr", "1e-3", "--ema-decay", "0.5", "--config",
             str(REPO / "training" / "configs" / "tiny.json"), "--threads", "1", "--no-eval"]  # fmt: skip
     assert finetune.main([*argv, "--cpu-minutes", "0.0001"]) == 0
     first = json.loads(finetune._read_meta(out)["finetune"])
@@ -193,7 +195,15 @@ def finetuned(sources, tmp_path_factory):
     return out, tmp / "run", first
 
 
-def test_smoke_finetune_changes_the_weights(finetuned):
+def _adapter_masks(path: pathlib.Path) -> dict:
+    from training.grow import adapter_masks
+    from training.model.io import load_exported
+
+    model, _, _, _ = load_exported(path)
+    return {k: v.numpy() for k, v in adapter_masks(model).items()}
+
+
+def test_smoke_finetune_changes_only_the_adapter(finetuned):
     from safetensors.numpy import load_file
 
     out, _, first = finetuned
@@ -201,12 +211,37 @@ def test_smoke_finetune_changes_the_weights(finetuned):
     base, new = load_file(str(DEFAULT_MODEL)), load_file(str(out))
     weights = [k for k in base if not k.startswith(("meta.", "known_actions."))]
     assert set(weights) <= set(new)
+    masks = _adapter_masks(DEFAULT_MODEL)
+    assert masks, "the bundled model has an action adapter"
     changed = [k for k in weights if not np.array_equal(base[k], new[k])]
     delta = max(float(np.abs(base[k].astype(np.float32) - new[k].astype(np.float32)).max()) for k in weights)
-    print(f"{len(changed)} of {len(weights)} tensors changed, by up to {delta:.3g}")
-    assert len(changed) > 0.9 * len(weights), f"only {len(changed)} of {len(weights)} tensors changed"
+    print(f"{len(changed)} of {len(weights)} tensors changed ({len(masks)} hold adapter entries), by up to {delta:.3g}")
+    for k in weights:  # every entry outside the adapter is the bundled model's, bit for bit
+        keep = ~masks[k] if k in masks else np.ones(base[k].shape, bool)
+        assert np.array_equal(base[k][keep], new[k][keep]), k
+    assert len(changed) > 0.5 * len(masks), f"only {len(changed)} of {len(masks)} adapter tensors changed"
     assert 1e-4 < delta < 0.5, delta  # moved, and not blown up
     assert np.array_equal(base["meta.mean"], new["meta.mean"]) and np.array_equal(base["meta.std"], new["meta.std"])
+
+
+def test_a_model_without_an_adapter_trains_all_its_weights(sources, tmp_path):
+    from safetensors.numpy import load_file
+
+    plain = REPO / "models" / "candidates" / "motionclr-lang-bn5-step1200.safetensors"
+    assert not _adapter_masks(plain)
+    bandai, cmu = sources
+    out = tmp_path / "plain.safetensors"
+    assert finetune.main(["--from", str(plain), "--original", str(bandai), "--data", f"{cmu}:0.3",
+                          "--original-share", "0.7", "--out", str(out), "--run-dir", str(tmp_path / "run"),
+                          "--steps", "4", "--batch-size", "4", "--warmup", "1", "--lr", "2e-4", "--ema-decay", "0.5",
+                          "--config", str(REPO / "training" / "configs" / "tiny.json"), "--threads", "1",
+                          "--no-eval"]) == 0  # fmt: skip
+    base, new = load_file(str(plain)), load_file(str(out))
+    weights = [k for k in base if not k.startswith(("meta.", "known_actions."))]
+    changed = [k for k in weights if not np.array_equal(base[k], new[k])]
+    print(f"{len(changed)} of {len(weights)} tensors changed")
+    assert len(changed) > 0.9 * len(weights), f"only {len(changed)} of {len(weights)} tensors changed"
+    assert finetune._read_meta(out)["config"] == finetune._read_meta(plain)["config"]
 
 
 def test_smoke_finetune_metadata(finetuned, sources):
@@ -217,7 +252,13 @@ def test_smoke_finetune_metadata(finetuned, sources):
     assert BANDAI_LICENCE in meta["license"] and CMU_LICENCE in meta["license"]
     assert "Bandai Namco Research" in meta["attribution"] and f"cmu-test: {CMU_LICENCE}" in meta["attribution"]
     assert meta["model_name"] == "ft" and meta["default_guidance"] == base["default_guidance"]
-    assert meta["config"] == base["config"]
+    # The network is the base's; the CMU takes the base's own actions do not cover join the
+    # adapter's actions (the walk stays the base's walk)
+    config, base_config = json.loads(meta["config"]), json.loads(base["config"])
+    added = config["adapter_actions"][len(base_config["adapter_actions"]) :]
+    assert config | {"adapter_actions": base_config["adapter_actions"]} == base_config
+    assert config["adapter_actions"][: len(base_config["adapter_actions"])] == base_config["adapter_actions"]
+    assert "cmu-test:001_01" in added and "cmu-test:006_02" in added and "cmu-test:002_01" not in added, added
     ft = json.loads(meta["finetune"])
     assert ft["steps"] == ft["steps_total"] == STEPS and ft["batch_size"] == BATCH
     assert int(meta["train_steps"]) == STEPS and ft["base"]["train_steps"] is None  # the bundled file records none
@@ -264,15 +305,19 @@ def test_smoke_finetune_loads_in_the_engine(finetuned, sources, motionclr_module
     assert info["has_vocabulary"] and info["metadata"]["license"].startswith("CC BY-NC 4.0")
     contents = {a["content"] for a in engine.known_actions}
     assert "walk" in contents and any(c.startswith("cmu-test:") for c in contents)
-    prompt = ["a person jumps forward with both feet."]
-    feats = np.asarray(engine.generate(prompt, frames=40, seed=0, threads=1, steps=2)["features"])
-    assert feats.shape == (1, 40, 263) and np.isfinite(feats).all()
+    prompt = ["a person jumps forward with both feet.", "a person waves with the right hand."]
+    out = engine.generate(prompt, frames=40, seed=0, threads=1, steps=2)
+    feats = np.asarray(out["features"])
+    assert feats.shape == (2, 40, 263) and np.isfinite(feats).all()
+    assert list(out["adapter"]) == [True, False]  # the jump's nearest action is a CMU take; the wave the base's
     bundled = motionclr_module.Engine(str(DEFAULT_MODEL))
     before = np.asarray(bundled.generate(prompt, frames=40, seed=0, threads=1, steps=2)["features"])
-    # the same prompt, seed and sampler give another motion: the fine-tune changed the model
-    moved = float(np.abs(feats - before).mean() / np.abs(before).mean())
-    print(f"generated features moved by {moved:.3f} of their mean size; outside/still:", end=" ")
+    # the same prompt, seed and sampler give another jump: the fine-tune changed the model; the
+    # wave runs the base, which it did not touch
+    moved = float(np.abs(feats[0] - before[0]).mean() / np.abs(before[0]).mean())
+    print(f"generated jump moved by {moved:.3f} of its mean size; outside/still:", end=" ")
     assert moved > 0.02, moved
+    assert np.array_equal(feats[1], before[1])
     # The CMU training captions the bundled model warns about are inside the fine-tuned model's
     # vocabulary
     items = json.loads((sources[1] / "index.json").read_text())["items"]

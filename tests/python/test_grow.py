@@ -8,7 +8,7 @@ import pytest
 import torch
 from conftest import randomize
 
-from training.grow import NewOnly, load_grown
+from training.grow import NewOnly, adapter_masks, load_grown
 from training.model.motionclr import MotionCLR, MotionCLRConfig
 
 TINY = {"base_dim": 16, "dim_mults": [1, 1], "time_dim": 16, "text_latent_dim": 16, "text_ff": 32, "text_layers": 1,
@@ -83,7 +83,7 @@ def test_growth_other_than_the_ffn_is_refused():
 def test_new_only_refuses_a_model_that_did_not_grow():
     base = MotionCLR(MotionCLRConfig.from_dict(TINY))
     same = MotionCLR(MotionCLRConfig.from_dict(TINY))
-    with pytest.raises(ValueError, match="did not grow"):
+    with pytest.raises(ValueError, match="nothing new to train"):
         NewOnly(same, load_grown(same, base.state_dict()))
 
 
@@ -140,3 +140,41 @@ def test_a_fork_into_a_model_with_the_output_layer_keeps_the_optimiser_state():
         small, _, small_opt = run({"ffn_mult": 8})
         _load_fork(small, MotionCLR(small.cfg), small_opt, {"model": new.state_dict(), "ema": new.state_dict(),
                                                              "opt": new_opt.state_dict()})  # fmt: skip
+
+
+def test_a_model_with_an_adapter_trains_only_the_adapter_and_its_base_rows_stay_bit_for_bit():
+    """training.finetune of the bundled model: same width, so nothing grew; new_only trains the
+    adapter's channels and output layer, and a row with the adapter off computes what it did."""
+    torch.manual_seed(0)
+    cfg = TINY | {"ffn_mult": 8, "adapter_from": 4, "adapter_actions": ["kick"], "adapter_output": True}
+    model = randomize(MotionCLR(MotionCLRConfig.from_dict(cfg))).eval()
+    masks = adapter_masks(model)
+    ffn = [n for n in masks if ".ffn." in n]
+    assert sorted(set(masks) - set(ffn)) == ["unet.final_adapter.bias", "unet.final_adapter.weight"]
+    assert all(masks[n].all() for n in masks if n not in ffn)
+    assert ffn and all(abs(masks[n].float().mean().item() - 0.5) < 1e-6 for n in ffn)  # channels 4C.. of 8C
+    assert adapter_masks(MotionCLR(MotionCLRConfig.from_dict(TINY))) == {}
+    x, t, tokens = _inputs()
+    off, on = torch.zeros(2), torch.ones(2)
+
+    def answer(gate):
+        with torch.no_grad(), model.adapter_gated(gate):
+            return model(x, t, tokens, cond_indices=torch.tensor([0, 1]))
+
+    before = {n: p.detach().clone() for n, p in model.named_parameters()}
+    keep = NewOnly(model, masks)
+    # (after NewOnly: with no text-encoder weight needing a gradient, PyTorch's transformer layers
+    # take their fused inference path, whose rounding differs)
+    base_before, adapter_before = answer(off), answer(on)
+    opt = torch.optim.AdamW(keep.param_groups(), lr=1e-2, weight_decay=0.1)
+    model.train()
+    for _ in range(3):
+        opt.zero_grad()
+        model(x, t, tokens, cond_indices=torch.tensor([0, 1])).square().mean().backward()  # trained all on
+        opt.step()
+    model.eval()
+    for name, p in model.named_parameters():
+        old = ~masks[name] if name in masks else torch.ones_like(p, dtype=torch.bool)
+        assert torch.equal(p[old], before[name][old]), name
+    assert torch.equal(answer(off), base_before)  # the base's rows, bit for bit
+    assert not torch.allclose(answer(on), adapter_before)  # the adapter learnt

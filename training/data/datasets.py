@@ -167,6 +167,10 @@ class MixtureDataset:
         for ds in self.datasets:
             self.offsets.append(self.offsets[-1] + len(ds))
         self.max_frames = min(ds.max_frames for ds in self.datasets)
+        # Sampling groups of every motion (an imported library's are its name), so a teacher can
+        # keep the original source's groups (training.finetune of a model with an adapter).
+        if all(getattr(ds, "groups", None) for ds in self.datasets):
+            self.groups = [g for ds in self.datasets for g in ds.groups]
 
     def __len__(self) -> int:
         return self.offsets[-1]
