@@ -405,7 +405,8 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
         for it in index["items"]:  # imported takes: one action each, labelled by source and take
             items.append(it if bandai else dict(it, content=f"{s['name']}:{it['content']}", group=s["name"]))
         # A take the base already knows (a second fine-tune on the same library) is not added twice.
-        items = [it for it in items if bandai or it["content"] not in known]
+        # (Only training takes give an imported library's actions their clauses.)
+        items = [it for it in items if bandai or (it["content"] not in known and it["split"] == "train")]
         if not items:
             log(f"  vocabulary: {s['name']}: every take is already in the base's vocabulary")
             continue

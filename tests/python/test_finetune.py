@@ -327,3 +327,15 @@ def test_smoke_finetune_loads_in_the_engine(finetuned, sources, motionclr_module
     still = [c for c in outside if engine.coverage(c)["warning"]]
     print(f"{len(outside)} of {len(captions)} CMU training captions outside the bundled model, {len(still)} after")
     assert not still, still
+
+
+def test_a_second_fine_tune_on_the_same_library_adds_no_take_twice(finetuned, sources):
+    """--from a fine-tuned file with the same library again: its takes are already known."""
+    from training.data.datasets import dataset_info
+
+    out, _, _ = finetuned
+    infos = [dataset_info(root) for root in sources]
+    _, vocab_json, report = finetune.vocabulary(out, infos)
+    contents = [a["content"] for a in json.loads(vocab_json)["actions"]]
+    assert len(contents) == len(set(contents)) == len(json.loads(finetune._read_meta(out)["known_actions"])["actions"])
+    assert report["adapter_new"] == []
