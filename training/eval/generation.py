@@ -32,6 +32,24 @@ def import_engine():
     return motionclr
 
 
+def engine_joints(model: pathlib.Path, prompts: list, threads: int, frames: int, seeds) -> dict:
+    """{seed: joints [rows, frames, 22, 3]} of the native engine's takes of `prompts` at the file's
+    own guidance, unsmoothed (the kinematic checks: training.eval.probe, training.eval.new_actions)."""
+    from training.data import skeleton
+
+    motionclr = import_engine()
+    if motionclr is None:
+        raise SystemExit("the native motionclr module is not importable (build it: bash native/tools/build.sh)")
+    engine = motionclr.Engine(str(model))
+    out = {}
+    for seed in seeds:
+        feats = np.asarray(
+            engine.generate(prompts, frames=frames, seed=seed, threads=threads, smooth=False)["features"]
+        )
+        out[seed] = np.stack([skeleton.features_to_joints(f) for f in feats.astype(np.float64)])
+    return out
+
+
 def model_default_guidance(model: pathlib.Path) -> float:
     """The guidance the engine uses for this file when none is given (its default_guidance
     metadata, else the released app's 2.5)."""

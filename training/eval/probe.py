@@ -336,19 +336,13 @@ def calibrate(root: pathlib.Path, verbose: bool = False) -> dict:
 
 
 def run_probe(model: pathlib.Path, threads: int, frames: int = FRAMES, seeds=SEEDS) -> dict:
-    from training.eval.generation import import_engine
+    from training.eval.generation import engine_joints
 
-    motionclr = import_engine()
-    if motionclr is None:
-        raise SystemExit("the native motionclr module is not importable (build it: bash native/tools/build.sh)")
-    engine = motionclr.Engine(str(model))
-    prompts = [s for _, _, _, s in SENTENCES]
+    takes = engine_joints(model, [s for _, _, _, s in SENTENCES], threads, frames, seeds)
     results = {}
-    for seed in seeds:
-        out = engine.generate(prompts, frames=frames, seed=seed, threads=threads, smooth=False)
-        feats = np.asarray(out["features"], np.float64)
+    for joints in takes.values():
         for k, (content, name, side, sentence) in enumerate(SENTENCES):
-            m = measures(skeleton.features_to_joints(feats[k]))
+            m = measures(joints[k])
             results.setdefault(sentence, {"content": content, "predicate": name, "side": side, "passes": []})
             results[sentence]["passes"].append(bool(PREDICATES[name](m, side)))
             results[sentence].setdefault("measures", []).append({k2: round(float(v), 3) for k2, v in m.items()})
