@@ -218,8 +218,10 @@ def default_config(base: pathlib.Path) -> pathlib.Path:
 
 def original_groups(root: pathlib.Path) -> list:
     """The sampling groups of a dataset's training motions (as training/data/datasets.py reads them)."""
+    from training.data.datasets import item_groups
+
     items = json.loads((pathlib.Path(root) / "index.json").read_text())["items"]
-    return sorted({it.get("group", it["content"]) for it in items if it["split"] == "train" and it["length"] >= 40})
+    return sorted(set(item_groups([it for it in items if it["split"] == "train"])))
 
 
 def adapter_train(train: dict, base: pathlib.Path, sources: list, teacher_loss: float) -> dict:
@@ -427,7 +429,8 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
     config = json.loads(meta["config"])
     if has_base and config.get("adapter_from"):
         base_count = len(info["actions"])
-        own = [a for a in actions[:base_count] if a["content"] not in set(config.get("adapter_actions", ()))]
+        routed = set(config["adapter_actions"])
+        own = [a for a in actions[:base_count] if a["content"] not in routed]
         report["adapter_new"], report["base_covers"] = [], {}
         for a in actions[base_count:]:
             covering = covered_by(embeddings[a["rows"][0] : a["rows"][1]], embeddings, own, threshold)
@@ -485,8 +488,7 @@ def write_model(ckpt_path: pathlib.Path, out: pathlib.Path, base: pathlib.Path, 
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
     config = MotionCLRConfig.from_dict(ck["config"])
     if config.adapter_from and adapter_new:  # the new takes the base does not cover switch the adapter on
-        config.adapter_actions = tuple(config.adapter_actions) + tuple(a for a in adapter_new
-                                                                       if a not in config.adapter_actions)  # fmt: skip
+        config.adapter_actions = tuple(config.adapter_actions) + tuple(adapter_new)  # new takes only (vocabulary)
     model = MotionCLR(config)
     model.load_state_dict(ck["ema"])
     base_meta = _read_meta(base)
@@ -626,10 +628,9 @@ def main(argv=None) -> int:
     if not args.base.is_file():
         raise SystemExit(f"{args.base}: no such model file")
     args.name = args.name or args.out.stem
-    adapter = has_adapter(args.base)
     args.config = args.config or default_config(args.base)
     if args.lr is None:
-        args.lr = 4e-4 if adapter else 1e-4
+        args.lr = 4e-4 if has_adapter(args.base) else 1e-4
     run_dir = (args.run_dir or REPO / "runs" / "finetune" / args.out.stem).resolve()
     sources = plan_sources(args)
     cfg = make_config(args.base, sources, args)

@@ -77,6 +77,12 @@ class MotionTextDataset:
         return rng.choice(caps), x, length
 
 
+def item_groups(items: list) -> list:
+    """The sampling group of each item that passes the length filter (content for single motions;
+    "composition", "stop"; an imported library's name)."""
+    return [it.get("group", it["content"]) for it in items if it["length"] >= 40]
+
+
 class BandaiDataset(MotionTextDataset):
     """The cache written by training.data.build_dataset."""
 
@@ -92,9 +98,7 @@ class BandaiDataset(MotionTextDataset):
             motions.append((features[it["start"] : it["start"] + it["length"]], it["captions"]))
             self.items.append(it)
         super().__init__(motions, np.load(root / "mean.npy"), np.load(root / "std.npy"), max_frames)
-        # Sampling groups (content for single motions; "composition", "stop"), after the length filter.
-        kept = [it for it in self.items if it["length"] >= 40]
-        self.groups = [it.get("group", it["content"]) for it in kept]
+        self.groups = item_groups(self.items)
 
 
 class HumanML3DDataset(MotionTextDataset):
