@@ -3,6 +3,7 @@
     python -m training.finetune --data DATASET[:SHARE] [--data DATASET[:SHARE] ...] [--from M] --out M2
         [--cpu-minutes N] [--max-minutes N] [--original DATASET] [--original-share 0.5] [--steps 1500]
         [--batch-size 32] [--lr 1e-4] [--warmup 100] [--ema-decay D] [--config FILE] [--run-dir DIR] [--threads N]
+        [--new-balance 0.25]
         [--no-eval] [--eval-clips 128] [--licence NAME=TEXT]
 
 DATASET is a dataset folder in the trainer's cached format: one written by training.import_mocap
@@ -16,7 +17,10 @@ takes --original-share (default 0.5); a new dataset given as DATASET:SHARE takes
 new datasets without one share what is left in proportion to their training motions. The shares
 must sum to 1. Within the original, motions are drawn with --config's data.balance when it has
 one (the bundled model's language configs balance the Bandai groups); within a new dataset,
-uniformly. The mixing is data.kind "mixture" of the training config (training/data/datasets.py,
+per action: an imported library's windows are grouped by the first action of their caption
+("cmu-iclone:jump", training.import_mocap), and each action gets a share proportional to its
+number of windows ** --new-balance (default 0.25: three jump windows beside thirty walks are
+drawn about half as often as the walks, not a tenth; 1 draws every window alike). The mixing is data.kind "mixture" of the training config (training/data/datasets.py,
 MixtureDataset): the run is an ordinary training run (training/trainer.py, the train section of
 --config, default training/configs/default.json, with --steps, --lr, --warmup, --batch-size) with
 its own learning-rate schedule (linear warm-up, cosine decay over --steps), started from M's
@@ -103,21 +107,38 @@ def is_non_commercial(text: str | None) -> bool:
     return "by-nc" in t or "non-commercial" in t or "noncommercial" in t
 
 
+NC_PREFIX = "CC BY-NC 4.0: non-commercial use only (fine-tuned from weights under "
+FREE_PREFIX = "bound by the licences of its data and base model ("
+
+
+def root_licence(licence: str | None) -> str | None:
+    """The licence of the first model of a fine-tune lineage, from a fine-tuned file's own licence
+    text (combined_licence's): a fine-tune of a fine-tune names the original weights once rather
+    than nesting the whole history."""
+    while licence and licence.startswith(NC_PREFIX):
+        licence = licence[len(NC_PREFIX) :].split("; data: ", 1)[0]
+    while licence and licence.startswith(FREE_PREFIX) and "; base: " in licence:
+        licence = licence.split("; base: ", 1)[1][:-1]
+    return licence
+
+
 def combined_licence(base_licence: str | None, sources: list) -> str:
     """The licence the fine-tuned weights are bound by: the strictest of the base model's and the
-    sources'. Weights trained on CC BY-NC data (or continued from CC BY-NC weights) stay CC BY-NC."""
-    parts = [f"{s['name']}: {s['licence']}" for s in sources]
+    sources'. Weights trained on CC BY-NC data (or continued from CC BY-NC weights) stay CC BY-NC.
+    The base's licence is named as its lineage's first model's (root_licence)."""
+    parts = list(dict.fromkeys(f"{s['name']}: {s['licence']}" for s in sources))
+    root = root_licence(base_licence)
     if is_non_commercial(base_licence) or any(is_non_commercial(s["licence"]) for s in sources):
-        return ("CC BY-NC 4.0: non-commercial use only (fine-tuned from weights under " + (base_licence or "?") +
-                "; data: " + "; ".join(parts) + ")")  # fmt: skip
-    return "bound by the licences of its data and base model (" + "; ".join(parts) + f"; base: {base_licence})"
+        return NC_PREFIX + (root or "?") + "; data: " + "; ".join(parts) + ")"
+    return FREE_PREFIX + "; ".join(parts) + f"; base: {root})"
 
 
 def licence_and_attribution(base_meta: dict, sources: list) -> tuple[str, str]:
-    """The fine-tuned file's license and attribution metadata."""
-    attribution = [base_meta["attribution"]] if base_meta.get("attribution") else []
+    """The fine-tuned file's license and attribution metadata (each source named once, however
+    many sittings it was trained in)."""
+    attribution = base_meta["attribution"].split("; ") if base_meta.get("attribution") else []
     attribution += [f"{s['name']}: {s['licence']}" for s in sources if s["role"] == "new"]
-    return combined_licence(base_meta.get("license"), sources), "; ".join(attribution)
+    return combined_licence(base_meta.get("license"), sources), "; ".join(dict.fromkeys(attribution))
 
 
 def parse_licences(values: list) -> dict:
@@ -198,12 +219,18 @@ def plan_sources(args) -> list:
             raise SystemExit(f"{info['root']}: no training motions")
     shares = assign_shares(args.original_share, [s for _, s in new], [i["train_motions"] for i in infos[1:]])
     # The original keeps the group balance of --config (the bundled model's language configs
-    # balance the Bandai groups); a new source is drawn uniformly over its motions.
+    # balance the Bandai groups); a new source is balanced over its actions (--new-balance).
     balance = load_config(args.config or default_config(args.base)).data.balance
+    if not 0.0 <= args.new_balance <= 1.0:
+        raise SystemExit(f"--new-balance must be between 0 and 1, got {args.new_balance}")
+    per_action = {"power": args.new_balance, "fixed": {}}
     for k, (info, share) in enumerate(zip(infos, shares)):
         info["share"] = share
         info["role"] = "original" if k == 0 else "new"
-        info["balance"] = dataclasses.asdict(balance) if k == 0 and balance is not None else None
+        if k == 0:
+            info["balance"] = dataclasses.asdict(balance) if balance is not None else None
+        else:
+            info["balance"] = per_action
     return infos
 
 
@@ -599,6 +626,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=float, default=None, help="wall time for this sitting's training")
     p.add_argument("--original", type=pathlib.Path, default=None, help="the original data (default: Bandai cache)")
     p.add_argument("--original-share", type=float, default=0.5, help="share of every batch from the original data")
+    p.add_argument("--new-balance", type=float, default=0.25,
+                   help="a new dataset's draws per action ~ its windows ** this (1: every window alike)")  # fmt: skip
     p.add_argument("--steps", type=int, default=1500, help="the fine-tune's schedule length")
     p.add_argument("--batch-size", type=int, default=None, help="default: --config's")
     p.add_argument("--lr", type=float, default=None, help="default 1e-4; 4e-4 for a base with an adapter")

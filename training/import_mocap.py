@@ -153,6 +153,9 @@ def import_library(bvh_dir: pathlib.Path, captions_path: pathlib.Path, out: path
             texts = window_captions(rows, a, b, len(joints), report, path.name)
             if not texts:
                 continue
+            # Sampling group: the library and the window's first action ("cmu-iclone:jump"), so a
+            # fine-tune can balance its draws per action rather than per window.
+            group = f"{name or 'mocap'}:{mc.action_key(texts[0])}"
             for mirrored in (False, True):
                 j = skeleton.mirror_joints(joints[a:b]) if mirrored else joints[a:b]
                 feats = skeleton.joints_to_features(j).astype(np.float32)
@@ -161,7 +164,7 @@ def import_library(bvh_dir: pathlib.Path, captions_path: pathlib.Path, out: path
                 items.append({
                     "start": offset, "length": len(feats), "id": f"{path.stem}_{a:04d}" + ("_M" if mirrored else ""),
                     "take": path.stem, "split": "val" if path.name in val else "train", "content": content,
-                    "style": "", "mirrored": mirrored, "group": name or "mocap", "captions": caps,
+                    "style": "", "mirrored": mirrored, "group": group, "captions": caps,
                     "segments": [{"start": 0, "end": len(feats), "content": content}], "facts": {},
                 })  # fmt: skip
                 chunks.append(feats)

@@ -77,6 +77,17 @@ def test_licence_of_a_mix():
     free = finetune.combined_licence("MIT", [dict(cmu, role="original")])
     assert "non-commercial" not in free and CMU_LICENCE in free
 
+    # a fine-tune of a fine-tune names the first weights' licence once and each source once
+    base = "CC BY-NC 4.0 (weights trained on ...)"
+    again = finetune.combined_licence(mixed, [bandai, cmu])
+    assert again == mixed and again.count(base) == 1 and again.count(CMU_LICENCE) == 1
+    nested = finetune.NC_PREFIX + finetune.NC_PREFIX + base + "; data: x)" + "; data: y)"  # session-19 files
+    assert finetune.root_licence(nested) == base
+    assert finetune.root_licence(finetune.combined_licence(free, [cmu])) == "MIT"
+    meta = {"license": mixed, "attribution": f"Bandai Namco; cmu: {CMU_LICENCE}"}
+    _, attribution = finetune.licence_and_attribution(meta, [bandai, cmu])
+    assert attribution == f"Bandai Namco; cmu: {CMU_LICENCE}"
+
 
 def test_mixture_draws_at_the_stated_shares(tmp_path):
     """The trainer's draw (random.choices over the mixture's weights) counted per source over
@@ -144,6 +155,11 @@ def test_sources_are_refused_with_reasons(tmp_path):
     got = plan("--data", f"{nolic}:0.4", "--original-share", "0.6", "--licence", "nolic=CC0")
     assert [(s["name"], s["role"], s["share"], s["licence"]) for s in got] == [
         ("orig", "original", 0.6, "free"), ("nolic", "new", 0.4, "CC0")]  # fmt: skip
+    # a new source is balanced over its actions (--new-balance, default 0.25); 1 is uniform
+    assert got[1]["balance"] == {"power": 0.25, "fixed": {}}
+    assert plan("--data", str(nolic), "--licence", "nolic=CC0", "--new-balance", "1")[1]["balance"]["power"] == 1
+    with pytest.raises(SystemExit, match="--new-balance must be between 0 and 1"):
+        plan("--data", str(nolic), "--licence", "nolic=CC0", "--new-balance", "2")
 
 
 # --- the smoke fine-tune -----------------------------------------------------------------------

@@ -199,6 +199,20 @@ def test_description_sentences():
     assert mc.mirror_text("raises the left hand, then the Right") == "raises the right hand, then the Left"
 
 
+def test_action_key_names_the_first_action():
+    """The per-action sampling group of an imported window (training.finetune --new-balance)."""
+    assert mc.action_key("a person climbs, then jumps down on a playground.") == "climb"
+    assert mc.action_key("someone jumps forward.") == "jump"
+    assert mc.action_key("a man punches.") == "punch"
+    assert mc.action_key("the person dances, then does a pirouette.") == "dance"
+    assert mc.action_key("a person does a crossover dribble, then shoots.") == "dribble"
+    assert mc.action_key("a person fights with a sword.") == "fight"
+    assert mc.action_key("A person hops forward with both feet for 4 hops.") == "hop"
+    assert mc.action_key("a person running in place.") == "run"
+    assert mc.action_key("Person taking a hand shower") == "taking"  # not a verb the captions know: as written
+    assert mc.action_key("...") == "other"
+
+
 @pytest.fixture(scope="module")
 def cmu_dir(tmp_path_factory):
     if not (CMU / "cmu-iclone-bvh.tar.xz").exists():
@@ -226,6 +240,11 @@ def test_every_cmu_file(cmu_dir, tmp_path):
     for it in index["items"][:40]:
         j = skeleton.features_to_joints(feats[it["start"] : it["start"] + it["length"]])
         assert abs(j[..., 1].min()) < 0.02, it["id"]  # feet on the floor
+    # each window is grouped by its first action, mirrored twins alike (per-action draws)
+    groups = {it["id"]: it["group"] for it in index["items"]}
+    assert groups["001_01_0000"] == groups["001_01_0000_M"] == "cmu:jump"
+    assert groups["006_02_0000"] == "cmu:dribble" and groups["002_07_0000"] == "cmu:fight"
+    assert groups["001_08_0098"] == "cmu:sit"  # "climb, sit, dangle legs, ...": its second share
 
 
 # Blender's importer on three kinds of motion: jumps, a cartwheel with pirouettes, swordplay.

@@ -128,6 +128,32 @@ def describe(text: str) -> tuple[list, str]:
     return [a for a in actions if a], context.strip().lower()
 
 
+def _base_form(verb: str) -> str:
+    """Third person to base form: jumps -> jump, punches -> punch, dances -> dance."""
+    if re.search(r"(ch|sh|ss|x)es$", verb):
+        return verb[:-2]
+    return verb[:-1] if verb.endswith("s") and not verb.endswith("ss") else verb
+
+
+def action_key(sentence: str) -> str:
+    """The first action a training sentence names, as a short key for balancing draws per action:
+    "a person climbs, then sits on a playground." -> "climb"; "a man does a crossover dribble,
+    then shoots." -> "dribble" (after "does", the action is the phrase's last word); a free
+    sentence gives its first word after the subject ("A person hops forward ..." -> "hop")."""
+    s = sentence.lower().strip().rstrip(".")
+    for subject in SUBJECTS + ("the man", "a woman", "the woman", "person"):
+        if s.startswith(subject + " "):
+            s = s[len(subject) + 1 :]
+            break
+    clause = re.split(r",| then | and | while | on | with ", s, maxsplit=1)[0]
+    words = re.findall(r"[a-z][a-z'-]*", clause)
+    if not words:
+        return "other"
+    word = words[-1] if words[0] in ("does", "do", "is", "performs") and len(words) > 1 else words[0]
+    ing = _from_ing(word)
+    return ing if ing in VERBS else _base_form(word)
+
+
 def description_sentences(text: str) -> list:
     """Training sentences for a description: the actions in their order, several wordings."""
     actions, context = describe(text)
