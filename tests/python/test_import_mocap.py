@@ -209,6 +209,7 @@ def test_action_key_names_the_first_action():
     assert mc.action_key("a person fights with a sword.") == "fight"
     assert mc.action_key("A person hops forward with both feet for 4 hops.") == "hop"
     assert mc.action_key("a person running in place.") == "run"
+    assert mc.action_key("Someone is walking slowly.") == "walk"
     assert mc.action_key("Person taking a hand shower") == "taking"  # not a verb the captions know: as written
     assert mc.action_key("...") == "other"
 

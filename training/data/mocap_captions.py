@@ -149,7 +149,11 @@ def action_key(sentence: str) -> str:
     words = re.findall(r"[a-z][a-z'-]*", clause)
     if not words:
         return "other"
-    word = words[-1] if words[0] in ("does", "do", "is", "performs") and len(words) > 1 else words[0]
+    word = words[0]
+    if word in ("is", "are", "was") and len(words) > 1:  # "someone is walking slowly"
+        word = words[1]
+    elif word in ("does", "do", "performs") and len(words) > 1:  # "does a crossover dribble"
+        word = words[-1]
     ing = _from_ing(word)
     return ing if ing in VERBS else _base_form(word)
 
