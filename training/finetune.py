@@ -57,6 +57,13 @@ stay as they were. The new takes join the adapter's actions unless the base's ow
 cover their captions (a CMU walk stays a walk for the base), so a prompt the base already did runs
 exactly the base, its edits included. The default --lr is then 4e-4 (only the adapter trains) and
 the default --config the adapter's own recipe (its Bandai group balance).
+
+Guidance: the prompts of the new data's actions (the takes routed to the adapter; for a base
+without one, every new take) run at --new-guidance (default 2.5) when a request names no
+guidance, through the file's `action_guidance` metadata, which the engine reads per prompt;
+every other prompt keeps the base's default (1.25 for the bundled model). New actions learnt
+from a few takes come out far more often with the stronger guidance; the base's prompts keep
+the guidance their targets were measured at. `--new-guidance model` writes none.
 """
 
 from __future__ import annotations
@@ -503,10 +510,32 @@ def covered_by(clauses, embeddings, own: list, threshold: float) -> str | None:
 # --- model file and card ---------------------------------------------------------------------------
 
 
+def action_guidance(base_meta: dict, config, vocab_json: str, new_sources: set, guidance: float | None) -> dict:
+    """metadata action_guidance of the fine-tuned file: the base's, plus `guidance` for every
+    action the new sources brought that the model runs with its new weights (for a base with an
+    adapter, the adapter's actions; the takes the base's own actions cover keep its guidance).
+
+    Why: the bundled model's default guidance (1.25) was chosen for its language targets; a
+    fine-tune's new actions, learnt from a few takes, come out far more often at 2.5 (the CMU
+    set: jumps 25 % -> 67 % of takes, docs/training.md), while the base's prompts keep theirs."""
+    out = json.loads(base_meta.get("action_guidance") or "{}")
+    if guidance is None:
+        return out
+    if config.adapter_from:
+        pool = config.adapter_actions
+    else:
+        pool = [a["content"] for a in json.loads(vocab_json).get("actions", [])]
+    for a in pool:
+        if a.split(":", 1)[0] in new_sources:
+            out[a] = guidance
+    return out
+
+
 def write_model(ckpt_path: pathlib.Path, out: pathlib.Path, base: pathlib.Path, settings: dict, state: dict,
-                vocab, adapter_new=()) -> dict:  # fmt: skip
+                vocab, adapter_new=(), new_guidance: float | None = None) -> dict:  # fmt: skip
     """Exports the checkpoint's EMA weights (fp16) with the model-card metadata; returns it.
-    adapter_new: vocabulary actions to add to the adapter's (a base with an action adapter)."""
+    adapter_new: vocabulary actions to add to the adapter's (a base with an action adapter);
+    new_guidance: the guidance of the new sources' actions (action_guidance)."""
     import torch
 
     from training.model.io import export_model
@@ -548,6 +577,10 @@ def write_model(ckpt_path: pathlib.Path, out: pathlib.Path, base: pathlib.Path, 
     for k in ("default_guidance", "default_sampler"):
         if k in base_meta:
             meta[k] = base_meta[k]
+    new_sources = {s["name"] for s in sources if s["role"] == "new"}
+    guided = action_guidance(base_meta, config, vocab[1], new_sources, new_guidance)
+    if guided:
+        meta["action_guidance"] = json.dumps(guided, separators=(",", ":"), sort_keys=True)
     export_model(model, out, ck["mean"], ck["std"], "f16", meta, vocab)
     return meta | {"finetune": finetune}
 
@@ -596,6 +629,14 @@ def write_card(path: pathlib.Path, out: pathlib.Path, meta: dict, vocab_report: 
         "",
         f"Command: `{ft['command']}`",
         "",
+    ]
+    guided = json.loads(meta.get("action_guidance") or "{}")
+    if guided:
+        values = sorted(set(guided.values()))
+        lines += [f"Guidance: {len(guided)} actions of the added data run at "
+                  + " / ".join(f"{v:g}" for v in values) + " (metadata action_guidance) when a request names "
+                  f"none; every other prompt at the default {meta.get('default_guidance', '2.5')}.", ""]  # fmt: skip
+    lines += [
         "## Vocabulary (coverage check)",
         "",
         f"{vocab_report['rows']} stored clauses over {vocab_report['actions']} actions "
@@ -616,6 +657,18 @@ def write_card(path: pathlib.Path, out: pathlib.Path, meta: dict, vocab_report: 
 # --- the command -----------------------------------------------------------------------------------
 
 
+def _guidance(text: str) -> float | None:
+    if text == "model":
+        return None
+    try:
+        g = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number or 'model'") from None
+    if not 0.0 <= g <= 20.0:
+        raise argparse.ArgumentTypeError(f"{g} is not in [0, 20]")
+    return g
+
+
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", action="append", required=True, metavar="DATASET[:SHARE]",
@@ -626,6 +679,12 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=float, default=None, help="wall time for this sitting's training")
     p.add_argument("--original", type=pathlib.Path, default=None, help="the original data (default: Bandai cache)")
     p.add_argument("--original-share", type=float, default=0.5, help="share of every batch from the original data")
+    p.add_argument(
+        "--new-guidance",
+        type=_guidance,
+        default=2.5,
+        help="guidance of prompts of the new data's actions (default 2.5; 'model': the base's default)",
+    )
     p.add_argument("--new-balance", type=float, default=0.25,
                    help="a new dataset's draws per action ~ its windows ** this (1: every window alike)")  # fmt: skip
     p.add_argument("--steps", type=int, default=1500, help="the fine-tune's schedule length")
@@ -737,11 +796,15 @@ def main(argv=None) -> int:
                                               if covers else ""))  # fmt: skip
     new = vocab_report.get("adapter_new", ())  # the takes that join the adapter's actions
     if evaluating and finished and "after" not in state:
-        meta = write_model(run_dir / "ckpt.pt", args.out, args.base, settings, state, (embeddings, vocab_json), new)
+        meta = write_model(
+            run_dir / "ckpt.pt", args.out, args.base, settings, state, (embeddings, vocab_json), new, args.new_guidance
+        )
         log("[4/4] evaluating the fine-tuned model")
         state["after"] = evaluate(args.out, sources, args)
         save_state()
-    meta = write_model(run_dir / "ckpt.pt", args.out, args.base, settings, state, (embeddings, vocab_json), new)
+    meta = write_model(
+        run_dir / "ckpt.pt", args.out, args.base, settings, state, (embeddings, vocab_json), new, args.new_guidance
+    )
     table = eval_table(state.get("before"), state.get("after"), sources) if evaluating else None
     card = args.out.with_suffix(".md")
     write_card(card, args.out, meta, vocab_report, table)

@@ -332,7 +332,8 @@ int cmd_generate(const Args& a) {
       motion::write_joints_json(path, joints);
     }
     std::cout << "wrote " << path << " (" << joints.rows() << " frames, \"" << res.rows[r].prompt
-              << "\"" << (res.rows[r].adapter ? ", action adapter on" : "") << ")\n";
+              << "\"" << (res.rows[r].adapter ? ", action adapter on" : "") << ", guidance "
+              << res.rows[r].guidance << ")\n";
   }
   std::cout << "generated in " << res.seconds << " s\n";
   return 0;

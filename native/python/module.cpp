@@ -321,6 +321,9 @@ py::dict result_to_python(const Engine& engine, GenerateResult& res) {
   py::list adapter;  // per row: the model's action adapter ran for its prompt
   for (const auto& r : res.rows) adapter.append(r.adapter);
   out["adapter"] = adapter;
+  py::list guidance;  // per row: the classifier-free guidance it ran at
+  for (const auto& r : res.rows) guidance.append(r.guidance);
+  out["guidance"] = guidance;
   out["timesteps"] = res.timesteps;
   out["seconds"] = res.seconds;
   out["warnings"] = res.warnings;

@@ -157,6 +157,42 @@ def test_adapter_files_that_cannot_route_are_refused(motionclr_module, files, tm
         motionclr_module.Engine(str(no_layer))
 
 
+def test_action_guidance_runs_each_row_at_its_own(motionclr_module, files, tmp_path):
+    """metadata action_guidance (training.finetune --new-guidance): a prompt of a listed action runs
+    at that guidance, every other at the default, as if each ran alone; a request's own guidance
+    wins; the request as run keeps "the model's" so that replaying it gives the same take; bad
+    metadata is refused by name."""
+    paths, _, _ = files
+    tensors, meta = tool.read_model(paths["adapter"])
+    guided = tmp_path / "guided.safetensors"
+    tool.write_model(guided, tensors, dict(meta, action_guidance=json.dumps({"kick": 4.0})))
+    (tmp_path / "minilm-l6-v2.safetensors").symlink_to(paths["adapter"].parent / "minilm-l6-v2.safetensors")
+    frames = 40
+    noise = np.random.default_rng(4).standard_normal(2 * frames * 263).astype(np.float32)
+    plain, engine = motionclr_module.Engine(str(paths["adapter"])), motionclr_module.Engine(str(guided))
+    default = plain.default_guidance
+
+    def take(e, **kw):
+        return e.generate([KICK, WALK], frames=frames, steps=4, threads=2, initial_noise=noise, **kw)
+
+    got = take(engine)
+    assert got["guidance"] == [4.0, default] and got["request"]["guidance"] is None
+    at4, at_default = take(plain, guidance=4.0), take(plain)
+    assert at_default["guidance"] == [default, default]
+    assert nmse(got["normalized"][0], at4["normalized"][0]) <= 1e-10  # the kick at 4
+    assert nmse(got["normalized"][1], at_default["normalized"][1]) <= 1e-10  # the walk as before
+    assert nmse(at4["normalized"][0], at_default["normalized"][0]) > 1e-4  # and 4 is not the default
+    again = engine.run(got["request"], initial_noise=noise)
+    assert np.array_equal(again["normalized"], got["normalized"])
+    assert take(engine, guidance=2.0)["guidance"] == [2.0, 2.0]  # the request's own, for every row
+    for value, message in [("[1]", "not a JSON object"), ('{"cartwheel": 3}', "names 'cartwheel', which is not"),
+                           ('{"kick": 30}', "gives 'kick' 30, not a number in \\[0, 20\\]")]:  # fmt: skip
+        bad = tmp_path / "bad.safetensors"
+        tool.write_model(bad, tensors, dict(meta, action_guidance=value))
+        with pytest.raises(Exception, match=message):
+            motionclr_module.Engine(str(bad))
+
+
 def test_config_checks_and_the_standard_text():
     plain = MotionCLRConfig(ffn_mult=8)
     assert "adapter" not in plain.to_json()  # files without an adapter keep their config text

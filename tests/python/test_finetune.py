@@ -275,6 +275,9 @@ def test_smoke_finetune_metadata(finetuned, sources):
     assert config | {"adapter_actions": base_config["adapter_actions"]} == base_config
     assert config["adapter_actions"][: len(base_config["adapter_actions"])] == base_config["adapter_actions"]
     assert "cmu-test:001_01" in added and "cmu-test:006_02" in added and "cmu-test:002_01" not in added, added
+    # the added takes run at the new data's guidance (--new-guidance 2.5), the walk and the base's
+    # own actions at the default
+    assert json.loads(meta["action_guidance"]) == {a: 2.5 for a in added}
     ft = json.loads(meta["finetune"])
     assert ft["steps"] == ft["steps_total"] == STEPS and ft["batch_size"] == BATCH
     assert int(meta["train_steps"]) == STEPS and ft["base"]["train_steps"] is None  # the bundled file records none
@@ -313,6 +316,10 @@ def test_smoke_finetune_refuses_another_run_in_its_folder(finetuned, sources):
                        "--no-eval"])  # fmt: skip
 
 
+def bundled_guidance(motionclr_module) -> float:
+    return motionclr_module.Engine(str(DEFAULT_MODEL)).default_guidance
+
+
 def test_smoke_finetune_loads_in_the_engine(finetuned, sources, motionclr_module, minilm_path, monkeypatch):
     out, _, _ = finetuned
     monkeypatch.setenv("MOTIONCLR_TEXT_ENCODER", str(minilm_path))
@@ -326,6 +333,7 @@ def test_smoke_finetune_loads_in_the_engine(finetuned, sources, motionclr_module
     feats = np.asarray(out["features"])
     assert feats.shape == (2, 40, 263) and np.isfinite(feats).all()
     assert list(out["adapter"]) == [True, False]  # the jump's nearest action is a CMU take; the wave the base's
+    assert out["guidance"] == [2.5, bundled_guidance(motionclr_module)]  # the jump at the new data's guidance
     bundled = motionclr_module.Engine(str(DEFAULT_MODEL))
     before = np.asarray(bundled.generate(prompt, frames=40, seed=0, threads=1, steps=2)["features"])
     # the same prompt, seed and sampler give another jump: the fine-tune changed the model; the

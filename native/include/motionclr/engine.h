@@ -115,6 +115,9 @@ struct GeneratedRow {
   // The model's action adapter ran for this prompt: a clause's nearest known action is one of the
   // adapter's (EngineInfo::adapter_actions). False for every prompt of a model without one.
   bool adapter = false;
+  // The classifier-free guidance this row ran at: the request's, else the model's for the row's
+  // actions (metadata action_guidance, for actions a fine-tune added), else default_guidance().
+  float guidance = 0.0f;
   Mat normalized;  // [frames, feats] the sampler's output in model space
   Mat features;    // [frames, feats] de-normalised HumanML3D features
   Mat joints;      // [frames, 66] post-processed joint positions (metres)

@@ -110,6 +110,10 @@ class Model {
   std::vector<Mat> forward_with_cfg(const std::vector<Mat>& x, const std::vector<int>& timesteps,
                                     const std::vector<Mat>& cond, float scale = 2.5f,
                                     const ForwardOptions& options = {}) const;
+  // The same with a scale per input row (a model's per-action guidance: Engine, action_guidance).
+  std::vector<Mat> forward_with_cfg(const std::vector<Mat>& x, const std::vector<int>& timesteps,
+                                    const std::vector<Mat>& cond, const std::vector<float>& scales,
+                                    const ForwardOptions& options = {}) const;
 
   // Diagnostics and tests: runs CLR block `layer` (forward order, 0..num_blocks-1) on its own.
   // x: one [T, block input width] per row; temb: [rows, time_dim], the output of the U-Net's time

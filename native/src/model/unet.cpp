@@ -653,8 +653,19 @@ std::vector<Mat> Model::forward_with_cfg(const std::vector<Mat>& x,
                                          const std::vector<int>& timesteps,
                                          const std::vector<Mat>& cond, float scale,
                                          const ForwardOptions& options) const {
+  return forward_with_cfg(x, timesteps, cond, std::vector<float>(x.size(), scale), options);
+}
+
+std::vector<Mat> Model::forward_with_cfg(const std::vector<Mat>& x,
+                                         const std::vector<int>& timesteps,
+                                         const std::vector<Mat>& cond,
+                                         const std::vector<float>& scales,
+                                         const ForwardOptions& options) const {
   check_rows(config_, x, timesteps, "forward_with_cfg");
   const int B = static_cast<int>(x.size());
+  if (scales.size() != x.size())
+    throw Error("forward_with_cfg: " + std::to_string(scales.size()) + " guidance scales for " +
+                std::to_string(B) + " rows");
   if (cond.size() != x.size())
     throw Error("forward_with_cfg: " + std::to_string(cond.size()) + " cond entries for " +
                 std::to_string(B) + " rows");
@@ -682,7 +693,7 @@ std::vector<Mat> Model::forward_with_cfg(const std::vector<Mat>& x,
   for (int i = 0; i < B; ++i) {
     const Mat& oc = out[static_cast<size_t>(i)];
     const Mat& ou = out[static_cast<size_t>(B) + static_cast<size_t>(i)];
-    guided.push_back(ou + scale * (oc - ou));
+    guided.push_back(ou + scales[static_cast<size_t>(i)] * (oc - ou));
   }
   return guided;
 }

@@ -9,6 +9,8 @@
 #include <sstream>
 #include <utility>
 
+#include <nlohmann/json.hpp>
+
 #include "core/numbers.h"
 #include "diffusion/sampler.h"
 #include "motionclr/safetensors.h"
@@ -137,6 +139,23 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
         throw Error(model_path + ": adapter action '" + a + "' is not an action of its vocabulary");
     }
   }
+  if (auto ag = file->metadata().find("action_guidance"); ag != file->metadata().end()) {
+    // Checked in full here: a typo would otherwise run a new action at the wrong guidance silently.
+    const std::string bad = model_path + ": metadata action_guidance ";
+    nlohmann::json j = nlohmann::json::parse(ag->second, nullptr, false);
+    if (!j.is_object()) throw Error(bad + "is not a JSON object {action: guidance}");
+    if (!e->impl_->vocab && !j.empty())
+      throw Error(bad + "names actions but the file has no vocabulary to route prompts by");
+    for (const auto& [action, value] : j.items()) {
+      if (!value.is_number() || !(value.get<double>() >= 0.0 && value.get<double>() <= 20.0))
+        throw Error(bad + "gives '" + action + "' " + value.dump() + ", not a number in [0, 20]");
+      bool known = false;
+      for (const auto& v : e->impl_->vocab->actions()) known = known || v.known.content == action;
+      if (!known)
+        throw Error(bad + "names '" + action + "', which is not an action of its vocabulary");
+      e->impl_->action_guidance[action] = value.get<float>();
+    }
+  }
   return e;
 }
 
@@ -148,6 +167,13 @@ bool Engine::Impl::adapter_on(const Coverage& coverage) const {
         cfg.adapter_actions.end())
       return true;
   return false;
+}
+
+float Engine::Impl::row_guidance(const Coverage& coverage) const {
+  float g = -1.0f;
+  for (const std::string& a : coverage.clause_actions)
+    if (auto it = action_guidance.find(a); it != action_guidance.end()) g = std::max(g, it->second);
+  return g < 0.0f ? default_guidance : g;
 }
 
 text::Encoding Engine::Impl::checked_encoding(const std::string& prompt) const {

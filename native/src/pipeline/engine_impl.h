@@ -1,5 +1,6 @@
 // Engine::Impl, shared by the context (pipeline/engine.cpp) and the runs (pipeline/run.cpp).
 #pragma once
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -44,6 +45,10 @@ struct Engine::Impl {
   // released checkpoint's converter writes dpmpp-sde, the authors' default), else dpmpp.
   std::string default_sampler = "dpmpp";
   float default_guidance = 2.5f;
+  // Guidance for prompts of particular actions (metadata `action_guidance`, JSON {action: scale},
+  // written by training.finetune for the actions its data added): a prompt with one of them among
+  // its clauses' nearest actions runs at the largest of theirs when the request names no guidance.
+  std::map<std::string, float> action_guidance;
   // What the model knows (training/coverage.py); null: the file carries no vocabulary.
   std::unique_ptr<text::Vocabulary> vocab;
 
@@ -63,6 +68,8 @@ struct Engine::Impl {
   Coverage coverage(const std::string& prompt) const;
   // Whether the model's action adapter runs for a prompt of this coverage (ModelConfig).
   bool adapter_on(const Coverage& coverage) const;
+  // The guidance a row of this coverage runs at when the request names none.
+  float row_guidance(const Coverage& coverage) const;
 };
 
 }  // namespace motionclr

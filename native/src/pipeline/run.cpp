@@ -72,7 +72,7 @@ struct Run::State {
   RunOptions options;
   std::chrono::steady_clock::time_point start;
   Precision precision = Precision::F32;
-  float guidance = 0.0f;
+  std::vector<float> guidance;  // per row: the request's, else the model's for the row's actions
   int rows = 0, frames = 0, feats = 0;
   edit::Canvas canvas;
 
@@ -98,6 +98,10 @@ struct Run::State {
   bool stopped = false;  // cancelled or failed: no further step
   bool finished = false;
 
+  // Guidance 1 on every row is the plain conditional model: no unconditional copies.
+  bool uses_cfg() const {
+    return std::any_of(guidance.begin(), guidance.end(), [](float g) { return g != 1.0f; });
+  }
   bool cancel_requested() const {
     return cancel_raised.load(std::memory_order_relaxed) ||
            (options.cancel && options.cancel->load(std::memory_order_relaxed));
@@ -191,7 +195,6 @@ Run Engine::prepare(const Request& req_in, RunOptions options) const {
     if (!motion.allFinite()) throw Error(what + " contains NaN or infinite values");
   }
 
-  s.guidance = guidance;
   s.rows = rows;
   s.frames = frames;
   s.feats = feats;
@@ -207,6 +210,8 @@ Run Engine::prepare(const Request& req_in, RunOptions options) const {
     row.prompt = req.prompts[static_cast<size_t>(r)];
     row.coverage = std::move(coverages[static_cast<size_t>(r)]);
     row.adapter = impl_->adapter_on(row.coverage);
+    row.guidance = req_in.guidance ? guidance : impl_->row_guidance(row.coverage);
+    s.guidance.push_back(row.guidance);
     encodings.push_back(impl_->checked_encoding(row.prompt));
     row.tokens = to_tokens(encodings.back());
   }
@@ -224,7 +229,7 @@ Run Engine::prepare(const Request& req_in, RunOptions options) const {
     run.steps = req.steps;
     run.max_tokens = cfg.max_tokens;
     // Guidance 1 runs the plain forward below, which has no unconditional copies.
-    run.cfg = guidance != 1.0f;
+    run.cfg = s.uses_cfg();
     s.edits = edit::bind(req.edits, toks, run);
     if (s.edits->empty()) s.edits.reset();  // nothing can change: keep the fused, hook-free path
   }
@@ -303,6 +308,9 @@ Run Engine::prepare(const Request& req_in, RunOptions options) const {
   s.all_rows.resize(static_cast<size_t>(rows));
   std::iota(s.all_rows.begin(), s.all_rows.end(), 0);
 
+  // A model with per-action guidance chose each row's: the request as run keeps "the model's"
+  // (unset), so running it again gives the same take.
+  if (!req_in.guidance && !impl_->action_guidance.empty()) req.guidance.reset();
   s.request = std::move(req);
   s.options = std::move(options);
   return Run(std::move(state));
@@ -323,8 +331,8 @@ void Run::State::step() {
     std::vector<int> ts(static_cast<size_t>(rows), static_cast<int>(t));
     opt.step = step;
     // Guidance 1 is the plain conditional model: no unconditional copy is needed.
-    std::vector<Mat> pred = guidance == 1.0f ? model.forward(xt, ts, cond, all_rows, opt)
-                                             : model.forward_with_cfg(xt, ts, cond, guidance, opt);
+    std::vector<Mat> pred = uses_cfg() ? model.forward_with_cfg(xt, ts, cond, guidance, opt)
+                                       : model.forward(xt, ts, cond, all_rows, opt);
     for (int r = 0; r < rows; ++r)
       std::copy_n(pred[static_cast<size_t>(r)].data(), per_row,
                   x0 + static_cast<size_t>(r) * per_row);
@@ -332,7 +340,8 @@ void Run::State::step() {
   const float* noise =
       options.step_noise.empty() ? nullptr : options.step_noise[static_cast<size_t>(i)].data();
   loop->step(predict, noise);
-  check_finite_step(x, i, request.steps, engine->model_path, guidance, request.edits);
+  check_finite_step(x, i, request.steps, engine->model_path,
+                    *std::max_element(guidance.begin(), guidance.end()), request.edits);
   if (options.progress && !options.progress(i + 1, request.steps)) throw Cancelled();
 }
 
