@@ -143,15 +143,28 @@ def _preset_items(self, context):
 
 
 def model_guidance(context):
-    """The model file's default guidance as the engine resolves it, or None when the engine is not
-    loaded yet (never loads: the panel draws this)."""
+    """What "Model's guidance" means for the model file, as the panel says it: its default
+    guidance ("1.25"), and the guidance a fine-tune gave the actions it added (metadata
+    action_guidance: "1.25; new actions 2.5"); None when the engine is not loaded yet (never
+    loads: the panel draws this)."""
+    import json
+
     from . import engine_host, prefs  # imported late: this module must register without the engine
 
     try:
         engine = engine_host.cached_engine(prefs.resolved_model_path(context))
     except FileNotFoundError:
         return None
-    return None if engine is None else engine.request()["guidance"]
+    if engine is None:
+        return None
+    text = format(engine.request()["guidance"], "g")
+    try:
+        per_action = json.loads(engine.info["metadata"].get("action_guidance") or "{}")
+    except ValueError:  # the engine refuses a bad one when it loads the file; this is only a label
+        per_action = {}
+    if per_action:
+        text += "; new actions " + " / ".join(format(g, "g") for g in sorted(set(per_action.values())))
+    return text
 
 
 def _start_guidance_at_model(self, context):

@@ -149,9 +149,7 @@ class MOTIONCLR_PT_main(_Panel, bpy.types.Panel):
             from .props import model_guidance
 
             model = model_guidance(context)  # None until the engine is loaded
-            row.prop(
-                s, "guidance_from_model", text="Guidance: model's" + (f" ({model:g})" if model is not None else "")
-            )
+            row.prop(s, "guidance_from_model", text="Guidance: model's" + (f" ({model})" if model is not None else ""))
         else:
             row.prop(s, "guidance_from_model", text="")
             row.prop(s, "guidance")

@@ -82,8 +82,9 @@ class ModelPanelTest(AddonTestCase):
         os.makedirs(folder)
         mine = os.path.join(folder, "studio-finetune.safetensors")
         rewrite_metadata(
-            default, mine, model_name="studio-walks-v2", license="CC BY 4.0 (our own captures)", attribution="Studio X"
-        )
+            default, mine, model_name="studio-walks-v2", license="CC BY 4.0 (our own captures)", attribution="Studio X",
+            action_guidance=json.dumps({"kick": 3.0}),  # as training.finetune writes it for its new actions
+        )  # fmt: skip
         self.assertFalse(os.path.exists(os.path.join(folder, "minilm-l6-v2.safetensors")))
         mc = submodule("native").load()
         with self.assertRaisesRegex(mc.Error, "no MiniLM text encoder"):
@@ -103,11 +104,15 @@ class ModelPanelTest(AddonTestCase):
         for a in engine.known_actions:
             if not a["sequence"]:
                 self.assertIn(a["phrase"], text)
-        main, _ = self.draw("MOTIONCLR_PT_main")
+        main, log = self.draw("MOTIONCLR_PT_main")
         self.assertIn("Weights: CC BY 4.0", main)
         self.assertNotIn("Non-commercial use only", main)
-        out = engine.generate("a person walks forward", frames=20, steps=2, seed=1)
-        self.assertEqual(out["joints"].shape, (1, 20, 22, 3))
+        out = engine.generate(["a person walks forward", "a person kicks hard"], frames=20, steps=2, seed=1)
+        self.assertEqual(out["joints"].shape, (2, 20, 22, 3))
+        default_guidance = engine.default_guidance
+        self.assertEqual(out["guidance"], [default_guidance, 3.0])  # the kick at the file's action guidance
+        toggle = [e for e in log if e[0] == "prop" and e[1] == "guidance_from_model"]
+        self.assertEqual(toggle[0][2], f"Guidance: model's ({default_guidance:g}; new actions 3)")
 
     def test_missing_model_file_is_named(self):
         gone = os.path.join(self.tmp, "gone.safetensors")
