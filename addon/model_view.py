@@ -8,6 +8,7 @@ happens on a worker thread and the sidebar is redrawn when it is done, as for th
 so a draw never waits. Under `blender -b` it is loaded at once.
 """
 
+import json
 import os
 
 from . import engine_host, paths, prefs
@@ -45,6 +46,9 @@ def describe(engine):
         "sequences": sum(1 for a in actions if a["sequence"]),
         # The actions an action adapter (docs/training.md) was trained for; empty: none.
         "adapter": adapter,
+        # The guidance a fine-tune gave the actions it added (metadata action_guidance, checked
+        # by the engine when it loaded the file); empty: every prompt runs at the default.
+        "new_action_guidance": sorted(set(json.loads(meta.get("action_guidance") or "{}").values())),
         "default": os.path.abspath(path) == os.path.abspath(paths.default_model_path() or "/nonexistent"),
     }
 

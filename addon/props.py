@@ -147,9 +147,7 @@ def model_guidance(context):
     guidance ("1.25"), and the guidance a fine-tune gave the actions it added (metadata
     action_guidance: "1.25; new actions 2.5"); None when the engine is not loaded yet (never
     loads: the panel draws this)."""
-    import json
-
-    from . import engine_host, prefs  # imported late: this module must register without the engine
+    from . import engine_host, model_view, prefs  # imported late: this module must register without the engine
 
     try:
         engine = engine_host.cached_engine(prefs.resolved_model_path(context))
@@ -158,13 +156,8 @@ def model_guidance(context):
     if engine is None:
         return None
     text = format(engine.request()["guidance"], "g")
-    try:
-        per_action = json.loads(engine.info["metadata"].get("action_guidance") or "{}")
-    except ValueError:  # the engine refuses a bad one when it loads the file; this is only a label
-        per_action = {}
-    if per_action:
-        text += "; new actions " + " / ".join(format(g, "g") for g in sorted(set(per_action.values())))
-    return text
+    new = (model_view.lookup(context) or {}).get("new_action_guidance")
+    return text + ("; new actions " + " / ".join(format(g, "g") for g in new) if new else "")
 
 
 def _start_guidance_at_model(self, context):

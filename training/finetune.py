@@ -3,7 +3,7 @@
     python -m training.finetune --data DATASET[:SHARE] [--data DATASET[:SHARE] ...] [--from M] --out M2
         [--cpu-minutes N] [--max-minutes N] [--original DATASET] [--original-share 0.5] [--steps 1500]
         [--batch-size 32] [--lr 1e-4] [--warmup 100] [--ema-decay D] [--config FILE] [--run-dir DIR] [--threads N]
-        [--new-balance 0.25]
+        [--new-balance 0.25] [--new-guidance 2.5]
         [--no-eval] [--eval-clips 128] [--licence NAME=TEXT]
 
 DATASET is a dataset folder in the trainer's cached format: one written by training.import_mocap
@@ -20,8 +20,8 @@ one (the bundled model's language configs balance the Bandai groups); within a n
 per action: an imported library's windows are grouped by the first action of their caption
 ("cmu-iclone:jump", training.import_mocap), and each action gets a share proportional to its
 number of windows ** --new-balance (default 0.25: three jump windows beside thirty walks are
-drawn about half as often as the walks, not a tenth; 1 draws every window alike). The mixing is data.kind "mixture" of the training config (training/data/datasets.py,
-MixtureDataset): the run is an ordinary training run (training/trainer.py, the train section of
+drawn about half as often as the walks, not a tenth; 1 draws every window alike). The mixing is
+data.kind "mixture" of the training config (training/data/datasets.py, MixtureDataset): the run is an ordinary training run (training/trainer.py, the train section of
 --config, default training/configs/default.json, with --steps, --lr, --warmup, --batch-size) with
 its own learning-rate schedule (linear warm-up, cosine decay over --steps), started from M's
 weights; M2 holds the exponential average of the weights (--ema-decay, default --config's), which

@@ -133,9 +133,7 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
                   ": has an action adapter (config adapter_actions) but no vocabulary " +
                   "(known_actions) to route prompts by; export it with --vocabulary");
     for (const std::string& a : cfg.adapter_actions) {
-      bool known = false;
-      for (const auto& v : e->impl_->vocab->actions()) known = known || v.known.content == a;
-      if (!known)
+      if (!e->impl_->vocab->has_action(a))
         throw Error(model_path + ": adapter action '" + a + "' is not an action of its vocabulary");
     }
   }
@@ -149,9 +147,7 @@ std::unique_ptr<Engine> Engine::load(const std::string& model_path,
     for (const auto& [action, value] : j.items()) {
       if (!value.is_number() || !(value.get<double>() >= 0.0 && value.get<double>() <= 20.0))
         throw Error(bad + "gives '" + action + "' " + value.dump() + ", not a number in [0, 20]");
-      bool known = false;
-      for (const auto& v : e->impl_->vocab->actions()) known = known || v.known.content == action;
-      if (!known)
+      if (!e->impl_->vocab->has_action(action))
         throw Error(bad + "names '" + action + "', which is not an action of its vocabulary");
       e->impl_->action_guidance[action] = value.get<float>();
     }

@@ -9,6 +9,7 @@
 //          --Vocabulary::action_scores--> best cosine per known action, per clause
 //   score = the worst clause's best score: a sequence is only as known as its least known step.
 #pragma once
+#include <algorithm>
 #include <functional>
 #include <memory>
 #include <string>
@@ -63,6 +64,11 @@ class Vocabulary {
   std::vector<float> action_scores(const RowVec& unit) const;
 
   const std::vector<Action>& actions() const { return actions_; }
+  // Whether `content` names one of the actions (model config and metadata refer to them by it).
+  bool has_action(const std::string& content) const {
+    return std::any_of(actions_.begin(), actions_.end(),
+                       [&](const Action& a) { return a.known.content == content; });
+  }
   std::vector<KnownAction> known_actions() const;
   float threshold() const { return threshold_; }
   const std::string& encoder() const { return encoder_; }
