@@ -52,11 +52,18 @@ that licence (CC BY-NC 4.0 for the bundled model), whatever the new data's licen
 A base with an action adapter (the bundled model; docs/training.md "An action adapter") is taught
 through its adapter only: `train.new_only` trains the adapter's FFN channels and output layer and
 keeps every other weight bit for bit, and every sample of the original data also regresses onto
-the base model's own prediction (the teacher term, --teacher-loss, default 2), so the old actions
-stay as they were. The new takes join the adapter's actions unless the base's own actions already
+the teacher's prediction (the teacher term, --teacher-loss, default 2), so the old actions stay
+as they were. The teacher (--teacher) is by default the first weights of the base's lineage:
+the base itself, or for a fine-tuned base the model its own fine-tune learnt from (recorded in
+its metadata, found beside it or as the bundled model), so a chain of sittings keeps pulling the
+old actions back to the bundled model's answers rather than drifting a little with each. The new takes join the adapter's actions unless the base's own actions already
 cover their captions (a CMU walk stays a walk for the base), so a prompt the base already did runs
-exactly the base, its edits included. The default --lr is then 4e-4 (only the adapter trains) and
-the default --config the adapter's own recipe (its Bandai group balance).
+exactly the base, its edits included. A clause of the new captions that restates a base action in
+other words ("a man dances", "someone punches") is left out of the new takes' vocabulary, so
+those words keep the base's action and guidance. A library the base was already fine-tuned on
+has its takes rebuilt from the data (a later sitting), not added twice. The default --lr is
+then 4e-4 (only the adapter trains) and the default --config the adapter's own recipe (its
+Bandai group balance).
 
 Guidance: the prompts of the new data's actions (the takes routed to the adapter; for a base
 without one, every new take) run at --new-guidance (default 2.5) when a request names no
@@ -258,13 +265,37 @@ def original_groups(root: pathlib.Path) -> list:
     return sorted(set(item_groups([it for it in items if it["split"] == "train"])))
 
 
-def adapter_train(train: dict, base: pathlib.Path, sources: list, teacher_loss: float) -> dict:
+def first_weights(base: pathlib.Path, meta: dict | None = None) -> pathlib.Path:
+    """The model a fine-tune lineage started from: for a fine-tuned base, the teacher it recorded
+    (or, for files that record none, its own base, followed back), found by sha256 beside the base
+    or as the bundled model; the base itself when it is not a fine-tune or the file is not found.
+
+    Why: with each sitting's own base as the teacher, the old actions drift a little with every
+    sitting of a chain (session 20: five chained sittings took the probe's punch from 0.67 to 0.44);
+    against the first weights they are pulled back to where they started."""
+    meta = _read_meta(base) if meta is None else meta
+    ft = json.loads(meta.get("finetune") or "null")
+    if not ft:
+        return base
+    want = ft.get("teacher") or ft["base"]
+    for candidate in (base.parent / want["file"], DEFAULT_MODEL):
+        if candidate.is_file() and candidate.resolve() != base.resolve() and _sha256(candidate) == want["sha256"]:
+            return candidate.resolve() if "teacher" in ft else first_weights(candidate.resolve())
+    log(
+        f"  note: {base.name} was fine-tuned from {want['file']} (sha256 {want['sha256'][:12]}), not found beside "
+        f"it or as the bundled model, so the teacher is {base.name} itself (--teacher to name the first weights)"
+    )
+    return base
+
+
+def adapter_train(train: dict, teacher: pathlib.Path, sources: list, teacher_loss: float) -> dict:
     """The train section for a base with an action adapter: only the adapter trains, and the
-    original data's samples keep the base's own answers (the teacher term on all its groups)."""
+    original data's samples keep the teacher's answers (the teacher term on all its groups):
+    the first weights of the lineage (first_weights, or --teacher)."""
     new_groups = {g for s in sources[1:] for g in original_groups(s["root"])}
     keep = [g for g in original_groups(sources[0]["root"]) if g not in new_groups]
     return train | {
-        "new_only": True, "frozen": [], "teacher": str(base), "teacher_loss": teacher_loss,
+        "new_only": True, "frozen": [], "teacher": str(teacher), "teacher_loss": teacher_loss,
         "teacher_groups": keep, "teacher_pose_groups": [], "teacher_edits": 0,
         "second_teacher": None, "second_teacher_groups": [], "second_teacher_loss": None,
     }  # fmt: skip
@@ -281,7 +312,7 @@ def make_config(base: pathlib.Path, sources: list, args):
     train = dict(load_config(args.config).to_dict()["train"])
     train.update(steps=args.steps, lr=args.lr, warmup=args.warmup, seed=args.seed)
     if has_adapter(base):
-        train = adapter_train(train, base, sources, args.teacher_loss)
+        train = adapter_train(train, args.teacher, sources, args.teacher_loss)
     if args.ema_decay is not None:
         train["ema_decay"] = args.ema_decay
     if args.batch_size:
@@ -407,6 +438,35 @@ def take_phrase(items: list, content: str) -> str:
     return min(texts, key=lambda t: (len(t), t)).rstrip(".")
 
 
+# A new take's clause this close to one of the base's stored phrases (cosine of the coverage
+# check's sentence embeddings) says what the base already does in other words: "a man dances" and
+# "dance" 0.93, "a person punches" and "punch" 1.00, "a man fights with a sword" and "slash with a
+# sword" 0.89, where the nearest base phrases of the new actions score 0.75 or less ("the person
+# jumps forward" 0.74, "a person sits" 0.56). Such clauses are left to the base, so a prompt in
+# those words keeps the base's action and guidance rather than the new take's (session 20: "A
+# person dances happily." went to a CMU ballet take at 0.87 and ran at its guidance, 2.5).
+PARAPHRASE = 0.85
+
+
+def drop_paraphrases(clauses: dict, encoder, base_rows, base_actions: list) -> tuple[dict, dict]:
+    """(clauses kept, {clause: base action} dropped) of content -> set of clause texts: a clause
+    scoring PARAPHRASE or more against a base action's stored rows is the base's (see above)."""
+    import numpy as np
+
+    from training.coverage_score import sentence_embeddings
+
+    texts = sorted({c for v in clauses.values() for c in v})
+    if not texts:
+        return clauses, {}
+    owner = np.zeros(len(base_rows), int)
+    for k, a in enumerate(base_actions):
+        owner[a["rows"][0] : a["rows"][1]] = k
+    sims = sentence_embeddings(encoder, texts) @ np.asarray(base_rows, np.float32).T
+    dropped = {t: base_actions[owner[s.argmax()]]["content"] for t, s in zip(texts, sims) if s.max() >= PARAPHRASE}
+    kept = {k: {c for c in v if c not in dropped} for k, v in clauses.items()}
+    return {k: v for k, v in kept.items() if v}, dropped
+
+
 def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
     """(embeddings, metadata JSON, report) for the fine-tuned model: the base model's stored
     vocabulary (which describes the original data) plus the new sources' training clauses, one
@@ -433,6 +493,21 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
         names.append(info.get("dataset", base.name))
         threshold = info["threshold"]
     added = sources[1:] if has_base else sources
+    refreshed: list = []
+    if has_base:  # a library the base was already fine-tuned on has its takes rebuilt (today's rules)
+        again = tuple(f"{s['name']}:" for s in added)
+        refreshed = [a["content"] for a in actions if a["content"].startswith(again)]
+        if refreshed:
+            kept = [a for a in actions if a["content"] not in refreshed]
+            slices = [rows[0][a["rows"][0] : a["rows"][1]] for a in kept]
+            begin = np.cumsum([0] + [len(x) for x in slices])
+            actions = [dict(a, rows=[int(begin[k]), int(begin[k + 1])]) for k, a in enumerate(kept)]
+            rows[0] = np.concatenate(slices)
+            log(f"  vocabulary: the base's {len(refreshed)} takes of {', '.join(sorted({s['name'] for s in added}))} "
+                "are rebuilt from the data")  # fmt: skip
+    base_count = len(actions)
+    report_paraphrases: dict = {}  # clause -> the base action it restates (drop_paraphrases)
+    left_whole: dict = {}  # take -> base action, for a take whose every clause restates the base's
     for s in added:
         index = json.loads((pathlib.Path(s["root"]) / "index.json").read_text())
         bandai = str(index.get("version", "")).startswith("bn-")
@@ -440,13 +515,22 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
         known = {a["content"] for a in actions}
         for it in index["items"]:  # imported takes: one action each, labelled by source and take
             items.append(it if bandai else dict(it, content=f"{s['name']}:{it['content']}", group=s["name"]))
-        # A take the base already knows (a second fine-tune on the same library) is not added twice.
-        # (Only training takes give an imported library's actions their clauses.)
+        # A take still in the base's vocabulary (another library's) is not added twice; this library's
+        # own were taken out above and are rebuilt. (Only training takes give an imported
+        # library's actions their clauses.)
         items = [it for it in items if bandai or (it["content"] not in known and it["split"] == "train")]
         if not items:
             log(f"  vocabulary: {s['name']}: every take is already in the base's vocabulary")
             continue
         clauses = None if bandai else take_clauses(items)
+        if clauses is not None and has_base:
+            clauses, dropped = drop_paraphrases(clauses, encoder, rows[0], actions[:base_count])
+            report_paraphrases.update(dropped)
+            for content in sorted({it["content"] for it in items} - set(clauses)):  # all its clauses restate the base
+                restated = [dropped[c] for c in take_clauses([it for it in items if it["content"] == content])[content]]
+                left_whole[content] = max(sorted(set(restated)), key=restated.count)
+            if not clauses:
+                continue
         emb, acts = cov.build_vocabulary({"items": items}, encoder, per_action, log=lambda *_: None, clauses=clauses)
         begin = sum(len(r) for r in rows)
         for a in acts:
@@ -455,14 +539,17 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
             a["rows"] = [a["rows"][0] + begin, a["rows"][1] + begin]
         rows.append(emb)
         actions += acts
-        names.append(f"{s['name']} ({index.get('version')}, train split)")
+        name = f"{s['name']} ({index.get('version')}, train split)"
+        if name not in " + ".join(names):  # a refreshed library is named once
+            names.append(name)
         log(f"  vocabulary: {s['name']}: {len(emb)} clauses of {len(acts)} actions added")
     embeddings = np.concatenate(rows).astype(np.float16)
     vocab = Vocabulary(embeddings.astype(np.float32), actions, 0.0)
-    report = {"rows": len(embeddings), "actions": len(actions), "base_rows": len(rows[0]) if has_base else 0}
+    report = {"rows": len(embeddings), "actions": len(actions), "base_rows": len(rows[0]) if has_base else 0,
+              "refreshed": refreshed,
+              "left_to_base": report_paraphrases}  # fmt: skip
     config = json.loads(meta["config"])
     if has_base and config.get("adapter_from"):
-        base_count = len(info["actions"])
         routed = set(config["adapter_actions"])
         own = [a for a in actions[:base_count] if a["content"] not in routed]
         report["adapter_new"], report["base_covers"] = [], {}
@@ -472,6 +559,7 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
                 report["base_covers"][a["content"]] = covering
             else:
                 report["adapter_new"].append(a["content"])
+        report["base_covers"].update(left_whole)
     if not has_base:
         cal = cov.calibrate(vocab, encoder)
         threshold = cal["threshold"]
@@ -531,6 +619,13 @@ def action_guidance(base_meta: dict, config, vocab_json: str, new_sources: set, 
     return out
 
 
+def routed_actions(base_routed, vocab_json: str, adapter_new) -> tuple:
+    """The fine-tune's adapter actions: the base's that are still in the vocabulary (a take of a
+    library added again is rebuilt, and may now be left to the base), then the new takes, once each."""
+    in_vocab = {a["content"] for a in json.loads(vocab_json)["actions"]}
+    return tuple(dict.fromkeys([a for a in base_routed if a in in_vocab] + list(adapter_new)))
+
+
 def write_model(ckpt_path: pathlib.Path, out: pathlib.Path, base: pathlib.Path, settings: dict, state: dict,
                 vocab, adapter_new=(), new_guidance: float | None = None) -> dict:  # fmt: skip
     """Exports the checkpoint's EMA weights (fp16) with the model-card metadata; returns it.
@@ -543,8 +638,8 @@ def write_model(ckpt_path: pathlib.Path, out: pathlib.Path, base: pathlib.Path, 
 
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
     config = MotionCLRConfig.from_dict(ck["config"])
-    if config.adapter_from and adapter_new:  # the new takes the base does not cover switch the adapter on
-        config.adapter_actions = tuple(config.adapter_actions) + tuple(adapter_new)  # new takes only (vocabulary)
+    if config.adapter_from:  # the new takes the base does not cover switch the adapter on
+        config.adapter_actions = routed_actions(config.adapter_actions, vocab[1], adapter_new)
     model = MotionCLR(config)
     model.load_state_dict(ck["ema"])
     base_meta = _read_meta(base)
@@ -556,6 +651,7 @@ def write_model(ckpt_path: pathlib.Path, out: pathlib.Path, base: pathlib.Path, 
     finetune = {
         "base": {"file": base.name, "model_name": base_meta.get("model_name"), "sha256": settings["base_sha256"],
                  "train_steps": base_steps, "license": base_meta.get("license")},
+        **({"teacher": settings["teacher"]} if settings.get("teacher") else {}),
         "sources": [{k: s[k] for k in ("name", "role", "licence", "share", "train_motions", "sampled",
                                        "sampled_share", "version")} for s in sources],
         "steps": ck["step"], "steps_total": settings["train"]["steps"], "batch_size": settings["train"]["batch_size"],
@@ -644,6 +740,12 @@ def write_card(path: pathlib.Path, out: pathlib.Path, meta: dict, vocab_report: 
         f"threshold {vocab_report['threshold']:.3f}"
         + (" (the base model's)." if vocab_report["base_rows"] else " (calibrated)."),
     ]
+    left = vocab_report.get("left_to_base") or {}
+    if left:
+        lines += ["", f"Left to the base model ({len(left)} clauses of the new captions restate its actions, "
+                  f"cosine {PARAPHRASE} or more, so those words keep the base's action and guidance): "
+                  + "; ".join(f'"{c}" ({a})' for c, a in sorted(left.items())[:12])
+                  + ("; ..." if len(left) > 12 else "") + "."]  # fmt: skip
     known = vocab_report.get("out_of_data_now_known") or []
     if known:
         lines += ["", "Calibration sentences outside the base data that the added data now covers: "
@@ -697,7 +799,10 @@ def make_parser() -> argparse.ArgumentParser:
                    help="the train section to start from (default: training/configs/default.json; for a base "
                    "with an adapter, the adapter's recipe)")  # fmt: skip
     p.add_argument("--teacher-loss", type=float, default=2.0,
-                   help="a base with an adapter: weight of the base's own answers on the original data")  # fmt: skip
+                   help="a base with an adapter: weight of the teacher's answers on the original data")  # fmt: skip
+    p.add_argument("--teacher", type=pathlib.Path, default=None,
+                   help="a base with an adapter: the model whose answers the original data keeps (default: the "
+                   "first weights of the base's lineage, the bundled model for a fine-tune of it)")  # fmt: skip
     p.add_argument("--name", default=None, help="model_name (default: the output's file name)")
     p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default: runs/finetune/<output name>")
     p.add_argument("--threads", type=int, default=None)
@@ -719,12 +824,23 @@ def main(argv=None) -> int:
     args.config = args.config or default_config(args.base)
     if args.lr is None:
         args.lr = 4e-4 if has_adapter(args.base) else 1e-4
+    if args.teacher is not None:
+        args.teacher = args.teacher.resolve()
+        if not args.teacher.is_file():
+            raise SystemExit(f"--teacher {args.teacher}: no such model file")
+        _read_meta(args.teacher)  # a MotionCLR file, or a clear error
+        if not has_adapter(args.base):
+            raise SystemExit("--teacher applies to a base with an action adapter (a base without one trains all "
+                             "its weights, with no teacher)")  # fmt: skip
+    elif has_adapter(args.base):
+        args.teacher = first_weights(args.base)
     run_dir = (args.run_dir or REPO / "runs" / "finetune" / args.out.stem).resolve()
     sources = plan_sources(args)
     cfg = make_config(args.base, sources, args)
     train = cfg.to_dict()["train"]
     settings = {
         "base": str(args.base), "base_sha256": _sha256(args.base), "name": args.name,
+        "teacher": {"file": args.teacher.name, "sha256": _sha256(args.teacher)} if args.teacher else None,
         "sources": [{k: s[k] for k in ("name", "root", "role", "share", "licence", "train_motions", "version",
                                        "balance")}
                     for s in sources],
@@ -789,6 +905,11 @@ def main(argv=None) -> int:
     if vocab_report["out_of_data_now_known"]:
         log("  out-of-data calibration sentences the added data now covers: "
             + "; ".join(f"{s} ({v:.2f})" for s, v in vocab_report["out_of_data_now_known"]))  # fmt: skip
+    if vocab_report.get("left_to_base"):
+        log(
+            f"  vocabulary: {len(vocab_report['left_to_base'])} clauses of the new captions restate the base's own "
+            "actions and are left to it (" + ", ".join(sorted(set(vocab_report["left_to_base"].values()))) + ")"
+        )
     if "adapter_new" in vocab_report:
         covers = vocab_report["base_covers"]
         log(f"  action adapter: {len(vocab_report['adapter_new'])} new takes switch it on; {len(covers)} the base's "

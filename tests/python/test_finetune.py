@@ -282,6 +282,8 @@ def test_smoke_finetune_metadata(finetuned, sources):
     assert ft["steps"] == ft["steps_total"] == STEPS and ft["batch_size"] == BATCH
     assert int(meta["train_steps"]) == STEPS and ft["base"]["train_steps"] is None  # the bundled file records none
     assert ft["base"]["file"] == DEFAULT_MODEL.name and len(ft["base"]["sha256"]) == 64
+    # the original data kept the bundled model's answers: the teacher of the lineage, recorded
+    assert ft["teacher"] == {"file": DEFAULT_MODEL.name, "sha256": ft["base"]["sha256"]}
     srcs = {s["name"]: s for s in ft["sources"]}
     assert list(srcs) == ["bandai-namco", "cmu-test"]
     assert (srcs["bandai-namco"]["role"], srcs["bandai-namco"]["share"]) == ("original", 0.7)
@@ -354,12 +356,38 @@ def test_smoke_finetune_loads_in_the_engine(finetuned, sources, motionclr_module
 
 
 def test_a_second_fine_tune_on_the_same_library_adds_no_take_twice(finetuned, sources):
-    """--from a fine-tuned file with the same library again: its takes are already known."""
+    """--from a fine-tuned file with the same library again: its takes are rebuilt from the data,
+    not added twice, and the teacher is still the bundled model (the lineage's first weights)."""
     from training.data.datasets import dataset_info
 
     out, _, _ = finetuned
     infos = [dataset_info(root) for root in sources]
     _, vocab_json, report = finetune.vocabulary(out, infos)
-    contents = [a["content"] for a in json.loads(vocab_json)["actions"]]
-    assert len(contents) == len(set(contents)) == len(json.loads(finetune._read_meta(out)["known_actions"])["actions"])
-    assert report["adapter_new"] == []
+    actions = json.loads(vocab_json)["actions"]
+    first = json.loads(finetune._read_meta(out)["known_actions"])
+    contents = [a["content"] for a in actions]
+    assert len(contents) == len(set(contents)) and sorted(contents) == sorted(a["content"] for a in first["actions"])
+    assert sorted(report["refreshed"]) == sorted(c for c in contents if c.startswith("cmu-test:"))
+    assert json.loads(vocab_json)["dataset"] == first["dataset"]  # the library is named once
+    # the same takes switch the adapter on as after the first fine-tune, each once
+    routed = json.loads(finetune._read_meta(out)["config"])["adapter_actions"]
+    assert finetune.routed_actions(routed, vocab_json, report["adapter_new"]) == tuple(routed)
+    assert finetune.first_weights(out) == DEFAULT_MODEL.resolve()
+
+
+def test_new_captions_that_restate_a_base_action_are_left_to_it():
+    """A new take's clause in other words for a base action ("a man dances": the bundled "dance")
+    is not added, so such prompts keep the base's action and guidance; the new actions' are."""
+    from training import coverage as cov
+    from training.model.text_encoders import MiniLMEncoder
+
+    tensors, meta = cov.read_model(DEFAULT_MODEL)
+    base = json.loads(meta[cov.METADATA])["actions"]
+    clauses = {"lib:ballet": {"a man dances", "does a pirouette"}, "lib:box": {"someone punches"},
+               "lib:hop": {"the person jumps forward", "a person sits on a bench"}}  # fmt: skip
+    kept, dropped = finetune.drop_paraphrases(clauses, MiniLMEncoder(), tensors[cov.TENSOR].float().numpy(), base)
+    assert dropped == {"a man dances": "dance-short", "someone punches": "punch"}, dropped
+    assert kept == {
+        "lib:ballet": {"does a pirouette"},
+        "lib:hop": {"the person jumps forward", "a person sits on a bench"},
+    }
