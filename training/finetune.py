@@ -606,13 +606,15 @@ def action_guidance(base_meta: dict, config, vocab_json: str, new_sources: set, 
     Why: the bundled model's default guidance (1.25) was chosen for its language targets; a
     fine-tune's new actions, learnt from a few takes, come out far more often at 2.5 (the CMU
     set: jumps 25 % -> 67 % of takes, docs/training.md), while the base's prompts keep theirs."""
-    out = json.loads(base_meta.get("action_guidance") or "{}")
+    in_vocab = {a["content"] for a in json.loads(vocab_json).get("actions", [])}
+    # the base's, for the actions still in the vocabulary (a refreshed take may have left it)
+    out = {a: g for a, g in json.loads(base_meta.get("action_guidance") or "{}").items() if a in in_vocab}
     if guidance is None:
         return out
     if config.adapter_from:
         pool = config.adapter_actions
     else:
-        pool = [a["content"] for a in json.loads(vocab_json).get("actions", [])]
+        pool = sorted(in_vocab)
     for a in pool:
         if a.split(":", 1)[0] in new_sources:
             out[a] = guidance

@@ -373,6 +373,15 @@ def test_a_second_fine_tune_on_the_same_library_adds_no_take_twice(finetuned, so
     routed = json.loads(finetune._read_meta(out)["config"])["adapter_actions"]
     assert finetune.routed_actions(routed, vocab_json, report["adapter_new"]) == tuple(routed)
     assert finetune.first_weights(out) == DEFAULT_MODEL.resolve()
+    # the guidance of the new takes is written again for the rebuilt vocabulary: an entry of the
+    # base's for a take no longer in it (left to the base) goes, or the engine would refuse the file
+    from training.model.motionclr import MotionCLRConfig
+
+    meta = finetune._read_meta(out)
+    stale = dict(meta, action_guidance=json.dumps(json.loads(meta["action_guidance"]) | {"cmu-test:gone": 2.5}))
+    config = MotionCLRConfig.from_dict(json.loads(meta["config"]))
+    guided = finetune.action_guidance(stale, config, vocab_json, {"cmu-test"}, 2.5)
+    assert guided == json.loads(meta["action_guidance"]), guided
 
 
 def test_new_captions_that_restate_a_base_action_are_left_to_it():
