@@ -56,9 +56,10 @@ the teacher's prediction (the teacher term, --teacher-loss, default 2), so the o
 as they were. The teacher (--teacher) is by default the first weights of the base's lineage:
 the base itself, or for a fine-tuned base the model its own fine-tune learnt from (recorded in
 its metadata, found beside it or as the bundled model), so a chain of sittings keeps pulling the
-old actions back to the bundled model's answers rather than drifting a little with each. The new takes join the adapter's actions unless the base's own actions already
-cover their captions (a CMU walk stays a walk for the base), so a prompt the base already did runs
-exactly the base, its edits included. A clause of the new captions that restates a base action in
+old actions back to the bundled model's answers rather than drifting a little with each. The
+new takes join the adapter's actions unless the base's own actions already cover their captions
+(a CMU walk stays a walk for the base), so a prompt the base already did with its adapter off
+runs exactly the base, its edits included. A clause of the new captions that restates a base action in
 other words ("a man dances", "someone punches") is left out of the new takes' vocabulary, so
 those words keep the base's action and guidance. A library the base was already fine-tuned on
 has its takes rebuilt from the data (a later sitting), not added twice. The default --lr is
@@ -700,7 +701,13 @@ def write_card(path: pathlib.Path, out: pathlib.Path, meta: dict, vocab_report: 
         "",
         f"`{out.name}`: fine-tuned from `{ft['base']['file']}` ({ft['base']['model_name']}, "
         + (f"{ft['base']['train_steps']} steps, " if ft["base"]["train_steps"] is not None else "")
-        + f"sha256 {ft['base']['sha256'][:12]}) by `python -m training.finetune`.",
+        + f"sha256 {ft['base']['sha256'][:12]}) by `python -m training.finetune`"
+        + (
+            f"; the original data kept the answers of `{ft['teacher']['file']}` (sha256 "
+            f"{ft['teacher']['sha256'][:12]}), the teacher."
+            if ft.get("teacher")
+            else "."
+        ),
         "",
         "## Data",
         "",

@@ -306,6 +306,7 @@ def test_smoke_finetune_metadata(finetuned, sources):
     assert vocab["dataset"].endswith("cmu-test (mocap-v1, train split)")
     card = out.with_suffix(".md").read_text()
     assert "| cmu-test | new |" in card and CMU_LICENCE in card and "CC BY-NC 4.0" in card
+    assert f"kept the answers of `{DEFAULT_MODEL.name}`" in card
     assert (run / "ckpt.pt").exists() and (run / "finetune.json").exists()
 
 
