@@ -3,7 +3,7 @@
     python -m training.finetune --data DATASET[:SHARE] [--data DATASET[:SHARE] ...] [--from M] --out M2
         [--cpu-minutes N] [--max-minutes N] [--original DATASET] [--original-share 0.5] [--steps 1500]
         [--batch-size 32] [--lr 1e-4] [--warmup 100] [--ema-decay D] [--config FILE] [--run-dir DIR] [--threads N]
-        [--new-balance 0.25] [--new-guidance 2.5]
+        [--new-balance 0.25] [--new-guidance 2.5] [--teacher M] [--teacher-loss 2]
         [--no-eval] [--eval-clips 128] [--licence NAME=TEXT]
 
 DATASET is a dataset folder in the trainer's cached format: one written by training.import_mocap
