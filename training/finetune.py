@@ -525,10 +525,10 @@ def vocabulary(base: pathlib.Path, sources: list, per_action: int = 48):
             continue
         clauses = None if bandai else take_clauses(items)
         if clauses is not None and has_base:
-            clauses, dropped = drop_paraphrases(clauses, encoder, rows[0], actions[:base_count])
+            every, (clauses, dropped) = clauses, drop_paraphrases(clauses, encoder, rows[0], actions[:base_count])
             report_paraphrases.update(dropped)
-            for content in sorted({it["content"] for it in items} - set(clauses)):  # all its clauses restate the base
-                restated = [dropped[c] for c in take_clauses([it for it in items if it["content"] == content])[content]]
+            for content in sorted(set(every) - set(clauses)):  # all its clauses restate the base
+                restated = [dropped[c] for c in every[content]]
                 left_whole[content] = max(sorted(set(restated)), key=restated.count)
             if not clauses:
                 continue
@@ -607,7 +607,7 @@ def action_guidance(base_meta: dict, config, vocab_json: str, new_sources: set, 
     Why: the bundled model's default guidance (1.25) was chosen for its language targets; a
     fine-tune's new actions, learnt from a few takes, come out far more often at 2.5 (the CMU
     set: jumps 25 % -> 67 % of takes, docs/training.md), while the base's prompts keep theirs."""
-    in_vocab = {a["content"] for a in json.loads(vocab_json).get("actions", [])}
+    in_vocab = vocabulary_actions(vocab_json)
     # the base's, for the actions still in the vocabulary (a refreshed take may have left it)
     out = {a: g for a, g in json.loads(base_meta.get("action_guidance") or "{}").items() if a in in_vocab}
     if guidance is None:
@@ -622,10 +622,15 @@ def action_guidance(base_meta: dict, config, vocab_json: str, new_sources: set, 
     return out
 
 
+def vocabulary_actions(vocab_json: str) -> set:
+    """The action names of a vocabulary's metadata JSON (known_actions)."""
+    return {a["content"] for a in json.loads(vocab_json).get("actions", [])}
+
+
 def routed_actions(base_routed, vocab_json: str, adapter_new) -> tuple:
     """The fine-tune's adapter actions: the base's that are still in the vocabulary (a take of a
     library added again is rebuilt, and may now be left to the base), then the new takes, once each."""
-    in_vocab = {a["content"] for a in json.loads(vocab_json)["actions"]}
+    in_vocab = vocabulary_actions(vocab_json)
     return tuple(dict.fromkeys([a for a in base_routed if a in in_vocab] + list(adapter_new)))
 
 
