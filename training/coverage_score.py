@@ -178,6 +178,30 @@ def sentence_embeddings(encoder, texts: list[str], batch: int = 128) -> np.ndarr
     return np.concatenate(out) if out else np.zeros((0, encoder.dim), np.float32)
 
 
+_LEFT_WORDS = frozenset(("left", "leftward", "leftwards"))
+_RIGHT_WORDS = frozenset(("right", "rightward", "rightwards"))
+
+
+def side_of(text: str) -> str | None:
+    """'left' or 'right' when a text names exactly one side (whole words, ASCII case-insensitive),
+    else None. MiniLM barely tells the sides apart (waving the left hand scores 0.949 against the
+    right-hand captions, 0.924 against the left-hand ones), so coverage does not leave it to the
+    embedding: a clause that names one side is not matched with the other side's actions."""
+    words = set()
+    i = 0
+    while i < len(text):
+        if not _wordish(text[i]):
+            i += 1
+            continue
+        j = i
+        while j < len(text) and _wordish(text[j]):
+            j += 1
+        words.add(text[i:j].lower() if text[i:j].isascii() else text[i:j])
+        i = j
+    left, right = bool(words & _LEFT_WORDS), bool(words & _RIGHT_WORDS)
+    return None if left == right else ("left" if left else "right")
+
+
 class Vocabulary:
     """The stored caption clauses of a model: unit vectors [N, D] and each row's action."""
 
@@ -189,12 +213,25 @@ class Vocabulary:
         for a, action in enumerate(actions):
             begin, end = action["rows"]
             self.row_action[begin:end] = a
+        # The content label's words too: "walk-turn-left" may come with a phrase in other words.
+        self.sides = [side_of(a["content"] + " " + a.get("phrase", a["content"])) for a in actions]
 
-    def clause_scores(self, vector: np.ndarray) -> np.ndarray:
+    def action_scores(self, vector: np.ndarray) -> np.ndarray:
         """Best cosine per action for one unit vector."""
         sims = self.embeddings @ np.asarray(vector, np.float32)
         best = np.full(len(self.actions), -np.inf, np.float32)
         np.maximum.at(best, self.row_action, sims)
+        return best
+
+    def clause_scores(self, vector: np.ndarray, clause: str) -> np.ndarray:
+        """action_scores, with an action that names the other side than the clause at -inf
+        (unless every action does)."""
+        best = self.action_scores(vector)
+        side = side_of(clause)
+        if side is not None:
+            other = [s is not None and s != side for s in self.sides]
+            if not all(other):
+                best[np.asarray(other, bool)] = -np.inf
         return best
 
     def score(self, prompt: str, embed, top: int = 3) -> dict:
@@ -204,13 +241,14 @@ class Vocabulary:
         worst = None
         clause_actions = []  # each clause's best action, in order (the action adapter routes by them)
         for clause, vector in zip(clauses, vectors):
-            per_action = self.clause_scores(vector)
+            per_action = self.clause_scores(vector, clause)
             clause_actions.append(self.actions[int(np.argmax(per_action))]["content"])
             score = float(per_action.max())
             if worst is None or score < worst[1]:
                 worst = (clause, score, per_action)
         clause, score, per_action = worst
-        order = sorted(range(len(self.actions)), key=lambda a: (-per_action[a], a))[:top]
+        order = [a for a in sorted(range(len(self.actions)), key=lambda a: (-per_action[a], a))[:top]
+                 if np.isfinite(per_action[a])]  # fmt: skip
         non_english, reason = detect_language(prompt)
         return {
             "score": score,

@@ -158,6 +158,56 @@ TEST(CoverageScore, WorstClauseDecidesAndNamesTheNearestActions) {
   EXPECT_NEAR(c.nearest[0].score, 1.0f, 1e-6);
 }
 
+TEST(CoverageSide, WholeWordsOfOneSideOnly) {
+  using motionclr::text::Side;
+  using motionclr::text::side_of;
+  EXPECT_EQ(side_of("waves the Left hand"), Side::left);
+  EXPECT_EQ(side_of("steps LEFTWARDS"), Side::left);
+  EXPECT_EQ(side_of("walk-turn-right walk and turn right"), Side::right);
+  EXPECT_EQ(side_of("moves rightward."), Side::right);
+  EXPECT_EQ(side_of("looks left and right"), Side::none);          // both sides: neither
+  EXPECT_EQ(side_of("eats the leftovers, brightly"), Side::none);  // not whole words
+  EXPECT_EQ(side_of("walks forward"), Side::none);
+  EXPECT_EQ(side_of(""), Side::none);
+}
+
+TEST(CoverageSide, AClauseNamingASideIsNotMatchedWithTheOtherSide) {
+  // The bag of words cannot tell the sides apart, as MiniLM nearly cannot: both hands' rows are
+  // "wave hand", so without the side rule the first of them wins every tie.
+  Mat e(3, 6);
+  e << bag("walk"), bag("wave hand"), bag("wave hand");
+  std::vector<Vocabulary::Action> actions(3);
+  actions[0] = {{"walk", "walk forward", false}, 0, 1};
+  actions[1] = {{"wave-right-hand", "wave the right hand", false}, 1, 2};
+  actions[2] = {{"wave-left-hand", "wave the left hand", false}, 2, 3};
+  const Vocabulary v(e, actions, 0.6f, "all-MiniLM-L6-v2 test");
+
+  auto c = motionclr::text::assess("a person wave the left hand", &v, bag);
+  EXPECT_EQ(c.clause_actions, std::vector<std::string>{"wave-left-hand"});
+  EXPECT_NEAR(c.score, 1.0f, 1e-6);
+  ASSERT_EQ(c.nearest.size(), 2u);  // the right hand is no one's nearest here
+  EXPECT_EQ(c.nearest[0].content, "wave-left-hand");
+  EXPECT_EQ(c.nearest[1].content, "walk");
+
+  c = motionclr::text::assess("wave the right hand, then wave the left hand", &v, bag);
+  EXPECT_EQ(c.clause_actions, (std::vector<std::string>{"wave-right-hand", "wave-left-hand"}));
+  c = motionclr::text::assess("wave a hand", &v, bag);  // no side: the file's order breaks the tie
+  EXPECT_EQ(c.clause_actions, std::vector<std::string>{"wave-right-hand"});
+  EXPECT_EQ(c.nearest.size(), 3u);
+  c = motionclr::text::assess("wave the left and the right hand", &v, bag);
+  EXPECT_EQ(c.clause_actions, std::vector<std::string>{"wave-right-hand"});
+
+  // A vocabulary whose every action names the other side is still scored, not emptied.
+  Mat r(1, 6);
+  r << bag("wave hand");
+  std::vector<Vocabulary::Action> right_only(1);
+  right_only[0] = {{"wave-right-hand", "wave the right hand", false}, 0, 1};
+  const Vocabulary only(r, right_only, 0.6f, "all-MiniLM-L6-v2 test");
+  c = motionclr::text::assess("wave the left hand", &only, bag);
+  EXPECT_EQ(c.clause_actions, std::vector<std::string>{"wave-right-hand"});
+  EXPECT_NEAR(c.score, 1.0f, 1e-6);
+}
+
 TEST(CoverageScore, NoVocabularyMeansNoCoverageWarning) {
   int calls = 0;
   auto embed = [&](const std::string& s) {

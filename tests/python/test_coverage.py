@@ -60,6 +60,16 @@ def test_clauses_and_language_match_the_reference(motionclr_testing):
         assert tuple(native._detect_language(prompt)) == ref.detect_language(prompt), prompt
 
 
+SIDES = ["waves the Left hand", "steps LEFTWARDS", "walk-turn-right walk and turn right", "looks left and right",
+         "eats the leftovers, brightly", "turns right then left", "droite", "a left-handed throw", "gauche à left", ""]  # fmt: skip
+
+
+def test_sides_match_the_reference(motionclr_testing):
+    for text in SIDES + TRICKY:
+        assert motionclr_testing._side_of(text) == ref.side_of(text), text
+    assert [ref.side_of(t) for t in SIDES[:5]] == ["left", "left", "right", None, None]
+
+
 def test_sentence_embeddings_match_the_reference(motionclr_testing, minilm_path, encoder):
     texts = [s for s, _ in IN_DATA[:12] + OUT_OF_DATA[:12]] + ["kicks", "a", "waves the right hand"]
     native = motionclr_testing._sentence_embeddings(str(minilm_path), texts)
@@ -159,8 +169,11 @@ def test_engine_scores_as_the_reference(motionclr_module, vocab_model, encoder):
     def embed(texts):
         return ref.sentence_embeddings(encoder, texts)
 
-    for prompt in [s for s, _ in IN_DATA[:20] + OUT_OF_DATA[:20]] + TRICKY[:4]:
+    sided = [s for s, _ in IN_DATA + OUT_OF_DATA if ref.side_of(s)][:8]
+    assert sided, "the coverage sentences name a side somewhere"
+    for prompt in [s for s, _ in IN_DATA[:20] + OUT_OF_DATA[:20]] + TRICKY[:4] + sided:
         got, want = engine.coverage(prompt), vocab.score(prompt, embed)
+        assert got["clause_actions"] == want["clause_actions"], prompt
         assert got["checked"]
         assert got["score"] == pytest.approx(want["score"], abs=2e-5), prompt
         assert got["clause"] == want["clause"], prompt
@@ -291,6 +304,21 @@ def test_default_model_separates_in_from_out_of_data(default_engine):
     assert auroc >= 0.95
     assert passed >= 0.9 and flagged >= 0.9
     assert all(not c["non_english"] for c in inside)
+
+
+def test_default_model_keeps_the_side_a_prompt_names(default_engine):
+    # The embedding alone puts these nearer the other side's captions (0.949 against 0.924 for the
+    # left hand): the side rule of coverage_score.side_of decides. The adapter routes by these.
+    for prompt, action in [
+        ("A person waves their left hand.", "wave-left-hand"),
+        ("someone puts up the right hand", "raise-up-right-hand"),
+        ("A person walks sideways to their left.", "walk-left"),
+        ("someone walking while turning to the left", "walk-turn-left+stand"),
+    ]:
+        c = default_engine.coverage(prompt)
+        assert c["clause_actions"] == [action], prompt
+        other = "right" if ref.side_of(prompt) == "left" else "left"
+        assert all(other not in n["content"] for n in c["nearest"]), (prompt, c["nearest"])
 
 
 def test_default_model_names_the_known_action(default_engine):

@@ -46,6 +46,14 @@ PYBIND11_MODULE(_motionclr_testing, m) {
       },
       py::arg("prompt"));
   m.def(
+      "_side_of",
+      [](const std::string& t) -> py::object {
+        const text::Side s = text::side_of(t);
+        if (s == text::Side::none) return py::none();
+        return py::str(s == text::Side::left ? "left" : "right");
+      },
+      py::arg("text"));
+  m.def(
       "_sentence_embeddings",
       [](const std::string& text_encoder, const std::vector<std::string>& texts) {
         Mat out;

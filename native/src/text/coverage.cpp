@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <numeric>
 #include <set>
 
@@ -228,6 +229,25 @@ RowVec sentence_embedding(const BertTextEncoder& encoder, const std::string& tex
   return sentence_embedding(encoder.bert().encode(real), enc.length);
 }
 
+Side side_of(const std::string& text) {
+  bool left = false, right = false;
+  size_t i = 0;
+  while (i < text.size()) {
+    if (!wordish(static_cast<unsigned char>(text[i]))) {
+      ++i;
+      continue;
+    }
+    size_t j = i;
+    while (j < text.size() && wordish(static_cast<unsigned char>(text[j]))) ++j;
+    const std::string w = lower_ascii(text.substr(i, j - i));
+    left = left || w == "left" || w == "leftward" || w == "leftwards";
+    right = right || w == "right" || w == "rightward" || w == "rightwards";
+    i = j;
+  }
+  if (left == right) return Side::none;
+  return left ? Side::left : Side::right;
+}
+
 Vocabulary::Vocabulary(Mat embeddings, std::vector<Action> actions, float threshold,
                        std::string encoder)
     : embeddings_(std::move(embeddings)),
@@ -246,6 +266,8 @@ Vocabulary::Vocabulary(Mat embeddings, std::vector<Action> actions, float thresh
                   "); the actions' rows must follow each other from 0 without gaps");
     next = a.end;
   }
+  // The content label's words too: "walk-turn-left" may come with a phrase in other words.
+  for (Action& a : actions_) a.side = side_of(a.known.content + " " + a.known.phrase);
   if (next != embeddings_.rows())
     throw Error("the vocabulary's actions cover " + std::to_string(next) +
                 " rows, the tensor has " + std::to_string(embeddings_.rows()));
@@ -339,6 +361,19 @@ std::vector<float> Vocabulary::action_scores(const RowVec& unit) const {
   return best;
 }
 
+std::vector<float> Vocabulary::clause_scores(const RowVec& unit, const std::string& clause) const {
+  std::vector<float> scores = action_scores(unit);
+  const Side side = side_of(clause);
+  if (side == Side::none) return scores;
+  const Side other = side == Side::left ? Side::right : Side::left;
+  const bool any_kept = std::any_of(actions_.begin(), actions_.end(),
+                                    [&](const Action& a) { return a.side != other; });
+  if (!any_kept) return scores;
+  for (size_t k = 0; k < actions_.size(); ++k)
+    if (actions_[k].side == other) scores[k] = -std::numeric_limits<float>::infinity();
+  return scores;
+}
+
 std::vector<KnownAction> Vocabulary::known_actions() const {
   std::vector<KnownAction> out;
   for (const Action& a : actions_) out.push_back(a.known);
@@ -355,7 +390,7 @@ Coverage assess(const std::string& prompt, const Vocabulary* vocab,
     c.threshold = vocab->threshold();
     std::vector<float> worst;
     for (const std::string& clause : split_clauses(prompt)) {
-      std::vector<float> scores = vocab->action_scores(embed(clause));
+      std::vector<float> scores = vocab->clause_scores(embed(clause), clause);
       const auto top = std::max_element(scores.begin(), scores.end());  // the first best
       const float best = *top;
       c.clause_actions.push_back(
@@ -374,7 +409,9 @@ Coverage assess(const std::string& prompt, const Vocabulary* vocab,
     const auto& actions = vocab->actions();
     for (int k = 0; k < std::min<int>(nearest, static_cast<int>(order.size())); ++k) {
       const auto& a = actions[static_cast<size_t>(order[static_cast<size_t>(k)])];
-      c.nearest.push_back({a.known.content, a.known.phrase, worst[static_cast<size_t>(order[k])]});
+      const float score = worst[static_cast<size_t>(order[static_cast<size_t>(k)])];
+      if (std::isinf(score)) break;  // the other side's actions are no one's nearest
+      c.nearest.push_back({a.known.content, a.known.phrase, score});
     }
     c.flagged = c.score < c.threshold;
   }

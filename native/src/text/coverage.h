@@ -7,6 +7,7 @@
 //   prompt --split_clauses--> "a person walks forward" | "does a cartwheel"
 //          --embed (MiniLM, mean over real tokens, L2)--> one unit vector per clause
 //          --Vocabulary::action_scores--> best cosine per known action, per clause
+//          --side_of--> a clause that names one side is not matched with the other side's actions
 //   score = the worst clause's best score: a sequence is only as known as its least known step.
 #pragma once
 #include <algorithm>
@@ -43,6 +44,13 @@ RowVec sentence_embedding(const Mat& states, int length);
 // (padding changes no real token's state, as keys are masked, so it is skipped: 3-4x cheaper).
 RowVec sentence_embedding(const BertTextEncoder& encoder, const std::string& text);
 
+// Which side a text names: the words left/leftward(s) or right/rightward(s), ASCII
+// case-insensitive, whole words. Naming both sides, or neither, is Side::none. MiniLM barely tells
+// "left" from "right" (waving the left hand scores 0.949 against the right-hand captions, 0.924
+// against the left-hand ones), so coverage does not leave the side to the embedding.
+enum class Side { none, left, right };
+Side side_of(const std::string& text);
+
 class Vocabulary {
  public:
   static constexpr const char* kMetadata = "known_actions";
@@ -51,6 +59,7 @@ class Vocabulary {
   struct Action {
     KnownAction known;
     int begin = 0, end = 0;  // its rows [begin, end) of the embeddings
+    Side side = Side::none;  // side_of(content + phrase), set by the constructor
   };
 
   // The vocabulary of a model file; nullptr when the file carries none. Throws motionclr::Error
@@ -62,6 +71,9 @@ class Vocabulary {
 
   // Best cosine per action for one unit vector of width dim().
   std::vector<float> action_scores(const RowVec& unit) const;
+  // The same for a clause: its unit vector, and the clause text for its side. An action naming
+  // the other side than the clause is scored -infinity, unless every action does.
+  std::vector<float> clause_scores(const RowVec& unit, const std::string& clause) const;
 
   const std::vector<Action>& actions() const { return actions_; }
   // Whether `content` names one of the actions (model config and metadata refer to them by it).
