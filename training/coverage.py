@@ -3,6 +3,7 @@
     python -m training.coverage --model models/motionclr-default.safetensors \
         --dataset .cache/dataset [--out M2.safetensors] [--doc docs/coverage.md]
     python -m training.coverage --calibrate --model M.safetensors     # report only, no writing
+    python -m training.coverage --routing --model M.safetensors --dataset .cache/dataset  # routing only
 
 The vocabulary is the model's training captions cut into clauses (the way the engine cuts a
 prompt: training/coverage_score.py), each clause labelled with the action (content) of its
@@ -35,6 +36,7 @@ import tempfile
 import numpy as np
 
 from training.coverage_score import Vocabulary, sentence_embeddings, split_clauses
+from training.coverage_score import side_of as ref_side
 from training.data.captions import is_bare_subject
 
 TENSOR = "known_actions.embeddings"
@@ -225,6 +227,37 @@ def calibrate(vocab: Vocabulary, encoder) -> dict:
     }
 
 
+def routing_agreement(vocab: Vocabulary, index: dict, encoder) -> dict:
+    """How often a held-out caption of one action is routed to that action (some clause's best
+    action is it), with the embedding alone and with the side rule (coverage_score.side_of): the
+    action adapter and the new actions' guidance switch by this choice. Captions from the
+    dataset's validation split, so crowd-written and not stored in the vocabulary."""
+    import copy
+
+    pairs = sorted({(c, it["content"]) for it in index["items"] if it.get("split") == "val"
+                    and "+" not in it["content"] for c in it["captions"] if not is_bare_subject(c)})  # fmt: skip
+    clauses = sorted({c for caption, _ in pairs for c in split_clauses(caption)})
+    vectors = dict(zip(clauses, sentence_embeddings(encoder, clauses)))
+
+    def embed(texts):
+        return np.stack([vectors[t] for t in texts])
+
+    blind = copy.copy(vocab)
+    blind.sides = [None] * len(vocab.actions)
+    sided = [ref_side(caption) is not None for caption, _ in pairs]
+    out = {"captions": len(pairs), "naming_a_side": int(sum(sided))}
+    for name, v in (("embedding_only", blind), ("side_rule", vocab)):
+        hits = [
+            content in {a.split("+")[0] for a in v.score(caption, embed)["clause_actions"]}
+            for caption, content in pairs
+        ]
+        out[name] = {
+            "all": float(np.mean(hits)),
+            "naming_a_side": float(np.mean([h for h, s in zip(hits, sided) if s])),
+        }
+    return out
+
+
 def _histogram(scores, lo=0.0, hi=1.0, bins=20) -> list[int]:
     counts, _ = np.histogram(np.clip(scores, lo, hi - 1e-9), bins=bins, range=(lo, hi))
     return counts.tolist()
@@ -410,7 +443,26 @@ def main(argv=None) -> None:
         "--calibrate", action="store_true", help="only score the calibration sentences on the model's vocabulary"
     )
     p.add_argument("--doc", type=pathlib.Path, help="write the calibration report into this markdown file")  # fmt: skip
+    p.add_argument("--routing", action="store_true",
+                   help="only report how often --dataset's validation captions are routed to their own action")  # fmt: skip
     a = p.parse_args(argv)
+    if a.routing:
+        import torch
+
+        from training.model.text_encoders import MiniLMEncoder
+
+        if a.dataset is None:
+            p.error("--routing needs --dataset (the captions it routes)")
+        torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
+        vocab = read_vocabulary(a.model)
+        if vocab is None:
+            raise SystemExit(f"{a.model}: carries no vocabulary (write one with --dataset)")
+        r = routing_agreement(vocab, json.loads(find_dataset(a.dataset).read_text()), MiniLMEncoder())
+        for name in ("embedding_only", "side_rule"):
+            print(f"{name.replace('_', ' '):15s} routed to their own action: {r[name]['all']:.3f} of "
+                  f"{r['captions']} validation captions, {r[name]['naming_a_side']:.3f} of the {r['naming_a_side']} naming a side")  # fmt: skip
+        print(json.dumps(r))
+        return
     if a.calibrate:
         import torch
 

@@ -326,3 +326,23 @@ def test_default_model_names_the_known_action(default_engine):
     assert not c["warning"] and c["nearest"][0]["content"] == "kick"
     c = default_engine.coverage("a person walks forward then does a cartwheel")
     assert c["flagged"] and c["clause"] == "does a cartwheel"
+
+
+def test_routing_report_counts_the_side_rule(encoder):
+    """training.coverage --routing on captions of the default model's data: the side rule routes the
+    left-hand and sideways captions to their own action, which the embedding alone gets wrong."""
+    vocab = tool.read_vocabulary(DEFAULT_MODEL) if DEFAULT_MODEL.exists() else None
+    if vocab is None:
+        pytest.skip(f"{DEFAULT_MODEL} is missing or carries no vocabulary")
+    items = [{"split": "val", "content": content, "captions": [caption]} for caption, content in [
+        ("A person waves their left hand.", "wave-left-hand"),
+        ("someone puts up the right hand", "raise-up-right-hand"),
+        ("A person walks sideways to their left.", "walk-left"),
+        ("A person bows to someone in front of them.", "bow"),
+        ("A person.", "walk"),  # names no action: left out
+        ("a person runs, then stands still", "run+stand"),  # a sequence: left out
+    ]] + [{"split": "train", "content": "kick", "captions": ["a man waves the left hand"]}]  # fmt: skip
+    r = tool.routing_agreement(vocab, {"items": items}, encoder)
+    assert r["captions"] == 4 and r["naming_a_side"] == 3
+    assert r["side_rule"] == {"all": 1.0, "naming_a_side": 1.0}
+    assert r["embedding_only"]["naming_a_side"] == 0.0 and r["embedding_only"]["all"] == 0.25
