@@ -65,9 +65,8 @@ def test_card_and_metadata_state_both_licences():
 
 @pytest.fixture(scope="module")
 def engines(motionclr_module, minilm_path):
-    import os
-
-    os.environ.setdefault("MOTIONCLR_TEXT_ENCODER", str(minilm_path))
+    # both files find the text encoder beside them (minilm_path: models/minilm-l6-v2.safetensors)
+    assert minilm_path.parent == CMU_MODEL.parent
     return motionclr_module.Engine(str(DEFAULT_MODEL)), motionclr_module.Engine(str(CMU_MODEL))
 
 
