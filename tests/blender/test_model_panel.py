@@ -114,6 +114,25 @@ class ModelPanelTest(AddonTestCase):
         toggle = [e for e in log if e[0] == "prop" and e[1] == "guidance_from_model"]
         self.assertEqual(toggle[0][2], f"Guidance: model's ({default_guidance:g}; new actions 3)")
 
+    def test_the_shipped_cmu_model_from_the_preferences(self):
+        # models/motionclr-cmu.safetensors, the option beside the default (issue 14 item 4)
+        cmu = os.path.join(os.path.dirname(self.prefs.resolved_model_path()), "motionclr-cmu.safetensors")
+        if not os.path.isfile(cmu):
+            self.skipTest(f"{cmu} is not in this checkout")
+        self.prefs._Defaults.model_file = cmu
+        labels, _ = self.draw("MOTIONCLR_PT_model", show_vocabulary=True)
+        text = " ".join(labels)
+        self.assertIn("motionclr-cmu6", labels)
+        self.assertIn("Licence: CC BY-NC 4.0", text)
+        self.assertIn("mocap.cs.cmu.edu", text)
+        self.assertIn("the person climbs, then jumps down", text)  # a CMU take's phrase
+        main, _ = self.draw("MOTIONCLR_PT_main")
+        self.assertIn("Non-commercial use only", main)
+        engine = self.host.engine_for(cmu)
+        out = engine.generate(["A person jumps up and down on the spot.", "a person bows"], frames=20, steps=2, seed=1)
+        self.assertEqual(list(out["adapter"]), [True, False])
+        self.assertEqual(out["guidance"], [2.5, engine.default_guidance])
+
     def test_missing_model_file_is_named(self):
         gone = os.path.join(self.tmp, "gone.safetensors")
         self.prefs._Defaults.model_file = gone
