@@ -35,8 +35,7 @@ import tempfile
 
 import numpy as np
 
-from training.coverage_score import Vocabulary, sentence_embeddings, split_clauses
-from training.coverage_score import side_of as ref_side
+from training.coverage_score import Vocabulary, sentence_embeddings, side_of, split_clauses
 from training.data.captions import is_bare_subject
 
 TENSOR = "known_actions.embeddings"
@@ -244,7 +243,7 @@ def routing_agreement(vocab: Vocabulary, index: dict, encoder) -> dict:
 
     blind = copy.copy(vocab)
     blind.sides = [None] * len(vocab.actions)
-    sided = [ref_side(caption) is not None for caption, _ in pairs]
+    sided = [side_of(caption) is not None for caption, _ in pairs]
     out = {"captions": len(pairs), "naming_a_side": int(sum(sided))}
     for name, v in (("embedding_only", blind), ("side_rule", vocab)):
         hits = [
