@@ -44,21 +44,27 @@ def _trim(clause: str) -> str:
             return text
 
 
+def _words(text: str) -> list[tuple[int, int, str]]:
+    """(begin, end, lower-case text) of each word: each run of _wordish characters."""
+    words = []
+    i = 0
+    while i < len(text):
+        if _wordish(text[i]):
+            j = i
+            while j < len(text) and _wordish(text[j]):
+                j += 1
+            words.append((i, j, text[i:j].lower()))
+            i = j
+        else:
+            i += 1
+    return words
+
+
 def split_clauses(prompt: str) -> list[str]:
     """The prompt's clauses: cut at ';', at '.', '!' or '?' followed by a space or the end, and
     before the words "then" and "after that". Clauses without any letter are dropped; a prompt
     with none (say "then.") is one clause, itself, trimmed."""
-    words = []  # (begin, end, lower-case text) of each word
-    i = 0
-    while i < len(prompt):
-        if _wordish(prompt[i]):
-            j = i
-            while j < len(prompt) and _wordish(prompt[j]):
-                j += 1
-            words.append((i, j, prompt[i:j].lower()))
-            i = j
-        else:
-            i += 1
+    words = _words(prompt)
     cuts = []  # (cut begin, resume at)
     for k, (begin, _end, _text) in enumerate(words):
         for phrase in _CLAUSE_WORDS:
@@ -187,17 +193,7 @@ def side_of(text: str) -> str | None:
     else None. MiniLM barely tells the sides apart (waving the left hand scores 0.949 against the
     right-hand captions, 0.924 against the left-hand ones), so coverage does not leave it to the
     embedding: a clause that names one side is not matched with the other side's actions."""
-    words = set()
-    i = 0
-    while i < len(text):
-        if not _wordish(text[i]):
-            i += 1
-            continue
-        j = i
-        while j < len(text) and _wordish(text[j]):
-            j += 1
-        words.add(text[i:j].lower() if text[i:j].isascii() else text[i:j])
-        i = j
+    words = {w for _, _, w in _words(text)}
     left, right = bool(words & _LEFT_WORDS), bool(words & _RIGHT_WORDS)
     return None if left == right else ("left" if left else "right")
 

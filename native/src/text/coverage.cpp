@@ -129,24 +129,30 @@ std::string where(const SafeTensors& st) {
   return st.path().empty() ? std::string("safetensors buffer") : st.path();
 }
 
-}  // namespace
-
-std::vector<std::string> split_clauses(const std::string& prompt) {
-  struct WordPos {
-    size_t begin, end;
-    std::string low;
-  };
+// The words of a text (runs of wordish bytes), with their byte range and ASCII lower case.
+struct WordPos {
+  size_t begin, end;
+  std::string low;
+};
+std::vector<WordPos> words_of(const std::string& text) {
   std::vector<WordPos> words;
-  for (size_t i = 0; i < prompt.size();) {
-    if (!wordish(static_cast<unsigned char>(prompt[i]))) {
+  for (size_t i = 0; i < text.size();) {
+    if (!wordish(static_cast<unsigned char>(text[i]))) {
       ++i;
       continue;
     }
     size_t j = i;
-    while (j < prompt.size() && wordish(static_cast<unsigned char>(prompt[j]))) ++j;
-    words.push_back({i, j, lower_ascii(prompt.substr(i, j - i))});
+    while (j < text.size() && wordish(static_cast<unsigned char>(text[j]))) ++j;
+    words.push_back({i, j, lower_ascii(text.substr(i, j - i))});
     i = j;
   }
+  return words;
+}
+
+}  // namespace
+
+std::vector<std::string> split_clauses(const std::string& prompt) {
+  const std::vector<WordPos> words = words_of(prompt);
   std::vector<std::pair<size_t, size_t>> cuts;  // (clause ends at, next one starts at)
   for (size_t k = 0; k < words.size(); ++k) {
     if (words[k].low == "then") cuts.emplace_back(words[k].begin, words[k].end);
@@ -231,18 +237,9 @@ RowVec sentence_embedding(const BertTextEncoder& encoder, const std::string& tex
 
 Side side_of(const std::string& text) {
   bool left = false, right = false;
-  size_t i = 0;
-  while (i < text.size()) {
-    if (!wordish(static_cast<unsigned char>(text[i]))) {
-      ++i;
-      continue;
-    }
-    size_t j = i;
-    while (j < text.size() && wordish(static_cast<unsigned char>(text[j]))) ++j;
-    const std::string w = lower_ascii(text.substr(i, j - i));
-    left = left || w == "left" || w == "leftward" || w == "leftwards";
-    right = right || w == "right" || w == "rightward" || w == "rightwards";
-    i = j;
+  for (const WordPos& w : words_of(text)) {
+    left = left || w.low == "left" || w.low == "leftward" || w.low == "leftwards";
+    right = right || w.low == "right" || w.low == "rightward" || w.low == "rightwards";
   }
   if (left == right) return Side::none;
   return left ? Side::left : Side::right;
